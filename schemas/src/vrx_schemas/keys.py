@@ -1,0 +1,47 @@
+"""Zenoh key expressions: the only module that spells them. Everything else calls these functions."""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "vrx"
+_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+def _checked(kind: str, ident: str) -> str:
+    if not _ID.match(ident):
+        raise ValueError(f"{kind} id {ident!r} must be 1-64 characters of letters, digits, '_' or '-'")
+    return ident
+
+
+def session_input(session_id: str) -> str:
+    """Operator input for one session (client -> worker)."""
+    return f"{ROOT}/session/{_checked('session', session_id)}/input"
+
+
+def session_state(session_id: str) -> str:
+    """Rendering state of one session (worker -> clients)."""
+    return f"{ROOT}/session/{_checked('session', session_id)}/state"
+
+
+def session_control(session_id: str) -> str:
+    """Control requests of one session: start, reset, end episode (queryable on the worker)."""
+    return f"{ROOT}/session/{_checked('session', session_id)}/control"
+
+
+def session_events(session_id: str) -> str:
+    """Episode events of one session (worker -> session service, clients)."""
+    return f"{ROOT}/session/{_checked('session', session_id)}/events"
+
+
+def worker_liveliness(worker_id: str) -> str:
+    """Liveliness token a sim-worker holds while it is alive."""
+    return f"{ROOT}/workers/{_checked('worker', worker_id)}"
+
+
+def worker_load(worker_id: str) -> str:
+    """Queryable that describes a worker's capacity and load."""
+    return f"{ROOT}/workers/{_checked('worker', worker_id)}/load"
+
+
+ALL_WORKERS = f"{ROOT}/workers/*"

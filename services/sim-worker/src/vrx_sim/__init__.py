@@ -1,0 +1,1 @@
+"""Sim-worker: MuJoCo sessions, control mappings, tasks, scripted operators and the trajectory recorder."""

@@ -1,0 +1,36 @@
+"""Small rotation helpers on (w, x, y, z) quaternions and 3x3 matrices, shared by mappings and operators."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from vrx.v1 import common_pb2
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, dtype=float))
+    return m.reshape(3, 3)
+
+
+def mat_to_quat(m: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(m, dtype=float).reshape(9))
+    return q
+
+
+def pose_arrays(pose: common_pb2.Pose) -> tuple[np.ndarray, np.ndarray]:
+    p, q = pose.position, pose.orientation
+    return np.array([p.x, p.y, p.z]), np.array([q.w, q.x, q.y, q.z])
+
+
+def set_pose(pose: common_pb2.Pose, pos: np.ndarray, quat: np.ndarray) -> None:
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in pos)
+    o = pose.orientation
+    o.w, o.x, o.y, o.z = (float(v) for v in quat)
+
+
+def axis_angle_mat(axis: np.ndarray, angle: float) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(q, np.asarray(axis, dtype=float), angle)
+    return quat_to_mat(q)

@@ -1,0 +1,195 @@
+"""The controller module: operator input -> actuator commands, combined per robot component.
+
+Components are the arm (the IK chain), the wrist (last arm joint) and the gripper. Each has a small set of
+mappings, chosen by configuration; the paper's modes are presets of this table:
+
+| mode       | arm                                   | wrist                 | gripper          |
+|------------|---------------------------------------|-----------------------|------------------|
+| controller | IK to the controller pose, clutch     | IK                    | trigger          |
+| posture    | IK to the tracked wrist pose          | IK                    | finger pinch     |
+| handle     | thumbsticks -> joint velocities       | (a handle joint)      | trigger          |
+| hybrid     | any of the above, e.g. IK arm, the other thumbstick for the wrist, A/X toggles the gripper |
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from vrx.v1 import input_pb2
+from vrx_sim.control.geometry import axis_angle_mat, pose_arrays, quat_to_mat
+from vrx_sim.control.ik import IKSolver
+from vrx_sim.errors import ConfigurationError
+from vrx_sim.robots.description import RobotDescription
+from vrx_sim.scene import TABLE_TOP_Z
+
+ARM_MAPPINGS = ("ik_controller", "ik_wrist", "handle")
+WRIST_MAPPINGS = ("ik", "thumbstick", "joint")
+GRIPPER_MAPPINGS = ("trigger", "button_toggle", "pinch")
+
+CLUTCH_ON, CLUTCH_OFF = 0.6, 0.4  # grip hysteresis
+PINCH_CLOSE, PINCH_OPEN = 0.7, 0.35  # pinch hysteresis: tracking noise must not chatter the gripper
+HANDLE_SPEED = 0.8  # rad/s at full thumbstick deflection
+WORKSPACE_LOW = np.array([0.15, -0.55, TABLE_TOP_Z + 0.003])
+WORKSPACE_HIGH = np.array([0.85, 0.55, 0.70])
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    arm: str = "ik_controller"
+    wrist: str = "ik"
+    gripper: str = "trigger"
+    hand: str = "right"  # which controller / hand drives the arm
+    translation_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for value, allowed, what in (
+            (self.arm, ARM_MAPPINGS, "arm"),
+            (self.wrist, WRIST_MAPPINGS, "wrist"),
+            (self.gripper, GRIPPER_MAPPINGS, "gripper"),
+        ):
+            if value not in allowed:
+                raise ConfigurationError(f"{what} mapping {value!r} unknown; choose one of {', '.join(allowed)}")
+        if self.hand not in ("left", "right"):
+            raise ConfigurationError(f"hand must be 'left' or 'right', not {self.hand!r}")
+        if (self.arm == "handle") != (self.wrist == "joint"):
+            raise ConfigurationError("a handle arm drives the wrist as a joint: use arm 'handle' with wrist 'joint'")
+
+    @classmethod
+    def for_mode(cls, mode: str, **overrides: str) -> ControlConfig:
+        presets = {
+            "controller": cls(),
+            "posture": cls(arm="ik_wrist", gripper="pinch"),
+            "handle": cls(arm="handle", wrist="joint", gripper="trigger"),
+            "hybrid": cls(arm="ik_controller", wrist="thumbstick", gripper="button_toggle"),
+        }
+        if mode not in presets:
+            raise ConfigurationError(f"unknown control mode {mode!r}; choose one of {', '.join(presets)}")
+        base = presets[mode]
+        return cls(**{**base.__dict__, **overrides}) if overrides else base
+
+
+@dataclass
+class Command:
+    """What the mapping decided this tick: arm joint targets and a gripper opening in [0 closed, 1 open]."""
+
+    arm_q: np.ndarray
+    gripper_open: float
+
+
+class ControlMapping:
+    """Stateful per-session mapping (clutch anchors, toggles, calibration)."""
+
+    def __init__(
+        self,
+        desc: RobotDescription,
+        config: ControlConfig,
+        joint_low: np.ndarray,
+        joint_high: np.ndarray,
+        ik: IKSolver | None = None,
+    ) -> None:
+        self.desc = desc
+        self.joint_low, self.joint_high = joint_low, joint_high
+        self.config = config
+        self.ik = ik if ik is not None else (IKSolver(desc) if config.arm != "handle" else None)
+        self.dt = 0.01
+        self.reset(np.asarray(desc.home, dtype=float))
+
+    def reset(self, q_arm: np.ndarray) -> None:
+        self.q_cmd = q_arm.copy()
+        self.gripper = 1.0
+        self._toggle_prev = False
+        self._clutched = False
+        self._pinched = False
+        self._anchor: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._calibration: tuple[np.ndarray, np.ndarray] | None = None
+        if self.ik is not None:
+            self.target_pos, self.target_rot = self.ik.ee_pose(q_arm)
+        self._max_step = self.desc.max_ee_speed * self.dt
+
+    @property
+    def clutched(self) -> bool:
+        return self._clutched
+
+    # ---- arm ---------------------------------------------------------------------------------------------
+    def _arm_target_controller(self, c: input_pb2.Controller) -> None:
+        was = self._clutched
+        self._clutched = c.grip >= CLUTCH_ON or (was and c.grip > CLUTCH_OFF)
+        if not (c.tracked and self._clutched):
+            self._anchor = None
+            return
+        pos, quat = pose_arrays(c.pose)
+        rot = quat_to_mat(quat)
+        if self._anchor is None or not was:
+            self._anchor = (pos, rot, self.target_pos.copy(), self.target_rot.copy())
+        p0, r0, e0, er0 = self._anchor
+        self._move_target(e0 + self.config.translation_scale * (pos - p0), rot @ r0.T @ er0)
+
+    def _arm_target_wrist(self, h: input_pb2.Hand) -> None:
+        if not h.tracked:
+            return  # tracking lost: the arm holds still, as the paper's posture mode does
+        pos, quat = pose_arrays(h.wrist)
+        rot = quat_to_mat(quat)
+        if self._calibration is None:  # the first tracked frame maps onto the current end-effector pose
+            self._calibration = (self.target_pos - pos, rot.T @ self.target_rot)
+        offset, rot_offset = self._calibration
+        self._move_target(pos + offset, rot @ rot_offset)
+
+    def _move_target(self, pos: np.ndarray, rot: np.ndarray) -> None:
+        """Clamp to the workspace and to the end-effector speed limit (no jumps however fast the hand moves)."""
+        pos = np.clip(pos, WORKSPACE_LOW, WORKSPACE_HIGH)
+        delta = pos - self.target_pos
+        dist = float(np.linalg.norm(delta))
+        if dist > self._max_step:
+            pos = self.target_pos + delta * (self._max_step / dist)
+        self.target_pos = pos
+        self.target_rot = rot
+
+    def _arm_handle(self, inp: input_pb2.OperatorInput) -> None:
+        """Gamepad-like: right stick -> joints 1-2, left stick -> joints 3-4; A/X held: joints 5-7."""
+        r, left = inp.right, inp.left
+        if r.primary:
+            rates = (0.0, 0.0, 0.0, 0.0, r.thumbstick_x, r.thumbstick_y, left.thumbstick_x)
+        else:
+            rates = (r.thumbstick_x, r.thumbstick_y, left.thumbstick_x, left.thumbstick_y, 0.0, 0.0, 0.0)
+        n = len(self.q_cmd)
+        self.q_cmd = self.q_cmd + np.asarray(rates[:n] + (0.0,) * (n - len(rates))) * HANDLE_SPEED * self.dt
+
+    # ---- gripper -----------------------------------------------------------------------------------------
+    def _gripper(self, inp: input_pb2.OperatorInput) -> None:
+        c = getattr(inp, self.config.hand)
+        mode = self.config.gripper
+        if mode == "trigger":
+            self.gripper = 1.0 - float(c.trigger)
+        elif mode == "button_toggle":
+            if c.primary and not self._toggle_prev:
+                self.gripper = 0.0 if self.gripper > 0.5 else 1.0
+            self._toggle_prev = c.primary
+        else:
+            h = getattr(inp, f"{self.config.hand}_hand")
+            if h.tracked:
+                self._pinched = h.pinch >= PINCH_CLOSE or (self._pinched and h.pinch > PINCH_OPEN)
+                self.gripper = 0.0 if self._pinched else 1.0
+
+    # ---- per tick ----------------------------------------------------------------------------------------
+    def apply(self, inp: input_pb2.OperatorInput | None) -> Command:
+        """Map the newest input (None: nothing received yet) onto this tick's commands."""
+        if inp is not None:
+            cfg = self.config
+            if cfg.arm == "ik_controller":
+                self._arm_target_controller(getattr(inp, cfg.hand))
+            elif cfg.arm == "ik_wrist":
+                self._arm_target_wrist(getattr(inp, f"{cfg.hand}_hand"))
+            else:
+                self._arm_handle(inp)
+            self._gripper(inp)
+        if inp is not None and self.config.wrist == "thumbstick" and self.ik is not None:
+            # The other hand's stick turns the target about the tool axis; IK keeps the rest of the pose.
+            other = inp.left if self.config.hand == "right" else inp.right
+            twist = other.thumbstick_x * HANDLE_SPEED * self.dt
+            self.target_rot = self.target_rot @ axis_angle_mat(np.array([0.0, 0.0, 1.0]), -twist)
+        if self.ik is not None:
+            # Linearise around the commanded posture: smooth targets for position-controlled joints.
+            self.q_cmd = self.ik.solve(self.q_cmd, self.target_pos, self.target_rot, self.dt)
+        self.q_cmd = np.clip(self.q_cmd, self.joint_low, self.joint_high)
+        return Command(arm_q=self.q_cmd.copy(), gripper_open=self.gripper)

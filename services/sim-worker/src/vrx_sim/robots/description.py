@@ -1,0 +1,159 @@
+"""Robot descriptions: a small TOML file per robot, so that adding a robot is data, not code.
+
+A description says where the model comes from (MJCF or URDF, a file of ours or one inside an installed
+package), which joints form the arm and the gripper, the end-effector site, the home posture and the control
+limits, and what URDF lacks (actuators, sites) for the loader to add through MjSpec.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from vrx_sim.errors import RobotDescriptionError
+
+DESCRIPTIONS_DIR = Path(__file__).parent / "descriptions"
+
+
+@dataclass(frozen=True)
+class ModelSource:
+    """Where the model is. format: 'mjcf', 'mjcf-include' (MJCF fragments to concatenate) or 'urdf'."""
+
+    format: str
+    root: Path
+    files: tuple[str, ...]
+    meshdir: str = ""
+
+
+@dataclass(frozen=True)
+class AddedSite:
+    """A site the loader adds to a body (URDF has no sites)."""
+
+    name: str
+    body: str
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class AddedActuator:
+    """A position actuator the loader adds for a joint (URDF has no actuators)."""
+
+    joint: str
+    kp: float
+    kv: float
+    force_limit: float
+
+
+@dataclass(frozen=True)
+class RobotDescription:
+    name: str
+    source: ModelSource
+    arm_joints: tuple[str, ...]
+    arm_actuators: tuple[str, ...]
+    gripper_joints: tuple[str, ...]
+    gripper_actuators: tuple[str, ...]
+    gripper_open: float  # actuator command of an open gripper
+    gripper_closed: float  # actuator command of a closed gripper
+    finger_bodies: tuple[str, str]  # bodies whose contacts with an object make a grasp
+    ee_site: str
+    home: tuple[float, ...]  # arm joint angles
+    max_joint_speed: tuple[float, ...]  # rad/s per arm joint
+    max_ee_speed: float  # m/s, the IK target moves no faster
+    base_pos: tuple[float, float, float]
+    ik_collision_geoms: tuple[str, ...]  # robot geoms kept off the table by IK ('' = all of these bodies)
+    added_sites: tuple[AddedSite, ...] = ()
+    added_actuators: tuple[AddedActuator, ...] = ()
+    prefix: str = ""  # names in the scene are prefixed by the loader to avoid clashes
+
+    @property
+    def dof(self) -> int:
+        """Policy-facing degrees of freedom: arm joints plus one gripper command."""
+        return len(self.arm_joints) + 1
+
+
+def _resolve_root(src: dict[str, Any], file: Path) -> Path:
+    if "package" in src:
+        spec = importlib.util.find_spec(src["package"])
+        if spec is None or not spec.submodule_search_locations:
+            raise RobotDescriptionError(
+                f"{file}: package {src['package']!r} is not installed; install it (it ships the model) "
+                "or point [source] at a local folder with 'path'"
+            )
+        root = Path(next(iter(spec.submodule_search_locations))) / src.get("path", "")
+    elif "path" in src:
+        root = (file.parent / src["path"]).resolve()
+    else:
+        raise RobotDescriptionError(f"{file}: [source] needs 'package' (installed package) or 'path' (folder)")
+    if not root.is_dir():
+        raise RobotDescriptionError(f"{file}: model folder {root} does not exist")
+    return root
+
+
+def _tuple(data: dict[str, Any], key: str, file: Path, kind: type = str) -> tuple[Any, ...]:
+    value = data.get(key)
+    if not isinstance(value, list) or not all(isinstance(v, kind | int) for v in value):
+        raise RobotDescriptionError(f"{file}: '{key}' must be a list of {kind.__name__}")
+    return tuple(kind(v) for v in value)
+
+
+def load_description(name_or_path: str | Path) -> RobotDescription:
+    """Load a robot description by name (a file in descriptions/) or by path to a TOML file."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = DESCRIPTIONS_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in DESCRIPTIONS_DIR.glob("*.toml")))
+        raise RobotDescriptionError(f"no robot description {name_or_path!r}; known robots: {known}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise RobotDescriptionError(f"{path}: not valid TOML: {exc}") from exc
+    try:
+        src = data["source"]
+        arm, grip, ee = data["arm"], data["gripper"], data["end_effector"]
+        source = ModelSource(
+            format=src["format"],
+            root=_resolve_root(src, path),
+            files=tuple(src["files"]),
+            meshdir=src.get("meshdir", ""),
+        )
+        if source.format not in ("mjcf", "mjcf-include", "urdf"):
+            raise RobotDescriptionError(f"{path}: source.format must be mjcf, mjcf-include or urdf")
+        desc = RobotDescription(
+            name=data["name"],
+            source=source,
+            arm_joints=_tuple(arm, "joints", path),
+            arm_actuators=_tuple(arm, "actuators", path),
+            gripper_joints=_tuple(grip, "joints", path),
+            gripper_actuators=_tuple(grip, "actuators", path),
+            gripper_open=float(grip["open"]),
+            gripper_closed=float(grip["closed"]),
+            finger_bodies=(grip["finger_bodies"][0], grip["finger_bodies"][1]),
+            ee_site=ee["site"],
+            home=_tuple(arm, "home", path, float),
+            max_joint_speed=_tuple(arm, "max_speed", path, float),
+            max_ee_speed=float(ee.get("max_speed", 0.6)),
+            base_pos=tuple(float(v) for v in data.get("base_pos", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+            ik_collision_geoms=tuple(ee.get("collision_bodies", ())),
+            added_sites=tuple(AddedSite(**s) for s in data.get("sites", ())),
+            added_actuators=tuple(AddedActuator(**a) for a in data.get("actuators", ())),
+            prefix=data.get("prefix", ""),
+        )
+    except KeyError as exc:
+        raise RobotDescriptionError(f"{path}: missing required key {exc}") from exc
+    except TypeError as exc:
+        raise RobotDescriptionError(f"{path}: malformed entry: {exc}") from exc
+    n = len(desc.arm_joints)
+    if len(desc.home) != n or len(desc.max_joint_speed) != n:
+        raise RobotDescriptionError(f"{path}: arm.home and arm.max_speed need one value per arm joint ({n})")
+    if len(desc.gripper_actuators) == 0:
+        raise RobotDescriptionError(f"{path}: gripper.actuators must name at least one actuator")
+    return desc
+
+
+def known_robots() -> list[str]:
+    return sorted(p.stem for p in DESCRIPTIONS_DIR.glob("*.toml"))

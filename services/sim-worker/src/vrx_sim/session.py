@@ -1,0 +1,267 @@
+"""One operator's simulation session: input gate -> control mapping -> physics -> task -> recorder, at 100 Hz.
+
+The worker process calls tick() on its schedule; a session never sleeps or reads clocks itself, so the same code
+runs in real time behind Zenoh, as fast as possible in `vrobotix collect`, and under test.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from vrx.v1 import episode_pb2, input_pb2, state_pb2
+from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
+
+from vrx_sim.control.ik import IKSolver, ik_model
+from vrx_sim.control.inputs import InputGate
+from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
+from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError
+from vrx_sim.physics import clear_warnings, step_checked
+from vrx_sim.recording import TrajectoryWriter
+from vrx_sim.world import World
+
+SUCCESS_HOLD_S = 0.5  # the success condition must hold this long: a cube sliding through the zone is no success
+
+
+@dataclass(frozen=True)
+class TickResult:
+    tick: int
+    phase: int
+    grasped: bool
+    success: bool
+    done: bool
+
+
+def _sim_options(world: World) -> dict[str, object]:
+    opt = world.model.opt
+    return {
+        "timestep": float(opt.timestep),
+        "cone": int(opt.cone),
+        "impratio": float(opt.impratio),
+        "integrator": int(opt.integrator),
+        "iterations": int(opt.iterations),
+        "ls_iterations": int(opt.ls_iterations),
+        "noslip_iterations": int(opt.noslip_iterations),
+        "gravity": [float(g) for g in opt.gravity],
+    }
+
+
+class SimSession:
+    def __init__(
+        self,
+        world: World,
+        mode: str = "controller",
+        control: ControlConfig | None = None,
+        operator_id: str = "anonymous",
+        out_dir: Path | None = None,
+        campaign_id: str = "",
+    ) -> None:
+        self.world = world
+        self.mode = mode
+        self.operator_id = operator_id
+        self.campaign_id = campaign_id
+        self.out_dir = out_dir
+        self.model = world.model
+        self.data = mujoco.MjData(world.model)
+        self.task = world.new_task()
+        self.gate = InputGate()
+        config = control or ControlConfig.for_mode(mode)
+        ix = world.index
+        low, high = ix.ctrl_low[ix.arm_ctrl], ix.ctrl_high[ix.arm_ctrl]
+        ik = IKSolver(world.robot, _shared_ik_model(world)) if config.arm != "handle" else None
+        self.mapping = ControlMapping(world.robot, config, low, high, ik)
+        self.mapping.dt = 1.0 / world.physics.tick_hz
+        self.writer: TrajectoryWriter | None = None
+        self.header: EpisodeHeader | None = None
+        self.outcome: EpisodeOutcome | None = None
+        self.path: Path | None = None
+        self.tick_count = 0
+        self._success_since: float | None = None
+        self._was_grasped = False
+        self._phase = 0
+
+    # ---- lifecycle ---------------------------------------------------------------------------------------
+    @property
+    def active(self) -> bool:
+        return self.header is not None and self.outcome is None
+
+    @property
+    def episode_time(self) -> float:
+        return self.tick_count / self.world.physics.tick_hz
+
+    def start_episode(self, seed: int, episode_id: str | None = None) -> EpisodeHeader:
+        if self.active:
+            raise ConfigurationError("an episode is running: end it before starting another")
+        w = self.world
+        mujoco.mj_resetData(self.model, self.data)
+        clear_warnings(self.data)
+        self.data.qpos[:] = w.home_qpos()
+        self.data.ctrl[:] = w.home_ctrl()
+        params = self.task.reset(self.model, self.data, seed)
+        mujoco.mj_forward(self.model, self.data)
+        self.mapping.reset(np.array(w.robot.home, dtype=float))
+        self.gate.reset()
+        self.tick_count = 0
+        self._success_since = None
+        self._was_grasped = False
+        self._phase = 0
+        self.outcome = None
+        self.header = EpisodeHeader(
+            episode_id=episode_id or uuid.uuid4().hex,
+            robot=w.robot.name,
+            task=w.task_name,
+            seed=seed,
+            control_mode=self.mode,
+            operator_id=self.operator_id,
+            tick_hz=w.physics.tick_hz,
+            substeps=w.physics.substeps,
+            timestep=w.physics.timestep,
+            mujoco_version=mujoco.__version__,
+            model_sha256=w.model_sha256,
+            sim_options=_sim_options(w),
+            task_params={
+                **params,
+                "target": self.task.target.tolist(),
+                "cube": self.task.cube_name,
+                "control": self.mapping.config.__dict__,
+            },
+            campaign_id=self.campaign_id,
+        )
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.path = self.out_dir / f"{w.task_name}_{self.mode}_{seed:06d}_{self.header.episode_id[:8]}.mcap"
+            self.writer = TrajectoryWriter(self.path, self.header, w.model_mjb_zst, w.model_xml)
+            self._record_tick(None)  # tick 0: the initial state, before any input
+            self._event(episode_pb2.EVENT_KIND_STARTED, f"seed={seed}")
+        return self.header
+
+    def offer_input(self, msg: input_pb2.OperatorInput) -> bool:
+        """Queue an operator input for the next tick. Refused inputs are counted and recorded as events."""
+        try:
+            return self.gate.offer(msg)
+        except InputRejected as exc:
+            if self.active:
+                self._event(episode_pb2.EVENT_KIND_INPUT_REJECTED, exc.reason)
+            return False
+
+    def tick(self) -> TickResult:
+        if not self.active:
+            raise ConfigurationError("no episode is running: call start_episode first")
+        cmd = self.mapping.apply(self.gate.latest)
+        self._apply(cmd)
+        try:
+            step_checked(self.model, self.data, self.world.physics.substeps, self.tick_count + 1)
+        except PhysicsError as exc:
+            self.end_episode("failed", f"physics: {exc.reason}")
+            return TickResult(self.tick_count, self._phase, False, False, True)
+        self.tick_count += 1
+        step = self.task.step(self.model, self.data)
+        self._track_events(step.phase, step.grasped)
+        if step.success:
+            self._success_since = self._success_since if self._success_since is not None else self.episode_time
+        else:
+            self._success_since = None
+        self._record_tick(self.gate.latest, step.phase, step.grasped, step.success)
+        done = False
+        if self._success_since is not None and self.episode_time - self._success_since >= SUCCESS_HOLD_S:
+            self.end_episode("succeeded", "success condition held")
+            done = True
+        elif self.episode_time >= self.task.time_limit_s:
+            self.end_episode("failed", f"time limit of {self.task.time_limit_s:.0f} s reached")
+            done = True
+        return TickResult(self.tick_count, step.phase, step.grasped, step.success, done)
+
+    def end_episode(self, status: str = "ended", reason: str = "ended by operator") -> EpisodeOutcome:
+        if not self.active:
+            raise ConfigurationError("no episode is running")
+        success = status == "succeeded"
+        self.outcome = EpisodeOutcome(
+            status=status,
+            reason=reason,
+            ticks=self.tick_count,
+            duration_s=self.episode_time,
+            success=success,
+            grasped=self.task.grasp_succeeded,
+        )
+        kind = {"succeeded": episode_pb2.EVENT_KIND_SUCCEEDED, "failed": episode_pb2.EVENT_KIND_FAILED}.get(
+            status, episode_pb2.EVENT_KIND_ENDED
+        )
+        self._event(kind, reason)
+        if self.writer is not None:
+            self.writer.close(self.outcome)
+            self.writer = None
+        return self.outcome
+
+    def abort(self) -> None:
+        """Stop without an outcome (the process is going down): the file stays readable as interrupted."""
+        if self.writer is not None:
+            self.writer.abort()
+            self.writer = None
+        self.outcome = EpisodeOutcome("interrupted", "aborted", self.tick_count, self.episode_time, False, False)
+
+    # ---- internals ---------------------------------------------------------------------------------------
+    def _apply(self, cmd: Command) -> None:
+        ix, robot = self.world.index, self.world.robot
+        ctrl = self.data.ctrl
+        ctrl[ix.arm_ctrl] = cmd.arm_q
+        ctrl[ix.gripper_ctrl] = robot.gripper_closed + cmd.gripper_open * (robot.gripper_open - robot.gripper_closed)
+        np.clip(ctrl, ix.ctrl_low, ix.ctrl_high, out=ctrl)
+
+    def _track_events(self, phase: int, grasped: bool) -> None:
+        if grasped != self._was_grasped:
+            self._event(episode_pb2.EVENT_KIND_GRASPED if grasped else episode_pb2.EVENT_KIND_RELEASED, "")
+            self._was_grasped = grasped
+        if phase != self._phase:
+            self._event(episode_pb2.EVENT_KIND_PHASE, self.task.phases[phase])
+            self._phase = phase
+
+    def _event(self, kind: int, detail: str) -> None:
+        if self.writer is None:
+            return
+        ev = episode_pb2.EpisodeEvent(tick=self.tick_count, time=self.episode_time, kind=kind, detail=detail)  # type: ignore[arg-type]
+        self.writer.write_event(time.time_ns(), ev)
+
+    def _record_tick(
+        self,
+        inp: input_pb2.OperatorInput | None,
+        phase: int = 0,
+        grasped: bool = False,
+        success: bool = False,
+    ) -> None:
+        if self.writer is None:
+            return
+        d = self.data
+        state = state_pb2.SimState(
+            tick=self.tick_count,
+            time=d.time,
+            qpos=d.qpos.tolist(),
+            qvel=d.qvel.tolist(),
+            act=d.act.tolist(),
+            ctrl=d.ctrl.tolist(),
+            mocap_pos=d.mocap_pos.ravel().tolist(),
+            mocap_quat=d.mocap_quat.ravel().tolist(),
+        )
+        status = state_pb2.TaskStatus(
+            tick=self.tick_count,
+            phase=phase,
+            phase_name=self.task.phases[phase],
+            grasped=grasped,
+            success=success,
+            episode_time=self.episode_time,
+            input_seq=inp.seq if inp is not None else 0,
+        )
+        self.writer.write_tick(time.time_ns(), state, status, inp)
+
+
+_IK_MODELS: dict[str, mujoco.MjModel] = {}
+
+
+def _shared_ik_model(world: World) -> mujoco.MjModel:
+    """Sessions of one robot share one compiled IK model (each has its own mink configuration data)."""
+    if world.robot.name not in _IK_MODELS:
+        _IK_MODELS[world.robot.name] = ik_model(world.robot)
+    return _IK_MODELS[world.robot.name]

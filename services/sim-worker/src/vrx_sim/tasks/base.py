@@ -1,0 +1,151 @@
+"""The task contract: each task owns its scene objects, randomisation, success check, grasp detection and phase."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import mujoco
+import numpy as np
+
+from vrx_sim.scene import CUBE_HALF, TABLE_TOP_Z, RobotIndex
+
+RANDOMISATION_RADIUS = 0.03  # the paper: initial and target positions vary within 3 cm
+SETTLED_SPEED = 0.02  # m/s: a cube slower than this is at rest
+
+
+def sample_in_disc(rng: np.random.Generator, center: tuple[float, float], radius: float) -> np.ndarray:
+    """Uniform sample in a disc (sqrt of the radius fraction keeps the density uniform in area)."""
+    r = radius * np.sqrt(rng.uniform())
+    a = rng.uniform(0.0, 2.0 * np.pi)
+    return np.array([center[0] + r * np.cos(a), center[1] + r * np.sin(a)])
+
+
+@dataclass(frozen=True)
+class TaskStep:
+    """What a task reports each tick."""
+
+    phase: int
+    grasped: bool
+    success: bool
+
+
+@dataclass(frozen=True)
+class CubeBinding:
+    body: int
+    geom: int
+    qpos: int  # address of the free joint's 7 qpos (x, y, z, qw, qx, qy, qz)
+    dof: int  # address of its 6 dofs
+
+
+def bind_cube(model: mujoco.MjModel, name: str) -> CubeBinding:
+    body = model.body(name)
+    joint = model.jnt_bodyid.tolist().index(body.id)
+    return CubeBinding(
+        body=int(body.id),
+        geom=int(model.geom(f"{name}_geom").id),
+        qpos=int(model.jnt_qposadr[joint]),
+        dof=int(model.jnt_dofadr[joint]),
+    )
+
+
+def place_cube(data: mujoco.MjData, cube: CubeBinding, xy: np.ndarray, z: float = TABLE_TOP_Z + CUBE_HALF) -> None:
+    data.qpos[cube.qpos : cube.qpos + 7] = [xy[0], xy[1], z, 1.0, 0.0, 0.0, 0.0]
+    data.qvel[cube.dof : cube.dof + 6] = 0.0
+
+
+class Task(ABC):
+    """One manipulation task. Instances hold per-scene bindings; per-episode values come from reset(seed)."""
+
+    name: ClassVar[str]
+    phases: ClassVar[tuple[str, ...]]
+    uses_grasp: ClassVar[bool] = True
+    time_limit_s: ClassVar[float] = 40.0
+    cube_name: ClassVar[str] = "cube"
+
+    def __init__(self) -> None:
+        self.cube: CubeBinding | None = None
+        self.robot: RobotIndex | None = None
+        self.target = np.zeros(3)
+        self.params: dict[str, Any] = {}
+        self._phase = 0
+        self._lifted = False
+
+    # --- scene -------------------------------------------------------------------------------------------
+    @abstractmethod
+    def build(self, spec: mujoco.MjSpec) -> None:
+        """Add this task's objects to the scene spec."""
+
+    def bind(self, model: mujoco.MjModel, robot: RobotIndex) -> None:
+        self.robot = robot
+        self.cube = bind_cube(model, self.cube_name)
+        self._bind_extra(model)
+
+    def _bind_extra(self, model: mujoco.MjModel) -> None:
+        return None
+
+    # --- episode ------------------------------------------------------------------------------------------
+    @abstractmethod
+    def sample(self, rng: np.random.Generator) -> dict[str, Any]:
+        """Draw the episode's randomised positions from the seed's generator (JSON-serialisable values)."""
+
+    @abstractmethod
+    def place(self, model: mujoco.MjModel, data: mujoco.MjData, params: dict[str, Any]) -> None:
+        """Put objects and targets where params say; sets self.target (the cube's goal position)."""
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData, seed: int) -> dict[str, Any]:
+        self.params = self.sample(np.random.default_rng(seed))
+        self.place(model, data, self.params)
+        self._phase = 0
+        self._lifted = False
+        return self.params
+
+    # --- per tick -----------------------------------------------------------------------------------------
+    def cube_pos(self, data: mujoco.MjData) -> np.ndarray:
+        assert self.cube is not None
+        return data.qpos[self.cube.qpos : self.cube.qpos + 3]
+
+    def cube_speed(self, data: mujoco.MjData) -> float:
+        assert self.cube is not None
+        return float(np.linalg.norm(data.qvel[self.cube.dof : self.cube.dof + 3]))
+
+    def is_grasped(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+        """The cube touches both fingers at once (a pinch between the finger pads)."""
+        assert self.cube is not None and self.robot is not None
+        n = data.ncon
+        if n == 0:
+            return False
+        geoms = data.contact.geom[:n]
+        bodies = model.geom_bodyid[geoms]
+        with_cube = (geoms == self.cube.geom).any(axis=1)
+        other = np.where(geoms[:, 0] == self.cube.geom, bodies[:, 1], bodies[:, 0])[with_cube]
+        left, right = self.robot.finger_bodies
+        return bool((other == left).any() and (other == right).any())
+
+    def step(self, model: mujoco.MjModel, data: mujoco.MjData) -> TaskStep:
+        grasped = self.is_grasped(model, data) if self.uses_grasp else False
+        pos = self.cube_pos(data)
+        if grasped and pos[2] > self.rest_height() + 0.01:
+            self._lifted = True
+        success = self.check_success(model, data, grasped)
+        self._phase = self.next_phase(model, data, grasped, success)
+        return TaskStep(phase=self._phase, grasped=grasped, success=success)
+
+    def rest_height(self) -> float:
+        return TABLE_TOP_Z + CUBE_HALF
+
+    @property
+    def grasp_succeeded(self) -> bool:
+        """Episode-level grasp success: the cube was held by both fingers and lifted off its support."""
+        return self._lifted
+
+    @abstractmethod
+    def check_success(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool) -> bool: ...
+
+    @abstractmethod
+    def next_phase(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool, success: bool) -> int: ...
+
+    def ee_pos(self, data: mujoco.MjData) -> np.ndarray:
+        assert self.robot is not None
+        return data.site_xpos[self.robot.ee_site]

@@ -1,0 +1,93 @@
+"""A compiled (robot, task) scene, shared by all sessions of that pair; each session owns only its MjData."""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from vrx_schemas.trajectory import compress_model
+
+from vrx_sim.robots.description import RobotDescription, load_description
+from vrx_sim.scene import PhysicsOptions, RobotIndex, scene_spec
+from vrx_sim.tasks import Task, make_task
+
+
+@dataclass(frozen=True)
+class World:
+    robot: RobotDescription
+    task_name: str
+    physics: PhysicsOptions
+    spec: mujoco.MjSpec
+    model: mujoco.MjModel
+    index: RobotIndex
+    model_mjb: bytes
+    model_mjb_zst: bytes  # the trajectory attachment, compressed once per world
+    model_xml: str
+
+    @property
+    def model_sha256(self) -> str:
+        return hashlib.sha256(self.model_mjb).hexdigest()
+
+    def new_task(self) -> Task:
+        """A task instance bound to this model (tasks keep per-episode state, so one per session)."""
+        task = make_task(self.task_name)
+        task.bind(self.model, self.index)
+        return task
+
+    def home_qpos(self) -> np.ndarray:
+        q = self.model.qpos0.copy()
+        q[self.index.arm_qpos] = self.robot.home
+        q[self.index.gripper_qpos] = self.robot.gripper_open
+        return q
+
+    def home_ctrl(self) -> np.ndarray:
+        ctrl = np.zeros(self.model.nu)
+        ctrl[self.index.arm_ctrl] = self.robot.home
+        ctrl[self.index.gripper_ctrl] = self.robot.gripper_open
+        return ctrl
+
+
+def _save_mjb(model: mujoco.MjModel) -> bytes:
+    buf = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, buf)
+    return buf.tobytes()
+
+
+def build_world(robot: str | RobotDescription, task: str, physics: PhysicsOptions | None = None) -> World:
+    desc = robot if isinstance(robot, RobotDescription) else load_description(robot)
+    physics = physics or PhysicsOptions()
+    spec = scene_spec(desc, physics)
+    make_task(task).build(spec)
+    model = spec.compile()
+    mjb = _save_mjb(model)
+    return World(
+        robot=desc,
+        task_name=task,
+        physics=physics,
+        spec=spec,
+        model=model,
+        index=RobotIndex.build(model, desc),
+        model_mjb=mjb,
+        model_mjb_zst=compress_model(mjb),
+        model_xml=spec.to_xml(),
+    )
+
+
+@functools.cache
+def shared_world(robot: str, task: str) -> World:
+    """One compiled world per (robot, task) per process."""
+    return build_world(robot, task)
+
+
+def model_from_mjb(mjb: bytes) -> mujoco.MjModel:
+    """Load a compiled model from the bytes a trajectory carries."""
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "model.mjb"
+        path.write_bytes(mjb)
+        return mujoco.MjModel.from_binary_path(str(path))

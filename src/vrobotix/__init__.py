@@ -1,0 +1,1 @@
+"""VRobotix: crowd teleoperation of simulated robots, turned into datasets and policies."""
