@@ -1,1 +1,19 @@
-def app() -> None: ...
+"""The `vrobotix` command line: one entry point for every service's user-facing jobs."""
+
+from __future__ import annotations
+
+import typer
+
+from vrobotix import bench_cli, sim_cli
+
+app = typer.Typer(
+    name="vrobotix",
+    help="Crowd teleoperation of simulated robots, turned into datasets and policies.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command("collect")(sim_cli.collect)
+app.command("report")(sim_cli.report)
+app.command("demo")(sim_cli.demo)
+app.add_typer(bench_cli.bench, name="bench")

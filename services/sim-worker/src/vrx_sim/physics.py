@@ -21,19 +21,19 @@ _FATAL = np.array(sorted(FATAL_WARNINGS))
 
 
 def warning_counts(data: mujoco.MjData) -> np.ndarray:
-    return np.array([data.warning[i].number for i in _FATAL])
+    return np.asarray(data.warning.number)[_FATAL]
 
 
 def clear_warnings(data: mujoco.MjData) -> None:
     for i in _FATAL:
-        data.warning[i].number = 0
+        data.warning[int(i)].number = 0
 
 
 def step_checked(model: mujoco.MjModel, data: mujoco.MjData, substeps: int, tick: int) -> None:
     """Advance one control tick; raise PhysicsError if any fatal warning fired during it."""
     mujoco.mj_step(model, data, substeps)
     counts = warning_counts(data)
-    if counts.any():
+    if counts.any():  # rare path: name every warning that fired
         fired = [FATAL_WARNINGS[int(w)] for w, c in zip(_FATAL, counts, strict=True) if c]
         clear_warnings(data)
         raise PhysicsError("; ".join(fired), tick=tick, time=float(data.time))

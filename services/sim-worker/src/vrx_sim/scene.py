@@ -34,6 +34,7 @@ class PhysicsOptions:
     iterations: int = 30
     ls_iterations: int = 20
     noslip_iterations: int = 0
+    sleep: bool = True  # resting bodies (a tower, a cube not yet touched) sleep: a third of the step cost
 
     @property
     def timestep(self) -> float:
@@ -47,6 +48,8 @@ class PhysicsOptions:
         spec.option.iterations = self.iterations
         spec.option.ls_iterations = self.ls_iterations
         spec.option.noslip_iterations = self.noslip_iterations
+        if self.sleep:
+            spec.option.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
 
 
 def _add_environment(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
@@ -70,7 +73,7 @@ def _add_environment(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
         size=list(TABLE_HALF),
         pos=[TABLE_CENTER[0], TABLE_CENTER[1], TABLE_TOP_Z - TABLE_HALF[2]],
         rgba=[0.55, 0.45, 0.35, 1],
-        friction=[1.0, 0.005, 0.0001],
+        friction=[0.5, 0.005, 0.0001],
     )
     world.add_camera(name="front", pos=[1.45, 0.0, 0.55], xyaxes=[0, 1, 0, -0.38, 0, 0.92], fovy=50)
     world.add_camera(name="overhead", pos=[0.5, 0.0, 1.3], xyaxes=[0, -1, 0, 1, 0, 0], fovy=55)
@@ -90,7 +93,7 @@ def add_cube(spec: mujoco.MjSpec, name: str, rgba: list[float]) -> None:
         size=[CUBE_HALF] * 3,
         mass=CUBE_MASS,
         rgba=rgba,
-        friction=[1.2, 0.01, 0.0002],
+        friction=[0.6, 0.01, 0.0002],
         condim=4,
         solref=[0.01, 1],
         solimp=[0.95, 0.99, 0.001, 0.5, 2],

@@ -27,6 +27,26 @@ from vrx_sim.world import World
 SUCCESS_HOLD_S = 0.5  # the success condition must hold this long: a cube sliding through the zone is no success
 
 
+@dataclass
+class TickTimings:
+    """Nanoseconds spent per stage of the ticks so far (the worker exports them; the benchmark reads them)."""
+
+    ticks: int = 0
+    control_ns: int = 0  # input mapping and IK
+    physics_ns: int = 0
+    task_ns: int = 0
+    record_ns: int = 0
+
+    def mean_us(self) -> dict[str, float]:
+        n = max(self.ticks, 1)
+        return {
+            "control_us": self.control_ns / n / 1e3,
+            "physics_us": self.physics_ns / n / 1e3,
+            "task_us": self.task_ns / n / 1e3,
+            "record_us": self.record_ns / n / 1e3,
+        }
+
+
 @dataclass(frozen=True)
 class TickResult:
     tick: int
@@ -83,6 +103,7 @@ class SimSession:
         self._success_since: float | None = None
         self._was_grasped = False
         self._phase = 0
+        self.timings = TickTimings()
 
     # ---- lifecycle ---------------------------------------------------------------------------------------
     @property
@@ -151,13 +172,17 @@ class SimSession:
     def tick(self) -> TickResult:
         if not self.active:
             raise ConfigurationError("no episode is running: call start_episode first")
+        clock = time.perf_counter_ns
+        t0 = clock()
         cmd = self.mapping.apply(self.gate.latest)
         self._apply(cmd)
+        t1 = clock()
         try:
             step_checked(self.model, self.data, self.world.physics.substeps, self.tick_count + 1)
         except PhysicsError as exc:
             self.end_episode("failed", f"physics: {exc.reason}")
             return TickResult(self.tick_count, self._phase, False, False, True)
+        t2 = clock()
         self.tick_count += 1
         step = self.task.step(self.model, self.data)
         self._track_events(step.phase, step.grasped)
@@ -165,10 +190,21 @@ class SimSession:
             self._success_since = self._success_since if self._success_since is not None else self.episode_time
         else:
             self._success_since = None
+        t3 = clock()
         self._record_tick(self.gate.latest, step.phase, step.grasped, step.success)
+        t4 = clock()
+        tm = self.timings
+        tm.ticks += 1
+        tm.control_ns += t1 - t0
+        tm.physics_ns += t2 - t1
+        tm.task_ns += t3 - t2
+        tm.record_ns += t4 - t3
         done = False
         if self._success_since is not None and self.episode_time - self._success_since >= SUCCESS_HOLD_S:
             self.end_episode("succeeded", "success condition held")
+            done = True
+        elif step.failure is not None:
+            self.end_episode("failed", step.failure)
             done = True
         elif self.episode_time >= self.task.time_limit_s:
             self.end_episode("failed", f"time limit of {self.task.time_limit_s:.0f} s reached")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import daqp
 import mink
 import mujoco
 import numpy as np
@@ -38,6 +39,16 @@ def _colliding_geoms_of(model: mujoco.MjModel, bodies: tuple[str, ...]) -> list[
         for g in range(model.ngeom)
         if model.body(model.geom_bodyid[g]).name in bodies and (model.geom_contype[g] or model.geom_conaffinity[g])
     ]
+
+
+# The table limit only matters when the hand is near the table: with the fingertips 1.5 cm below the tcp
+# and a detection distance of 4 cm, a tcp higher than this has every pair out of range, and computing
+# their distances is most of the solve.
+
+NEAR_TABLE_M = 0.08
+SETTLED_RAD = 1e-9
+LIMIT_GAIN = 0.95  # fraction of the distance to a joint limit that one step may cover (as mink's default)
+_NO_ROWS = {n: np.zeros((0, n)) for n in range(1, 64)}
 
 
 @dataclass(frozen=True)
@@ -75,14 +86,22 @@ class IKSolver:
         q_home = self.model.qpos0.copy()
         q_home[self.arm_q] = desc.home
         self.posture.set_target(q_home)
-        speeds = dict(zip(desc.arm_joints, desc.max_joint_speed, strict=True))
-        self.limits: list[mink.Limit] = [
-            mink.ConfigurationLimit(self.model),
-            mink.VelocityLimit(self.model, speeds),
-        ]
+        # Joint position and speed limits become simple variable bounds of the QP (cheaper than mink's general
+        # inequalities, same constraint); the table is mink's collision avoidance limit, active near the table.
+        nv = self.model.nv
+        arm_v = np.array([self.model.jnt_dofadr[self.model.joint(n).id] for n in desc.arm_joints])
+        self._qmin = np.zeros(nv)
+        self._qmax = np.zeros(nv)
+        self._vmax = np.zeros(nv)  # non-arm dofs (fingers) are not IK's to move
+        self._qmin[arm_v] = self.model.jnt_range[[self.model.joint(n).id for n in desc.arm_joints], 0]
+        self._qmax[arm_v] = self.model.jnt_range[[self.model.joint(n).id for n in desc.arm_joints], 1]
+        self._vmax[arm_v] = desc.max_joint_speed
+        self._arm_v = arm_v
+        self.far_limits: list[mink.Limit] = []
+        self.near_limits: list[mink.Limit] = []
         hand = _colliding_geoms_of(self.model, desc.ik_collision_geoms)
         if collision_avoidance and hand:
-            self.limits.append(
+            self.near_limits.append(
                 mink.CollisionAvoidanceLimit(
                     self.model,
                     [(hand, [TABLE_GEOM])],
@@ -90,7 +109,9 @@ class IKSolver:
                     collision_detection_distance=0.04,
                 )
             )
+        self.infeasible = 0  # QPs without a solution (the arm then holds its command)
         self.tasks = [self.ee, self.posture]
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None  # target, q in, q out
 
     def _sync(self, q_arm: np.ndarray) -> None:
         q = self.configuration.q.copy()
@@ -105,15 +126,43 @@ class IKSolver:
 
     def solve(self, q_arm: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray, dt: float) -> np.ndarray:
         """Arm joint targets one step of dt towards the target pose, from the current arm joint angles."""
+        last = self._last
+        if (
+            last is not None
+            and np.array_equal(last[0], target_pos)
+            and np.array_equal(last[1], target_rot)
+            and np.array_equal(last[2], q_arm)
+            and np.abs(last[3] - q_arm).max() < SETTLED_RAD
+        ):
+            return last[3]  # same target, same start, already converged: the QP would return the same step
         self._sync(q_arm)
         target = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(target_rot), target_pos)
         self.ee.set_target(target)
-        vel = mink.solve_ik(
+        near = self.configuration.data.site_xpos[self.site][2] - TABLE_TOP_Z < NEAR_TABLE_M
+        problem = mink.build_ik(
             self.configuration,
             self.tasks,
             dt,
-            solver="daqp",
             damping=self.weights.damping,
-            limits=self.limits,
+            limits=self.near_limits if near else self.far_limits,
         )
-        return np.asarray(self.configuration.integrate(vel, dt)[self.arm_q])
+        q = self.configuration.q
+        arm = self._arm_v
+        lower = np.zeros(self.model.nv)
+        upper = np.zeros(self.model.nv)
+        lower[arm] = np.maximum(LIMIT_GAIN * (self._qmin[arm] - q[arm]), -self._vmax[arm] * dt)
+        upper[arm] = np.minimum(LIMIT_GAIN * (self._qmax[arm] - q[arm]), self._vmax[arm] * dt)
+        if problem.G is not None and problem.h is not None:
+            A = problem.G
+            bupper = np.concatenate([upper, problem.h])
+            blower = np.concatenate([lower, np.full(problem.h.shape[0], -1e30)])
+        else:
+            A, bupper, blower = _NO_ROWS[self.model.nv], upper, lower
+        dq, _, exitflag, _ = daqp.solve(problem.P, problem.q, A, bupper, blower)
+        if exitflag < 0:
+            self.infeasible += 1
+            dq = np.zeros(self.model.nv)
+        vel = np.asarray(dq) / dt
+        q_out = np.asarray(self.configuration.integrate(vel, dt)[self.arm_q])
+        self._last = (target_pos.copy(), target_rot.copy(), q_arm.copy(), q_out)
+        return q_out

@@ -30,7 +30,7 @@ GRIPPER_MAPPINGS = ("trigger", "button_toggle", "pinch")
 CLUTCH_ON, CLUTCH_OFF = 0.6, 0.4  # grip hysteresis
 PINCH_CLOSE, PINCH_OPEN = 0.7, 0.35  # pinch hysteresis: tracking noise must not chatter the gripper
 HANDLE_SPEED = 0.8  # rad/s at full thumbstick deflection
-WORKSPACE_LOW = np.array([0.15, -0.55, TABLE_TOP_Z + 0.003])
+WORKSPACE_LOW = np.array([0.15, -0.55, TABLE_TOP_Z])
 WORKSPACE_HIGH = np.array([0.85, 0.55, 0.70])
 
 
@@ -90,6 +90,7 @@ class ControlMapping:
     ) -> None:
         self.desc = desc
         self.joint_low, self.joint_high = joint_low, joint_high
+        self._low = WORKSPACE_LOW + np.array([0.0, 0.0, desc.min_tcp_height])
         self.config = config
         self.ik = ik if ik is not None else (IKSolver(desc) if config.arm != "handle" else None)
         self.dt = 0.01
@@ -137,7 +138,7 @@ class ControlMapping:
 
     def _move_target(self, pos: np.ndarray, rot: np.ndarray) -> None:
         """Clamp to the workspace and to the end-effector speed limit (no jumps however fast the hand moves)."""
-        pos = np.clip(pos, WORKSPACE_LOW, WORKSPACE_HIGH)
+        pos = np.clip(pos, self._low, WORKSPACE_HIGH)
         delta = pos - self.target_pos
         dist = float(np.linalg.norm(delta))
         if dist > self._max_step:

@@ -29,6 +29,7 @@ class HumanModel:
     pinch_noise: float  # std of the pinch strength signal
     dropout_per_s: float  # tracking losses per second
     dropout_s: float  # how long one loss lasts
+    pinch_slip_per_s: float = 0.0  # moments the tracker misreads a held pinch as open (hand tracking does)
     frame_hz: float = 72.0  # the headset's frame rate
     comfort_radius: float = 0.28  # the hand stays within this reach of its rest point (clutch to go further)
 

@@ -58,7 +58,7 @@ class ScriptedOperator:
         self.pace = float(self.rng.lognormal(0.0, 0.15))  # some people are quicker than others, some days
         self.script: Iterator[Action] = SCRIPTS[task](view)
         self.hand = HAND_REST.copy()
-        self.closed = False
+        self.closure = 0.0
         self.grip_value = 0.0  # trigger or pinch strength, ramps like a finger does
         self.clutched = False
         self.seq = first_seq - 1  # sequence numbers run on across the episodes of a session
@@ -72,6 +72,7 @@ class ScriptedOperator:
         self._clutch_plan: list[tuple[str, float, np.ndarray | None]] = []
         self.finished = False
         self._started = False
+        self._slip_until = -1.0
 
     # ---- the person's decisions --------------------------------------------------------------------------
     def _reaction(self) -> float:
@@ -110,9 +111,9 @@ class ScriptedOperator:
         a = self._action
         if isinstance(a, Move):
             self._goal_error = self._perceive(1.0)
-            self._begin_reach(t, a.goal + self._goal_error, a.tolerance, a.careful)
+            self._begin_reach(t, a.current_goal() + self._goal_error, a.tolerance, a.careful)
         elif isinstance(a, Grip):
-            self.closed = a.closed
+            self.closure = a.closure if self.modality == "controller" else float(a.closure > 0.0)
             self._busy_until = t + self._reaction() * 0.5 + 0.15
         elif isinstance(a, Wait):
             self._busy_until = t + a.seconds
@@ -128,18 +129,24 @@ class ScriptedOperator:
             return
         if isinstance(a, Move):
             if self._reach is None:
-                self._begin_reach(t, a.goal + self._goal_error, a.tolerance, a.careful)
+                self._begin_reach(t, a.current_goal() + self._goal_error, a.tolerance, a.careful)
                 return
             self.hand = self._reach.at(t)
+            if a.abort is not None and a.abort():
+                self._reach = None
+                self._busy_until = t + self._reaction()
+                self._action = Wait(0.0)
+                return
             if t < self._reach.t0 + self._reach.duration + self._look:
                 return  # still moving, or looking at where the gripper ended up
-            error = float(np.linalg.norm(self.view.tcp() - a.goal))
+            error = a.judge() if a.judge is not None else float(np.linalg.norm(self.view.tcp() - a.current_goal()))
             self._reach = None
             self._look = self._reaction()
-            if error > a.tolerance and self._corrections < MAX_CORRECTIONS:
+            # People settle for less after each miss: the accepted error grows with every correction.
+            if error > a.tolerance * 1.4**self._corrections and self._corrections < MAX_CORRECTIONS:
                 self._corrections += 1
                 self._goal_error = self._perceive(self.model.correction_gain**self._corrections)
-                self._begin_reach(t, a.goal + self._goal_error, a.tolerance, a.careful)
+                self._begin_reach(t, a.current_goal() + self._goal_error, a.tolerance, a.careful)
                 return
             self._next_action(t)
         elif t >= self._busy_until:
@@ -180,7 +187,7 @@ class ScriptedOperator:
             self.clutched = True
         if t >= self._busy_until:
             self._advance(t)
-        target = 1.0 if self.closed else 0.0
+        target = self.closure
         self.grip_value += float(np.clip(target - self.grip_value, -dt / 0.15, dt / 0.15))
         return self._frame(t, dt)
 
@@ -202,7 +209,10 @@ class ScriptedOperator:
             h.tracked = tracked
             if reported is not None:
                 set_pose(h.wrist, reported, quat)
-            noisy = self.grip_value * 0.9 + 0.05 + self.rng.normal(0.0, self.model.pinch_noise)
+            if t >= self._slip_until and self.rng.uniform() < self.model.pinch_slip_per_s * dt:
+                self._slip_until = t + 0.15
+            strength = 0.2 if t < self._slip_until else self.grip_value * 0.9 + 0.05
+            noisy = strength + self.rng.normal(0.0, self.model.pinch_noise)
             h.pinch = float(np.clip(noisy, 0.0, 1.0))
         return msg
 

@@ -19,14 +19,22 @@ Vec = np.ndarray
 
 @dataclass(frozen=True)
 class Move:
-    goal: Vec
+    """Bring the tool centre to goal. A callable goal is looked at again before each correction; judge is the
+    error the person watches (default: how far the tool is from the goal)."""
+
+    goal: Vec | Callable[[], Vec]
     tolerance: float
     careful: bool = False  # fine placement: slower, more corrections
+    judge: Callable[[], float] | None = None
+    abort: Callable[[], bool] | None = None  # seen going wrong: the person stops and rethinks
+
+    def current_goal(self) -> Vec:
+        return self.goal() if callable(self.goal) else self.goal
 
 
 @dataclass(frozen=True)
 class Grip:
-    closed: bool
+    closure: float  # 0 open .. 1 closed (an analog trigger; a pinch can only be open or closed)
 
 
 @dataclass(frozen=True)
@@ -64,10 +72,10 @@ def _xy(v: Vec, z: float) -> Vec:
 def pick(view: SceneView, carry_z: float) -> Iterator[Action]:
     """Open, hover, descend, close, lift; retried while the cube does not come up with the gripper."""
     for _attempt in range(MAX_ATTEMPTS):
-        yield Grip(closed=False)
+        yield Grip(0.0)
         yield Move(_xy(view.cube(), view.cube()[2] + 0.09), tolerance=0.02)
         yield Move(view.cube() + GRASP_DZ * UP, tolerance=0.009, careful=True)
-        yield Grip(closed=True)
+        yield Grip(1.0)
         yield Wait(0.25)
         yield Move(_xy(view.tcp(), carry_z), tolerance=0.03)
         if view.cube_lifted():
@@ -81,7 +89,7 @@ def put_down(view: SceneView, carry_z: float, release_dz: float) -> Iterator[Act
     yield Move(_xy(goal, max(goal[2] + 0.05, carry_z - 0.06)), tolerance=0.012)
     drop = 0.012 + 0.02 * float(view.lapse())  # a lapse: letting go too high
     yield Move(goal + (GRASP_DZ + release_dz + drop) * UP, tolerance=0.007, careful=True)
-    yield Grip(closed=False)
+    yield Grip(0.0)
     yield Wait(0.3)
     yield Move(view.tcp() + 0.08 * UP, tolerance=0.03)
 
@@ -106,9 +114,9 @@ def stack_script(view: SceneView) -> Iterator[Action]:
 
 
 def push_script(view: SceneView) -> Iterator[Action]:
-    """Closed gripper as a paddle: line up behind the cube, push through, look, re-align if it veered."""
-    yield Grip(closed=True)
-    paddle_z = CUBE_HALF + 0.012  # fingertips just below the cube's centre: it slides, it does not tip
+    """Closed fingers as a paddle: line up behind the cube, push through, look, re-align if it veered."""
+    yield Grip(1.0)
+    paddle_z = CUBE_HALF + 0.02  # fingertips 5 mm above the cube centre: low enough not to tip it (mu 0.6)
     for _ in range(MAX_ATTEMPTS + 2):
         cube, target = view.cube(), view.target()
         d = target[:2] - cube[:2]
@@ -119,9 +127,21 @@ def push_script(view: SceneView) -> Iterator[Action]:
         behind = _xy(cube - (CUBE_HALF + 0.035) * u, paddle_z)
         yield Move(behind + 0.07 * UP, tolerance=0.015)
         yield Move(behind, tolerance=0.008, careful=True)
-        overshoot = 0.015 if view.lapse() else 0.0
-        end = _xy(target - (CUBE_HALF + 0.012 - overshoot) * u, paddle_z)
-        yield Move(end, tolerance=0.015)
+        overshoot = 0.02 * u if view.lapse() else 0.0 * u
+
+        def through(u: Vec = u, overshoot: Vec = overshoot) -> Vec:
+            # The person watches the cube, not the gripper: move on by what the cube still lacks.
+            return _xy(view.tcp() + (view.target() - view.cube()) + overshoot, paddle_z)
+
+        def cube_miss() -> float:
+            return float(np.linalg.norm((view.target() - view.cube())[:2]))
+
+        def slipping(u: Vec = u) -> bool:
+            rel = (view.cube() - view.tcp())[:2]
+            lateral = abs(float(u[0] * rel[1] - u[1] * rel[0]))
+            return lateral > 0.02 or float(rel @ u[:2]) < 0.0
+
+        yield Move(through, tolerance=0.015, careful=True, judge=cube_miss, abort=slipping)
         yield Wait(0.3)
         yield Move(view.tcp() - 0.03 * u + 0.06 * UP, tolerance=0.03)
 

@@ -63,6 +63,7 @@ class RobotDescription:
     home: tuple[float, ...]  # arm joint angles
     max_joint_speed: tuple[float, ...]  # rad/s per arm joint
     max_ee_speed: float  # m/s, the IK target moves no faster
+    min_tcp_height: float  # m above the table: the IK target goes no lower (fingertips stay clear)
     base_pos: tuple[float, float, float]
     ik_collision_geoms: tuple[str, ...]  # robot geoms kept off the table by IK ('' = all of these bodies)
     added_sites: tuple[AddedSite, ...] = ()
@@ -137,6 +138,7 @@ def load_description(name_or_path: str | Path) -> RobotDescription:
             home=_tuple(arm, "home", path, float),
             max_joint_speed=_tuple(arm, "max_speed", path, float),
             max_ee_speed=float(ee.get("max_speed", 0.6)),
+            min_tcp_height=float(ee.get("min_height", 0.02)),
             base_pos=tuple(float(v) for v in data.get("base_pos", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
             ik_collision_geoms=tuple(ee.get("collision_bodies", ())),
             added_sites=tuple(AddedSite(**s) for s in data.get("sites", ())),

@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
-from vrx_sim.scene import CUBE_HALF, TABLE_TOP_Z, RobotIndex
+from vrx_sim.scene import CUBE_HALF, TABLE_CENTER, TABLE_HALF, TABLE_TOP_Z, RobotIndex
 
 RANDOMISATION_RADIUS = 0.03  # the paper: initial and target positions vary within 3 cm
 SETTLED_SPEED = 0.02  # m/s: a cube slower than this is at rest
@@ -24,11 +24,12 @@ def sample_in_disc(rng: np.random.Generator, center: tuple[float, float], radius
 
 @dataclass(frozen=True)
 class TaskStep:
-    """What a task reports each tick."""
+    """What a task reports each tick. failure: why the episode can no longer succeed (None while it can)."""
 
     phase: int
     grasped: bool
     success: bool
+    failure: str | None = None
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,10 @@ def bind_cube(model: mujoco.MjModel, name: str) -> CubeBinding:
 def place_cube(data: mujoco.MjData, cube: CubeBinding, xy: np.ndarray, z: float = TABLE_TOP_Z + CUBE_HALF) -> None:
     data.qpos[cube.qpos : cube.qpos + 7] = [xy[0], xy[1], z, 1.0, 0.0, 0.0, 0.0]
     data.qvel[cube.dof : cube.dof + 6] = 0.0
+
+
+def _on_table(pos: np.ndarray) -> bool:
+    return bool(abs(pos[0] - TABLE_CENTER[0]) <= TABLE_HALF[0] and abs(pos[1] - TABLE_CENTER[1]) <= TABLE_HALF[1])
 
 
 class Task(ABC):
@@ -130,7 +135,14 @@ class Task(ABC):
             self._lifted = True
         success = self.check_success(model, data, grasped)
         self._phase = self.next_phase(model, data, grasped, success)
-        return TaskStep(phase=self._phase, grasped=grasped, success=success)
+        return TaskStep(phase=self._phase, grasped=grasped, success=success, failure=self.check_failure(data))
+
+    def check_failure(self, data: mujoco.MjData) -> str | None:
+        """Irrecoverable states end the episode early: a cube that left the table cannot be brought back."""
+        pos = self.cube_pos(data)
+        if pos[2] < TABLE_TOP_Z - CUBE_HALF or not (_on_table(pos)):
+            return "cube fell off the table"
+        return None
 
     def rest_height(self) -> float:
         return TABLE_TOP_Z + CUBE_HALF

@@ -66,6 +66,15 @@ class StackTask(Task):
                 return False
         return True
 
+    def check_failure(self, data: mujoco.MjData) -> str | None:
+        lost = super().check_failure(data)
+        if lost is not None:
+            return lost
+        top = self.tower[-1]
+        if data.qpos[top.qpos + 2] < TABLE_TOP_Z + CUBE_HALF * (2 * TOWER_HEIGHT - 1) - 0.02:
+            return "the tower toppled"
+        return None
+
     def check_success(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool) -> bool:
         pos = self.cube_pos(data)
         on_top = float(np.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) <= XY_TOLERANCE

@@ -1,0 +1,64 @@
+"""Menagerie-style model tests: every task scene is stepped under noisy control with zero warnings, and a
+physics failure ends the episode as failed with its reason instead of MuJoCo's silent reset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from vrx.v1 import episode_pb2
+from vrx_sim.errors import PhysicsError
+from vrx_sim.physics import step_checked, warning_counts
+from vrx_sim.recording import read_trajectory
+from vrx_sim.session import SimSession
+from vrx_sim.tasks import TASKS
+from vrx_sim.world import shared_world
+
+SECONDS = 5.0
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_scene_steps_under_noisy_control_without_warnings(task: str) -> None:
+    world = shared_world("panda", task)
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = world.home_qpos()
+    world.new_task().reset(m, d, seed=11)
+    mujoco.mj_forward(m, d)
+    rng = np.random.default_rng(0)
+    low, high = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    ctrl = world.home_ctrl()
+    for tick in range(int(SECONDS * world.physics.tick_hz)):
+        # A random walk over the whole control range: fast, jerky, hitting joint limits and the table.
+        ctrl = np.clip(ctrl + rng.normal(0.0, 0.05, m.nu) * (high - low), low, high)
+        d.ctrl[:] = ctrl
+        step_checked(m, d, world.physics.substeps, tick)
+    assert not warning_counts(d).any()
+    assert np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+
+
+def test_nan_control_raises_physics_error_naming_the_warning() -> None:
+    world = shared_world("panda", "place")
+    d = mujoco.MjData(world.model)
+    d.ctrl[0] = np.nan
+    with pytest.raises(PhysicsError, match="bad ctrl"):
+        step_checked(world.model, d, world.physics.substeps, tick=7)
+
+
+def test_a_physics_failure_ends_the_episode_as_failed_and_never_records_the_reset(tmp_path: Path) -> None:
+    session = SimSession(shared_world("panda", "place"), out_dir=tmp_path)
+    session.start_episode(seed=1)
+    for _ in range(20):
+        session.tick()
+    session.data.qvel[:] = 1e12  # an exploding state: MuJoCo would warn and silently reset it
+    result = session.tick()
+    assert result.done and session.outcome is not None
+    assert session.outcome.status == "failed" and session.outcome.reason.startswith("physics:")
+    assert session.path is not None
+    traj = read_trajectory(session.path)
+    assert traj.outcome is not None and traj.outcome.reason.startswith("physics:")
+    assert len(traj.tick) == 21  # the initial state and 20 good ticks; no reset state after them
+    assert not np.array_equal(traj.qpos[-1], session.model.qpos0)  # MuJoCo's reset state never got in
+    assert traj.events[-1].kind == episode_pb2.EVENT_KIND_FAILED

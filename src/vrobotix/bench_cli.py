@@ -1,0 +1,31 @@
+"""`vrobotix bench ...`: each benchmark measures its own baseline in the same run and ends with one JSON line."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from vrobotix.output import console, print_json_line
+
+bench = typer.Typer(help="Benchmarks; each prints one JSON object as its last line.", no_args_is_help=True)
+
+
+@bench.command("sim")
+def sim(
+    task: Annotated[str, typer.Option(help="Task scene (stack: Panda + table + 6 cubes).")] = "stack",
+    mode: Annotated[str, typer.Option(help="Control modality of the scripted operators.")] = "controller",
+    sessions: Annotated[int, typer.Option(min=1, help="Sessions ticked round-robin in this process.")] = 30,
+    ticks: Annotated[int, typer.Option(min=10, help="Measured ticks per session.")] = 300,
+) -> None:
+    """Full session tick (mapping + IK + physics + task + recording) against bare mj_step of the same scene."""
+    from vrx_sim.bench import run_sim_bench
+
+    with console.status(f"ticking {sessions} {task} sessions, then bare MuJoCo on the same states"):
+        result = run_sim_bench(task=task, mode=mode, sessions=sessions, ticks=ticks)
+    console.print(
+        f"session tick {result.session_tick_us:.0f} us (control {result.control_us:.0f}, physics "
+        f"{result.physics_us:.0f}, task {result.task_us:.0f}, record {result.record_us:.0f}) vs bare "
+        f"{result.raw_tick_us:.0f} us: ratio {result.ratio:.2f}, {result.sessions_per_core:.1f} sessions per core"
+    )
+    print_json_line(result.to_json())

@@ -1,0 +1,120 @@
+"""Commands of the simulation core: collect demonstrations with scripted operators, report their metrics."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from vrobotix.output import console, print_json_line, progress
+
+
+class TaskName(StrEnum):
+    push = "push"
+    place = "place"
+    stack = "stack"
+
+
+class Modality(StrEnum):
+    controller = "controller"
+    posture = "posture"
+
+
+def _fail(message: str) -> typer.Exit:
+    console.print(f"[red]error:[/red] {message}")
+    return typer.Exit(code=2)
+
+
+def collect(
+    task: Annotated[TaskName, typer.Option(help="The paper's task: push, place or stack.")],
+    mode: Annotated[Modality, typer.Option(help="Operator modality: handheld controllers or body posture.")],
+    episodes: Annotated[int, typer.Option(min=1, help="How many episodes to record.")] = 10,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the first episode; episode i uses seed + i.")] = 0,
+    out: Annotated[Path, typer.Option(help="Folder for the trajectories (MCAP, one per episode).")] = Path(
+        "data/trajectories"
+    ),
+    robot: Annotated[str, typer.Option(help="Robot description name (vrx_sim/robots/descriptions).")] = "panda",
+    json_line: Annotated[bool, typer.Option("--json", help="End with one JSON line of the summary.")] = False,
+) -> None:
+    """Record EPISODES demonstrations by scripted operators and print the paper's metrics table."""
+    from vrx_sim.collect import collect as run_collect
+    from vrx_sim.errors import VrxSimError
+    from vrx_sim.metrics import episode_metrics, report_table, summarize
+    from vrx_sim.recording import read_trajectory
+    from vrx_sim.world import shared_world
+
+    try:
+        world = shared_world(robot, task.value)
+    except VrxSimError as exc:
+        raise _fail(str(exc)) from exc
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = []
+    with progress() as bar:
+        job = bar.add_task(f"{task.value}/{mode.value}", total=episodes, status="")
+        succeeded = 0
+        for done, run in enumerate(run_collect(task.value, mode.value, episodes, seed, out, world=world), 1):
+            assert run.path is not None
+            metrics.append(episode_metrics(read_trajectory(run.path)))
+            succeeded += run.success
+            bar.update(job, advance=1, status=f"{succeeded}/{done} succeeded")
+    summary = summarize(metrics)
+    console.print(report_table([summary], title=f"{episodes} episodes in {out}"))
+    if json_line:
+        print_json_line(summary.to_json())
+
+
+def report(
+    folder: Annotated[Path, typer.Argument(help="A folder of trajectories (searched recursively).")],
+    json_line: Annotated[bool, typer.Option("--json", help="End with one JSON line per (task, mode).")] = False,
+) -> None:
+    """Recompute the metrics table from recorded trajectories."""
+    from vrx_sim.metrics import episode_metrics, report_table, summarize
+    from vrx_sim.recording import TrajectoryError, read_trajectory
+
+    files = sorted(folder.rglob("*.mcap"))
+    if not files:
+        raise _fail(f"no .mcap trajectories under {folder}")
+    groups: dict[tuple[str, str], list[object]] = {}
+    with progress() as bar:
+        job = bar.add_task("reading", total=len(files), status="")
+        for path in files:
+            try:
+                m = episode_metrics(read_trajectory(path))
+            except (TrajectoryError, ValueError) as exc:
+                console.print(f"[yellow]skipped[/yellow] {path}: {exc}")
+            else:
+                groups.setdefault((m.task, m.mode), []).append(m)
+            bar.update(job, advance=1)
+    summaries = [summarize(ms) for _, ms in sorted(groups.items())]  # type: ignore[arg-type]
+    console.print(report_table(summaries, title=f"{len(files)} trajectories in {folder}"))
+    if json_line:
+        for s in summaries:
+            print_json_line(s.to_json())
+
+
+def demo(
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes per task and modality.")] = 10,
+    out: Annotated[Path, typer.Option(help="Folder for the trajectories.")] = Path("data/demo"),
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+) -> None:
+    """The main job on one machine: collect every task with both modalities, then print the paper's table."""
+    from vrx_sim.collect import collect as run_collect
+    from vrx_sim.metrics import episode_metrics, report_table, summarize
+    from vrx_sim.recording import read_trajectory
+
+    summaries = []
+    cells = [(t.value, m.value) for m in Modality for t in TaskName]
+    with progress() as bar:
+        for task, mode in cells:
+            job = bar.add_task(f"{task}/{mode}", total=episodes, status="")
+            metrics = []
+            for run in run_collect(task, mode, episodes, seed, out / f"{task}_{mode}"):
+                assert run.path is not None
+                metrics.append(episode_metrics(read_trajectory(run.path)))
+                bar.update(job, advance=1, status=f"{sum(m.success for m in metrics)}/{len(metrics)} succeeded")
+            summaries.append(summarize(metrics))
+    console.print(report_table(summaries, title=f"VRobotix demo: {episodes} scripted episodes per cell, in {out}"))
+    for s in summaries:
+        print_json_line(s.to_json())
