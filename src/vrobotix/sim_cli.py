@@ -32,10 +32,13 @@ def collect(
     mode: Annotated[Modality, typer.Option(help="Operator modality: handheld controllers or body posture.")],
     episodes: Annotated[int, typer.Option(min=1, help="How many episodes to record.")] = 10,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the first episode; episode i uses seed + i.")] = 0,
-    out: Annotated[Path, typer.Option(help="Folder for the trajectories (MCAP, one per episode).")] = Path(
-        "data/trajectories"
-    ),
-    robot: Annotated[str, typer.Option(help="Robot description name (vrx_sim/robots/descriptions).")] = "panda",
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Folder for the trajectories (MCAP, one per episode); default from VRX_SIM_DATA_DIR."),
+    ] = None,
+    robot: Annotated[
+        str | None, typer.Option(help="Robot description name (vrx_sim/robots/descriptions); default VRX_SIM_ROBOT.")
+    ] = None,
     json_line: Annotated[bool, typer.Option("--json", help="End with one JSON line of the summary.")] = False,
 ) -> None:
     """Record EPISODES demonstrations by scripted operators and print the paper's metrics table."""
@@ -43,8 +46,12 @@ def collect(
     from vrx_sim.errors import VrxSimError
     from vrx_sim.metrics import episode_metrics, report_table, summarize
     from vrx_sim.recording import read_trajectory
+    from vrx_sim.settings import SimWorkerSettings
     from vrx_sim.world import shared_world
 
+    settings = SimWorkerSettings()
+    robot = robot or settings.robot
+    out = out or settings.trajectory_dir / f"{task.value}_{mode.value}"
     try:
         world = shared_world(robot, task.value)
     except VrxSimError as exc:

@@ -8,6 +8,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+
 from vrx.v1 import episode_pb2
 from vrx_sim.errors import PhysicsError
 from vrx_sim.physics import step_checked, warning_counts

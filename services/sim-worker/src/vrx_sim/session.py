@@ -13,9 +13,9 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
-
 from vrx_sim.control.ik import IKSolver, ik_model
 from vrx_sim.control.inputs import InputGate
 from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
@@ -79,12 +79,14 @@ class SimSession:
         operator_id: str = "anonymous",
         out_dir: Path | None = None,
         campaign_id: str = "",
+        flush_interval_ticks: int = 50,
     ) -> None:
         self.world = world
         self.mode = mode
         self.operator_id = operator_id
         self.campaign_id = campaign_id
         self.out_dir = out_dir
+        self.flush_interval_ticks = flush_interval_ticks
         self.model = world.model
         self.data = mujoco.MjData(world.model)
         self.task = world.new_task()
@@ -104,6 +106,7 @@ class SimSession:
         self._was_grasped = False
         self._phase = 0
         self.timings = TickTimings()
+        self._recorded_seq = -1
 
     # ---- lifecycle ---------------------------------------------------------------------------------------
     @property
@@ -155,7 +158,9 @@ class SimSession:
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.path = self.out_dir / f"{w.task_name}_{self.mode}_{seed:06d}_{self.header.episode_id[:8]}.mcap"
-            self.writer = TrajectoryWriter(self.path, self.header, w.model_mjb_zst, w.model_xml)
+            self.writer = TrajectoryWriter(
+                self.path, self.header, w.model_mjb_zst, w.model_xml, flush_interval_ticks=self.flush_interval_ticks
+            )
             self._record_tick(None)  # tick 0: the initial state, before any input
             self._event(episode_pb2.EVENT_KIND_STARTED, f"seed={seed}")
         return self.header
@@ -290,7 +295,10 @@ class SimSession:
             episode_time=self.episode_time,
             input_seq=inp.seq if inp is not None else 0,
         )
-        self.writer.write_tick(time.time_ns(), state, status, inp)
+        fresh = inp if inp is not None and inp.seq != self._recorded_seq else None  # each input once
+        if fresh is not None:
+            self._recorded_seq = fresh.seq
+        self.writer.write_tick(time.time_ns(), state, status, fresh)
 
 
 _IK_MODELS: dict[str, mujoco.MjModel] = {}

@@ -13,6 +13,8 @@ import daqp
 import mink
 import mujoco
 import numpy as np
+from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian
+
 from vrx_sim.robots.description import RobotDescription
 from vrx_sim.robots.loader import robot_spec
 from vrx_sim.scene import TABLE_CENTER, TABLE_GEOM, TABLE_HALF, TABLE_TOP_Z
@@ -49,6 +51,32 @@ NEAR_TABLE_M = 0.08
 SETTLED_RAD = 1e-9
 LIMIT_GAIN = 0.95  # fraction of the distance to a joint limit that one step may cover (as mink's default)
 _NO_ROWS = {n: np.zeros((0, n)) for n in range(1, 64)}
+
+
+class TableClearance(mink.CollisionAvoidanceLimit):
+    """mink's collision avoidance limit with two corrections for a displacement QP at 100 Hz.
+
+    mink bounds the normal motion by gain * (d - d_min) / dt: a velocity, on a QP whose variable is the
+    displacement, so 100x too loose at dt = 0.01; and by 0 once d < d_min, so a geom that got inside (the limit
+    is linearised at one witness point) is never pushed back out and creeps in. Here the bound is
+    gain * (d - d_min) on either side of d_min: it slows the approach and pushes a penetrating geom out.
+    """
+
+    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
+        model, data = self.model, configuration.data
+        upper = np.full((self.max_num_contacts,), np.inf)
+        rows = np.zeros((self.max_num_contacts, model.nv))
+        for idx in self._broadphase_survivors(data):
+            g1, g2 = self.geom_id_pairs[idx]
+            dist = mujoco.mj_geomDistance(model, data, g1, g2, self.collision_detection_distance, self._fromto)
+            if abs(dist - self.collision_detection_distance) < 1e-12:
+                continue
+            row = compute_contact_normal_jacobian(
+                model, data, g1, g2, self._fromto, self._normal, self._jac1, self._jac2
+            )
+            upper[idx] = self.gain * (dist - self.minimum_distance_from_collisions)
+            rows[idx] = (-1.0 if dist >= 0 else 1.0) * row
+        return mink.Constraint(G=rows, h=upper)
 
 
 @dataclass(frozen=True)
@@ -102,7 +130,7 @@ class IKSolver:
         hand = _colliding_geoms_of(self.model, desc.ik_collision_geoms)
         if collision_avoidance and hand:
             self.near_limits.append(
-                mink.CollisionAvoidanceLimit(
+                TableClearance(
                     self.model,
                     [(hand, [TABLE_GEOM])],
                     minimum_distance_from_collisions=0.004,
@@ -139,23 +167,25 @@ class IKSolver:
         target = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(target_rot), target_pos)
         self.ee.set_target(target)
         near = self.configuration.data.site_xpos[self.site][2] - TABLE_TOP_Z < NEAR_TABLE_M
-        problem = mink.build_ik(
-            self.configuration,
-            self.tasks,
-            dt,
-            damping=self.weights.damping,
-            limits=self.near_limits if near else self.far_limits,
-        )
+        problem = mink.build_ik(self.configuration, self.tasks, dt, damping=self.weights.damping, limits=[])
         q = self.configuration.q
         arm = self._arm_v
         lower = np.zeros(self.model.nv)
         upper = np.zeros(self.model.nv)
         lower[arm] = np.maximum(LIMIT_GAIN * (self._qmin[arm] - q[arm]), -self._vmax[arm] * dt)
         upper[arm] = np.minimum(LIMIT_GAIN * (self._qmax[arm] - q[arm]), self._vmax[arm] * dt)
-        if problem.G is not None and problem.h is not None:
-            A = problem.G
-            bupper = np.concatenate([upper, problem.h])
-            blower = np.concatenate([lower, np.full(problem.h.shape[0], -1e30)])
+        G_rows: list[np.ndarray] = []
+        h_rows: list[np.ndarray] = []
+        for limit in self.near_limits if near else []:
+            c = limit.compute_qp_inequalities(self.configuration, dt)
+            if c.G is not None and c.h is not None:
+                G_rows.append(c.G)
+                h_rows.append(c.h)
+        if G_rows:
+            A = np.vstack(G_rows)
+            h = np.minimum(np.concatenate(h_rows), 1e30)
+            bupper = np.concatenate([upper, h])
+            blower = np.concatenate([lower, np.full(h.shape[0], -1e30)])
         else:
             A, bupper, blower = _NO_ROWS[self.model.nv], upper, lower
         dq, _, exitflag, _ = daqp.solve(problem.P, problem.q, A, bupper, blower)

@@ -13,9 +13,11 @@ mappings, chosen by configuration; the paper's modes are presets of this table:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from vrx.v1 import input_pb2
 from vrx_sim.control.geometry import axis_angle_mat, pose_arrays, quat_to_mat
 from vrx_sim.control.ik import IKSolver
@@ -50,6 +52,10 @@ class ControlConfig:
         ):
             if value not in allowed:
                 raise ConfigurationError(f"{what} mapping {value!r} unknown; choose one of {', '.join(allowed)}")
+        if not (math.isfinite(self.translation_scale) and self.translation_scale > 0):
+            raise ConfigurationError(
+                f"translation_scale must be a positive finite number, not {self.translation_scale}"
+            )
         if self.hand not in ("left", "right"):
             raise ConfigurationError(f"hand must be 'left' or 'right', not {self.hand!r}")
         if (self.arm == "handle") != (self.wrist == "joint"):

@@ -31,7 +31,7 @@ class HumanModel:
     dropout_s: float  # how long one loss lasts
     pinch_slip_per_s: float = 0.0  # moments the tracker misreads a held pinch as open (hand tracking does)
     frame_hz: float = 72.0  # the headset's frame rate
-    comfort_radius: float = 0.28  # the hand stays within this reach of its rest point (clutch to go further)
+    comfort_radius: float = 0.22  # the hand stays within this reach of its rest point (clutch to go further)
 
 
 CONTROLLER_HUMAN = HumanModel(
@@ -68,6 +68,7 @@ POSTURE_HUMAN = HumanModel(
     pinch_noise=0.12,
     dropout_per_s=0.08,
     dropout_s=0.25,
+    pinch_slip_per_s=0.08,
 )
 
 MODELS = {"controller": CONTROLLER_HUMAN, "posture": POSTURE_HUMAN}

@@ -12,8 +12,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
-from vrx.v1 import input_pb2
 
+from vrx.v1 import input_pb2
 from vrx_sim.control.geometry import set_pose
 from vrx_sim.operators.human import MODELS, HumanModel, TrackingChannel, min_jerk, movement_time
 from vrx_sim.operators.scripts import SCRIPTS, Action, Grip, Move, SceneView, Wait

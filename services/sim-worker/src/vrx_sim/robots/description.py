@@ -101,6 +101,22 @@ def _tuple(data: dict[str, Any], key: str, file: Path, kind: type = str) -> tupl
     return tuple(kind(v) for v in value)
 
 
+def _float(data: dict[str, Any], key: str, file: Path, default: float | None = None) -> float:
+    value = data[key] if default is None else data.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise RobotDescriptionError(f"{file}: '{key}' must be a number, not {value!r}")
+    return float(value)
+
+
+def _pair(data: dict[str, Any], key: str, file: Path) -> tuple[str, str]:
+    if key not in data:
+        raise KeyError(key)
+    names = _tuple(data, key, file)
+    if len(names) != 2:
+        raise RobotDescriptionError(f"{file}: '{key}' must name exactly two bodies, not {len(names)}")
+    return names[0], names[1]
+
+
 def load_description(name_or_path: str | Path) -> RobotDescription:
     """Load a robot description by name (a file in descriptions/) or by path to a TOML file."""
     path = Path(name_or_path)
@@ -131,14 +147,14 @@ def load_description(name_or_path: str | Path) -> RobotDescription:
             arm_actuators=_tuple(arm, "actuators", path),
             gripper_joints=_tuple(grip, "joints", path),
             gripper_actuators=_tuple(grip, "actuators", path),
-            gripper_open=float(grip["open"]),
-            gripper_closed=float(grip["closed"]),
-            finger_bodies=(grip["finger_bodies"][0], grip["finger_bodies"][1]),
+            gripper_open=_float(grip, "open", path),
+            gripper_closed=_float(grip, "closed", path),
+            finger_bodies=_pair(grip, "finger_bodies", path),
             ee_site=ee["site"],
             home=_tuple(arm, "home", path, float),
             max_joint_speed=_tuple(arm, "max_speed", path, float),
-            max_ee_speed=float(ee.get("max_speed", 0.6)),
-            min_tcp_height=float(ee.get("min_height", 0.02)),
+            max_ee_speed=_float(ee, "max_speed", path, 0.6),
+            min_tcp_height=_float(ee, "min_height", path, 0.02),
             base_pos=tuple(float(v) for v in data.get("base_pos", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
             ik_collision_geoms=tuple(ee.get("collision_bodies", ())),
             added_sites=tuple(AddedSite(**s) for s in data.get("sites", ())),
@@ -150,6 +166,8 @@ def load_description(name_or_path: str | Path) -> RobotDescription:
     except TypeError as exc:
         raise RobotDescriptionError(f"{path}: malformed entry: {exc}") from exc
     n = len(desc.arm_joints)
+    if len(desc.arm_actuators) != n:
+        raise RobotDescriptionError(f"{path}: arm.actuators needs one actuator per arm joint ({n})")
     if len(desc.home) != n or len(desc.max_joint_speed) != n:
         raise RobotDescriptionError(f"{path}: arm.home and arm.max_speed need one value per arm joint ({n})")
     if len(desc.gripper_actuators) == 0:

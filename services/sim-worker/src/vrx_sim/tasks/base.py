@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -13,6 +14,7 @@ from vrx_sim.scene import CUBE_HALF, TABLE_CENTER, TABLE_HALF, TABLE_TOP_Z, Robo
 
 RANDOMISATION_RADIUS = 0.03  # the paper: initial and target positions vary within 3 cm
 SETTLED_SPEED = 0.02  # m/s: a cube slower than this is at rest
+GRASP_REACH = 0.1  # m between the tcp and a cube's centre beyond which no finger can touch it
 
 
 def sample_in_disc(rng: np.random.Generator, center: tuple[float, float], radius: float) -> np.ndarray:
@@ -113,14 +115,15 @@ class Task(ABC):
 
     def cube_speed(self, data: mujoco.MjData) -> float:
         assert self.cube is not None
-        return float(np.linalg.norm(data.qvel[self.cube.dof : self.cube.dof + 3]))
+        v = data.qvel[self.cube.dof : self.cube.dof + 3]
+        return math.sqrt(float(v @ v))
 
     def is_grasped(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         """The cube touches both fingers at once (a pinch between the finger pads)."""
         assert self.cube is not None and self.robot is not None
         n = data.ncon
-        if n == 0:
-            return False
+        if n == 0 or math.dist(self.ee_pos(data), self.cube_pos(data)) > GRASP_REACH:
+            return False  # the cheap test first: fingers far from the cube cannot hold it
         geoms = data.contact.geom[:n]
         bodies = model.geom_bodyid[geoms]
         with_cube = (geoms == self.cube.geom).any(axis=1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import mujoco
@@ -44,7 +45,7 @@ class PlaceTask(Task):
 
     def check_success(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool) -> bool:
         pos = self.cube_pos(data)
-        close = float(np.linalg.norm(pos - self.target)) <= PLACE_TOLERANCE
+        close = math.dist(pos, self.target) <= PLACE_TOLERANCE
         return close and not grasped and self.cube_speed(data) < SETTLED_SPEED
 
     def next_phase(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool, success: bool) -> int:
@@ -52,7 +53,7 @@ class PlaceTask(Task):
             return 4
         pos = self.cube_pos(data)
         if grasped:
-            near_target = float(np.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) < 0.04
+            near_target = (math.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) < 0.04
             return 3 if near_target else 2
-        near = float(np.linalg.norm(self.ee_pos(data) - pos)) < 0.05
+        near = math.dist(self.ee_pos(data), pos) < 0.05
         return 1 if near else 0

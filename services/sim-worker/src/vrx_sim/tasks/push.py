@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import mujoco
@@ -45,7 +46,7 @@ class PushTask(Task):
 
     def check_success(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool) -> bool:
         pos = self.cube_pos(data)
-        in_zone = float(np.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) <= ZONE_RADIUS
+        in_zone = (math.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) <= ZONE_RADIUS
         on_table = abs(pos[2] - self.rest_height()) < 0.01
         return in_zone and on_table and self.cube_speed(data) < SETTLED_SPEED
 
@@ -53,7 +54,7 @@ class PushTask(Task):
         if success:
             return 2
         assert self.cube is not None
-        start = np.asarray(self.params["cube_xy"])
-        moved = float(np.linalg.norm(self.cube_pos(data)[:2] - start)) > 0.005
-        near = float(np.linalg.norm(self.ee_pos(data) - self.cube_pos(data))) < 0.08
+        start = self.params["cube_xy"]
+        moved = math.dist(self.cube_pos(data)[:2], start) > 0.005
+        near = math.dist(self.ee_pos(data), self.cube_pos(data)) < 0.08
         return 1 if (moved or near) else 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import mujoco
@@ -60,7 +61,7 @@ class StackTask(Task):
     def tower_intact(self, data: mujoco.MjData) -> bool:
         for i, cube in enumerate(self.tower):
             p = data.qpos[cube.qpos : cube.qpos + 3]
-            if np.hypot(*(p[:2] - self._tower_xy)) > TOWER_SHIFT_TOLERANCE:
+            if math.dist(p[:2], self._tower_xy) > TOWER_SHIFT_TOLERANCE:
                 return False
             if abs(p[2] - (TABLE_TOP_Z + CUBE_HALF * (2 * i + 1))) > 0.005:
                 return False
@@ -77,7 +78,7 @@ class StackTask(Task):
 
     def check_success(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool) -> bool:
         pos = self.cube_pos(data)
-        on_top = float(np.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) <= XY_TOLERANCE
+        on_top = (math.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) <= XY_TOLERANCE
         level = abs(pos[2] - self.target[2]) < 0.006
         return on_top and level and not grasped and self.cube_speed(data) < SETTLED_SPEED and self.tower_intact(data)
 
@@ -86,6 +87,6 @@ class StackTask(Task):
             return 4
         pos = self.cube_pos(data)
         if grasped:
-            above = float(np.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) < 0.04
+            above = (math.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) < 0.04
             return 3 if above else 2
-        return 1 if float(np.linalg.norm(self.ee_pos(data) - pos)) < 0.05 else 0
+        return 1 if math.dist(self.ee_pos(data), pos) < 0.05 else 0

@@ -1,0 +1,21 @@
+"""Settings of the sim-worker, from the environment (prefix VRX_SIM_) or a .env file: one class, one place."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class SimWorkerSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="VRX_SIM_", env_file=".env", extra="ignore")
+
+    robot: str = Field("panda", description="Robot description used when a request names none.")
+    data_dir: Path = Field(Path("data"), description="Where trajectories are spooled before upload.")
+    flush_interval_ticks: int = Field(50, ge=1, le=100, description="Ticks per MCAP chunk (<= 1 s at 100 Hz).")
+    max_sessions: int = Field(30, ge=1, description="Sessions one worker process hosts.")
+
+    @property
+    def trajectory_dir(self) -> Path:
+        return self.data_dir / "trajectories"

@@ -1,0 +1,3 @@
+from vrobotix.cli import app
+
+app()

@@ -1,0 +1,99 @@
+"""The command line as a user types it: collect, report and bench end with the JSON line scripts rely on."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+SUMMARY_FIELDS = [
+    "task",
+    "mode",
+    "episodes",
+    "success_rate",
+    "grasp_success_rate",
+    "completion_s",
+    "cube_error_cm",
+    "rms_cube_acc",
+    "rms_joint_acc",
+]
+
+
+def vrobotix(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "vrobotix", *args], capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+def last_json_line(stdout: str) -> dict[str, object]:
+    return json.loads(stdout.strip().splitlines()[-1])
+
+
+def test_collect_writes_one_trajectory_per_episode_and_ends_with_the_summary_line(tmp_path: Path) -> None:
+    out = tmp_path / "place"
+    run = vrobotix(
+        "collect",
+        "--task",
+        "place",
+        "--mode",
+        "controller",
+        "--episodes",
+        "2",
+        "--seed",
+        "5",
+        "--out",
+        str(out),
+        "--json",
+    )
+    assert run.returncode == 0, run.stderr
+    assert len(list(out.glob("*.mcap"))) == 2
+    summary = last_json_line(run.stdout)
+    assert list(summary) == SUMMARY_FIELDS
+    assert summary["task"] == "place" and summary["mode"] == "controller" and summary["episodes"] == 2
+    assert 0.0 <= float(summary["success_rate"]) <= 1.0  # type: ignore[arg-type]
+    assert "Task Success Rate" in run.stderr  # the table people read
+
+    again = vrobotix("report", str(out), "--json")
+    assert again.returncode == 0, again.stderr
+    assert last_json_line(again.stdout) == summary  # the same metrics, recomputed from the files
+
+
+def test_unknown_task_is_refused_with_the_choices() -> None:
+    run = vrobotix("collect", "--task", "juggle", "--mode", "controller", "--episodes", "1")
+    assert run.returncode == 2
+    assert "juggle" in run.stderr and "push" in run.stderr
+
+
+def test_unknown_robot_names_the_known_ones(tmp_path: Path) -> None:
+    run = vrobotix("collect", "--task", "push", "--mode", "controller", "--robot", "r2d2", "--out", str(tmp_path))
+    assert run.returncode == 2
+    assert "r2d2" in run.stderr and "panda" in run.stderr
+
+
+def test_report_on_a_folder_without_trajectories_says_so(tmp_path: Path) -> None:
+    run = vrobotix("report", str(tmp_path))
+    assert run.returncode == 2 and "no .mcap trajectories" in run.stderr
+
+
+def test_bench_sim_prints_its_own_baseline_and_the_ratio() -> None:
+    run = vrobotix("bench", "sim", "--sessions", "2", "--ticks", "20")
+    assert run.returncode == 0, run.stderr
+    result = last_json_line(run.stdout)
+    for key in ("raw_tick_us", "session_tick_us", "ratio", "sessions_per_core"):
+        assert float(result[key]) > 0, key  # type: ignore[arg-type]
+    assert abs(float(result["ratio"]) - float(result["session_tick_us"]) / float(result["raw_tick_us"])) < 0.02  # type: ignore[arg-type]
+
+
+def test_defaults_come_from_vrx_sim_settings(tmp_path: Path) -> None:
+    env = {**os.environ, "VRX_SIM_ROBOT": "r2d2", "VRX_SIM_DATA_DIR": str(tmp_path)}
+    run = subprocess.run(
+        [sys.executable, "-m", "vrobotix", "collect", "--task", "push", "--mode", "controller"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env=env,
+    )
+    assert run.returncode == 2 and "r2d2" in run.stderr  # the robot named by VRX_SIM_ROBOT was used
