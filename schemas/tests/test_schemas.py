@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from vrx_schemas import keys
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
 

@@ -47,7 +47,8 @@ def robot_model(world: World) -> mujoco.MjModel:
 @pytest.fixture
 def make_mapping(world: World, limits, robot_model):
     def make(mode: str, **overrides) -> ControlMapping:
-        config = ControlConfig.for_mode(mode, **overrides)
+        # Geometry is checked on raw poses; the pose filter has its own tests (test_filters.py).
+        config = ControlConfig.for_mode(mode, **{"smoothing": False, **overrides})
         ik = IKSolver(world.robot, robot_model) if config.arm != "handle" else None
         low, high = limits
         m = ControlMapping(world.robot, config, low, high, ik)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 from rich.table import Table
+
 from vrx.v1 import state_pb2
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
 from vrx_sim.collect import collect

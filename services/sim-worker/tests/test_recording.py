@@ -4,25 +4,36 @@ from __future__ import annotations
 
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
 import threading
 import time
+import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from io import BytesIO
 from pathlib import Path
+from types import SimpleNamespace
 
+import lz4.frame  # type: ignore[import-untyped]
 import numpy as np
 import pytest
 from google.protobuf.message import Message as ProtoMessage
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.writer import Writer
+from mcap.records import Chunk, Message, MessageIndex
+from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_protobuf.schema import build_file_descriptor_set
+
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
 from vrx_sim.recording import Trajectory, TrajectoryError, TrajectoryWriter, read_trajectory
+from vrx_sim.recording import writer as recording_writer
 
 NQ, NV, NU, NMOCAP = 50, 45, 9, 1
 TICKS = 300
@@ -426,3 +437,199 @@ def test_writer_that_fails_to_start_leaves_no_stub(tmp_path: Path) -> None:
     with pytest.raises(AttributeError):
         TrajectoryWriter(path, HEADER, MODEL_MJB, None)  # type: ignore[arg-type]
     assert not path.exists()
+
+
+def test_summary_counts_every_message_and_its_chunk_indexes_locate_every_message(
+    episode: tuple[Path, Recorded],
+) -> None:
+    """The chunks are built by TrajectoryWriter, the summary by mcap's Writer: they must agree exactly."""
+    path, rec = episode
+    by_topic: dict[str, Sequence[ProtoMessage]] = {
+        trajectory.TOPIC_SIM_STATE: rec.states,
+        trajectory.TOPIC_TASK_STATUS: rec.statuses,
+        trajectory.TOPIC_OPERATOR_INPUT: rec.inputs,
+        trajectory.TOPIC_EVENTS: rec.events,
+    }
+    total = sum(len(m) for m in by_topic.values())
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        stats = summary.statistics
+        channel_of = {c.topic: c.id for c in summary.channels.values()}
+        assert stats.message_count == total == 300 + 300 + 200 + 8
+        assert stats.channel_message_counts == {channel_of[t]: len(m) for t, m in by_topic.items()}
+        assert (stats.message_start_time, stats.message_end_time) == (rec.log_times[0], rec.log_times[-1])
+        assert stats.chunk_count == len(summary.chunk_indexes) == TICKS // 50
+        assert (stats.schema_count, stats.channel_count, stats.attachment_count, stats.metadata_count) == (4, 4, 2, 2)
+
+        # Seek-read every chunk through its index alone: together they hold every message, in write order.
+        seen: dict[int, list[bytes]] = {c: [] for c in summary.channels}
+        for index in summary.chunk_indexes:
+            f.seek(index.chunk_start_offset)
+            ((_, opcode, body),) = split_records(f.read(index.chunk_length))
+            assert opcode == Opcode.CHUNK
+            chunk = Chunk.read(ReadDataStream(BytesIO(body)))
+            assert (chunk.compression, len(chunk.data)) == (index.compression, index.compressed_size)
+            assert (chunk.message_start_time, chunk.message_end_time) == (
+                index.message_start_time,
+                index.message_end_time,
+            )
+            records = lz4.frame.decompress(chunk.data)
+            assert len(records) == chunk.uncompressed_size == index.uncompressed_size
+            assert zlib.crc32(records) == chunk.uncompressed_crc
+            messages: dict[int, Message] = {}
+            for at, opcode, body in split_records(records):
+                if opcode == Opcode.MESSAGE:
+                    messages[at] = message = Message.read(ReadDataStream(BytesIO(body)), len(body))
+                    seen[message.channel_id].append(message.data)
+                    assert index.message_start_time <= message.log_time <= index.message_end_time
+            assert min(m.log_time for m in messages.values()) == index.message_start_time
+            assert max(m.log_time for m in messages.values()) == index.message_end_time
+            # The message indexes follow the chunk back to back, one per channel, and locate each of its messages.
+            chunk_end = index.chunk_start_offset + index.chunk_length
+            f.seek(chunk_end)
+            indexes = split_records(f.read(index.message_index_length))
+            assert {opcode for _, opcode, _ in indexes} == {Opcode.MESSAGE_INDEX}
+            located: dict[int, int] = {}
+            for at, _, body in indexes:
+                message_index = MessageIndex.read(ReadDataStream(BytesIO(body)))
+                assert index.message_index_offsets[message_index.channel_id] == chunk_end + at
+                for log_time, offset in message_index.records:
+                    assert (messages[offset].channel_id, messages[offset].log_time) == (
+                        message_index.channel_id,
+                        log_time,
+                    )
+                    located[offset] = message_index.channel_id
+            assert len(indexes) == len(index.message_index_offsets) and sorted(located) == sorted(messages)
+        for topic, expected in by_topic.items():
+            assert seen[channel_of[topic]] == [m.SerializeToString() for m in expected], topic
+            # mcap's seeking reader picks the chunks of a topic by their message index offsets.
+            assert [m.data for _, _, m in reader.iter_messages(topics=[topic])] == seen[channel_of[topic]]
+
+
+def split_records(data: bytes) -> list[tuple[int, int, bytes]]:
+    """(offset, opcode, body) of each record in `data`, which the records must fill exactly."""
+    out, at = [], 0
+    while at < len(data):
+        opcode, length = struct.unpack_from("<BQ", data, at)
+        out.append((at, opcode, data[at + 9 : at + 9 + length]))
+        at += 9 + length
+    assert at == len(data)
+    return out
+
+
+MESSAGE_TYPES: dict[str, type[ProtoMessage]] = {
+    trajectory.TOPIC_SIM_STATE: state_pb2.SimState,
+    trajectory.TOPIC_TASK_STATUS: state_pb2.TaskStatus,
+    trajectory.TOPIC_OPERATOR_INPUT: input_pb2.OperatorInput,
+    trajectory.TOPIC_EVENTS: episode_pb2.EpisodeEvent,
+}
+
+
+def reference_episode(
+    path: Path,
+    script: list[tuple[str, int, list[ProtoMessage]]],
+    interval: int,
+    close: bool,
+    compression: CompressionType,
+) -> bytes:
+    """What the recorder wrote through mcap's Writer.add_message before it framed its chunks itself."""
+    with path.open("wb") as f:
+        writer = Writer(f, chunk_size=4 * 1024 * 1024, compression=compression)
+        writer.start(profile=trajectory.PROFILE, library="vrx-sim-worker")
+        ids: dict[str, int] = {}
+        for topic, cls in MESSAGE_TYPES.items():
+            data = build_file_descriptor_set(cls).SerializeToString()
+            schema_id = writer.register_schema(name=cls.DESCRIPTOR.full_name, encoding="protobuf", data=data)
+            ids[topic] = writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_id)
+        writer.add_metadata(trajectory.METADATA_EPISODE, HEADER.to_metadata())
+        writer.add_attachment(T0_NS, T0_NS, trajectory.ATTACHMENT_MODEL_MJB, trajectory.MEDIA_MJB, MODEL_MJB_ZST)
+        writer.add_attachment(T0_NS, T0_NS, trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, MODEL_XML.encode())
+        writer.flush()  # type: ignore[no-untyped-call]
+        ticks = 0
+        for kind, log_time, messages in script:
+            if kind == "event":
+                writer.add_message(ids[trajectory.TOPIC_EVENTS], log_time, messages[0].SerializeToString(), log_time, 0)
+                continue
+            for topic, message in zip(MESSAGE_TYPES, messages, strict=False):
+                writer.add_message(ids[topic], log_time, message.SerializeToString(), log_time, ticks)
+            ticks += 1
+            if ticks % interval == 0:
+                writer.flush()  # type: ignore[no-untyped-call]
+        writer.flush()  # type: ignore[no-untyped-call]
+        if close:
+            writer.add_metadata(trajectory.METADATA_OUTCOME, OUTCOME.to_metadata())
+            writer.finish()  # type: ignore[no-untyped-call]
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("ticks", "interval", "close", "compression"),
+    [
+        (300, 50, True, CompressionType.LZ4),
+        (123, 7, False, CompressionType.LZ4),
+        (61, 20, True, CompressionType.ZSTD),
+        (45, 50, True, CompressionType.NONE),
+        (0, 50, True, CompressionType.LZ4),
+    ],
+)
+def test_file_is_byte_for_byte_what_mcap_add_message_writes(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    ticks: int,
+    interval: int,
+    close: bool,
+    compression: CompressionType,
+) -> None:
+    """The hand-built chunks change nothing in the file: same records, offsets, indexes, statistics, summary."""
+    rng = np.random.default_rng(5)
+    script: list[tuple[str, int, list[ProtoMessage]]] = []
+    for i in range(ticks):
+        log_time = T0_NS + i * 10_000_000 - (3_000_000 if i % 13 == 0 else 0)  # wall clocks step back at times
+        if i % 17 == 0:  # an event before the tick: its channel comes first in that chunk's indexes
+            script.append(("event", log_time - 1, [episode_pb2.EpisodeEvent(tick=i, detail=f"before {i}")]))
+        state, status = make_tick(i, rng)
+        script.append(("tick", log_time, [state, status] + ([make_input(i, rng)] if i % 4 else [])))
+    monkeypatch.setattr(recording_writer, "time", SimpleNamespace(time_ns=lambda: T0_NS))
+    writer = TrajectoryWriter(
+        tmp_path / "fast.mcap", HEADER, MODEL_MJB_ZST, MODEL_XML, interval, compression=compression
+    )
+    for kind, log_time, messages in script:
+        if kind == "event":
+            writer.write_event(log_time, messages[0])  # type: ignore[arg-type]
+        else:
+            tick_state, tick_status, *tick_input = messages
+            operator_input = tick_input[0] if tick_input else None
+            writer.write_tick(log_time, tick_state, tick_status, operator_input)  # type: ignore[arg-type]
+    if close:
+        writer.close(OUTCOME)
+    else:
+        writer.abort()
+    expected = reference_episode(tmp_path / "reference.mcap", script, interval, close, compression)
+    assert (tmp_path / "fast.mcap").read_bytes() == expected
+
+
+def test_an_oversized_chunk_is_cut_between_ticks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(recording_writer, "_MAX_CHUNK_BYTES", 20_000)
+    path = tmp_path / "big.mcap"
+    rng = np.random.default_rng(3)
+    writer = TrajectoryWriter(path, HEADER, MODEL_MJB_ZST, MODEL_XML, flush_interval_ticks=1_000_000)
+    states = []
+    for i in range(100):
+        state, status = make_tick(i, rng)
+        writer.write_tick(T0_NS + i, state, status, make_input(i, rng))
+        states.append(state)
+    writer.close(OUTCOME)
+    traj = read_trajectory(path)
+    assert len(traj) == 100 and np.array_equal(bits(traj.qpos), bits(np.array([s.qpos for s in states])))
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes) > 1
+        assert all(c.uncompressed_size < 20_000 + 2_000 for c in summary.chunk_indexes)
+        counts = [0] * 100
+        for _, _, message in reader.iter_messages():
+            counts[message.sequence] += 1
+        assert counts == [3] * 100 == [summary.statistics.message_count // 100] * 100

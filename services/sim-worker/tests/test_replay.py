@@ -7,6 +7,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+
 from vrx_sim.collect import LAPSE_SEED_OFFSET, scene_view
 from vrx_sim.operators import ScriptedOperator
 from vrx_sim.recording import read_trajectory

@@ -16,7 +16,7 @@ import numpy as np
 
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
-from vrx_sim.control.ik import IKSolver, ik_model
+from vrx_sim.control.ik import IKSolver
 from vrx_sim.control.inputs import InputGate
 from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError
@@ -94,7 +94,7 @@ class SimSession:
         config = control or ControlConfig.for_mode(mode)
         ix = world.index
         low, high = ix.ctrl_low[ix.arm_ctrl], ix.ctrl_high[ix.arm_ctrl]
-        ik = IKSolver(world.robot, _shared_ik_model(world)) if config.arm != "handle" else None
+        ik = IKSolver(world.robot, world.ik_model) if config.arm != "handle" else None
         self.mapping = ControlMapping(world.robot, config, low, high, ik)
         self.mapping.dt = 1.0 / world.physics.tick_hz
         self.writer: TrajectoryWriter | None = None
@@ -299,13 +299,3 @@ class SimSession:
         if fresh is not None:
             self._recorded_seq = fresh.seq
         self.writer.write_tick(time.time_ns(), state, status, fresh)
-
-
-_IK_MODELS: dict[str, mujoco.MjModel] = {}
-
-
-def _shared_ik_model(world: World) -> mujoco.MjModel:
-    """Sessions of one robot share one compiled IK model (each has its own mink configuration data)."""
-    if world.robot.name not in _IK_MODELS:
-        _IK_MODELS[world.robot.name] = ik_model(world.robot)
-    return _IK_MODELS[world.robot.name]

@@ -8,8 +8,9 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from vrx_schemas.trajectory import compress_model
 
+from vrx_schemas.trajectory import compress_model
+from vrx_sim.control.ik import ik_model
 from vrx_sim.robots.description import RobotDescription, load_description
 from vrx_sim.scene import PhysicsOptions, RobotIndex, scene_spec
 from vrx_sim.tasks import Task, make_task
@@ -26,6 +27,11 @@ class World:
     model_mjb: bytes
     model_mjb_zst: bytes  # the trajectory attachment, compressed once per world
     model_xml: str
+
+    @functools.cached_property
+    def ik_model(self) -> mujoco.MjModel:
+        """The robot-only model IK solves on, compiled once per world (sessions own their mink data)."""
+        return ik_model(self.robot)
 
     @property
     def model_sha256(self) -> str:

@@ -85,6 +85,10 @@ class IKWeights:
     orientation: float = 0.5
     posture: float = 0.02
     damping: float = 1e-3
+    # Fraction of the pose error corrected per tick. 1 chases every millimetre of tracking noise in one
+    # 10 ms step (RMS joint accelerations of 3-4 rad/s^2); 0.5 (a 15 ms time constant) gives about the paper's
+    # 1 rad/s^2; 0.25 smooths a little more but its lag costs stacking operators 20 % more time.
+    frame_gain: float = 0.5
 
 
 class IKSolver:
@@ -108,9 +112,11 @@ class IKSolver:
             "site",
             position_cost=self.weights.position,
             orientation_cost=self.weights.orientation,
+            gain=self.weights.frame_gain,
             lm_damping=1.0,
         )
-        self.posture = mink.PostureTask(self.model, cost=self.weights.posture)
+        # The same gain on both tasks keeps their balance (the steady state) and only slows the approach.
+        self.posture = mink.PostureTask(self.model, cost=self.weights.posture, gain=self.weights.frame_gain)
         q_home = self.model.qpos0.copy()
         q_home[self.arm_q] = desc.home
         self.posture.set_target(q_home)

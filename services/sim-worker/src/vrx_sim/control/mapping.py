@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vrx.v1 import input_pb2
+from vrx_sim.control.filters import OneEuroFilter, QuaternionFilter
 from vrx_sim.control.geometry import axis_angle_mat, pose_arrays, quat_to_mat
 from vrx_sim.control.ik import IKSolver
 from vrx_sim.errors import ConfigurationError
@@ -43,6 +44,7 @@ class ControlConfig:
     gripper: str = "trigger"
     hand: str = "right"  # which controller / hand drives the arm
     translation_scale: float = 1.0
+    smoothing: bool = True  # One Euro filter on tracked positions (tremor and tracker jitter off the arm)
 
     def __post_init__(self) -> None:
         for value, allowed, what in (
@@ -62,7 +64,7 @@ class ControlConfig:
             raise ConfigurationError("a handle arm drives the wrist as a joint: use arm 'handle' with wrist 'joint'")
 
     @classmethod
-    def for_mode(cls, mode: str, **overrides: str) -> ControlConfig:
+    def for_mode(cls, mode: str, **overrides: str | float | bool) -> ControlConfig:
         presets = {
             "controller": cls(),
             "posture": cls(arm="ik_wrist", gripper="pinch"),
@@ -110,6 +112,11 @@ class ControlMapping:
         self._pinched = False
         self._anchor: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._calibration: tuple[np.ndarray, np.ndarray] | None = None
+        self._filter = OneEuroFilter()
+        self._quat_filter = QuaternionFilter()
+        self._filtered = (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+        self._filtered_seq = self._frame_seq = -1
+        self._frame_t = 0.0
         if self.ik is not None:
             self.target_pos, self.target_rot = self.ik.ee_pose(q_arm)
         self._max_step = self.desc.max_ee_speed * self.dt
@@ -125,7 +132,7 @@ class ControlMapping:
         if not (c.tracked and self._clutched):
             self._anchor = None
             return
-        pos, quat = pose_arrays(c.pose)
+        pos, quat = self._smoothed(*pose_arrays(c.pose))
         rot = quat_to_mat(quat)
         if self._anchor is None or not was:
             self._anchor = (pos, rot, self.target_pos.copy(), self.target_rot.copy())
@@ -135,12 +142,21 @@ class ControlMapping:
     def _arm_target_wrist(self, h: input_pb2.Hand) -> None:
         if not h.tracked:
             return  # tracking lost: the arm holds still, as the paper's posture mode does
-        pos, quat = pose_arrays(h.wrist)
+        pos, quat = self._smoothed(*pose_arrays(h.wrist))
         rot = quat_to_mat(quat)
         if self._calibration is None:  # the first tracked frame maps onto the current end-effector pose
             self._calibration = (self.target_pos - pos, rot.T @ self.target_rot)
         offset, rot_offset = self._calibration
         self._move_target(pos + offset, rot @ rot_offset)
+
+    def _smoothed(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Filter each input frame once (the same input is applied on every tick until the next one arrives)."""
+        if not self.config.smoothing:
+            return pos, quat
+        if self._frame_seq != self._filtered_seq:
+            self._filtered = (self._filter(pos, self._frame_t), self._quat_filter(quat, self._frame_t))
+            self._filtered_seq = self._frame_seq
+        return self._filtered
 
     def _move_target(self, pos: np.ndarray, rot: np.ndarray) -> None:
         """Clamp to the workspace and to the end-effector speed limit (no jumps however fast the hand moves)."""
@@ -183,6 +199,7 @@ class ControlMapping:
         """Map the newest input (None: nothing received yet) onto this tick's commands."""
         if inp is not None:
             cfg = self.config
+            self._frame_seq, self._frame_t = inp.seq, inp.stamp_ns * 1e-9
             if cfg.arm == "ik_controller":
                 self._arm_target_controller(getattr(inp, cfg.hand))
             elif cfg.arm == "ik_wrist":

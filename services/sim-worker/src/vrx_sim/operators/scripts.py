@@ -104,7 +104,7 @@ def place_script(view: SceneView) -> Iterator[Action]:
 
 
 def stack_script(view: SceneView) -> Iterator[Action]:
-    carry = view.target()[2] + 0.1
+    carry = view.target()[2] + 0.06  # the held cube clears the tower top by 4 cm
     for _ in range(MAX_ATTEMPTS):
         yield from pick(view, carry)
         yield from put_down(view, carry, release_dz=0.0)

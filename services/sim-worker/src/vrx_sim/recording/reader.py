@@ -33,6 +33,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
+
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome

@@ -3,8 +3,17 @@
 Why it is shaped like this:
 
 * ``write_tick`` runs once per simulation tick for every session (30 sessions per CPU core), so it does
-  the bare minimum: three ``SerializeToString`` calls and three ``add_message`` calls on pre-registered
-  channel ids of the raw ``mcap`` writer (no per-call topic or schema lookups, no per-call syscalls).
+  the bare minimum: three ``SerializeToString`` calls, and for each message one ``struct.pack`` of its
+  record header and two appends to the chunk in progress (a ``bytearray``), plus one extend of a flat list
+  of index entries. It does not go through ``mcap.writer.Writer.add_message``, whose pure-Python record
+  framing costs about 4 µs per message; no lookups, clock reads or syscalls happen per message.
+* The file is still a plain MCAP file, byte for byte what ``Writer.add_message`` would have produced (a test
+  holds the two side by side): the ``mcap`` writer still writes the header, schemas, channels, metadata,
+  attachments, summary and footer. Only the Chunk and MessageIndex records are built here (``_Chunk`` and
+  ``_close_chunk``); each closed chunk's ChunkIndex and statistics are handed to the writer (see
+  ``_WriterIndexes``) so that the summary ``Writer.finish`` writes lists every chunk and counts every
+  message. The one difference: a chunk that outgrows ``_MAX_CHUNK_BYTES`` (never at 50-tick chunks) is cut
+  after the tick that crossed it, where mcap would cut after the message, so a tick never straddles chunks.
 * Crash safety comes from closing a chunk every ``flush_interval_ticks`` ticks and handing it to the OS.
   The OS page cache survives a SIGKILL of the process, so a killed worker loses at most the chunk in
   progress (0.5 s at the default of 50 ticks at 100 Hz) and readers recover every earlier chunk. An fsync
@@ -16,16 +25,28 @@ Why it is shaped like this:
 
 from __future__ import annotations
 
+import io
 import os
+import struct
 import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO
 
+import lz4.frame  # type: ignore[import-untyped]
+import mcap
+import zstandard
 from google.protobuf.message import Message as ProtoMessage
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import Channel, ChunkIndex, Schema, Statistics
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
+
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
@@ -48,6 +69,92 @@ _SCHEMAS: dict[str, bytes] = {
 _MAX_CHUNK_BYTES = 4 * 1024 * 1024
 _LIBRARY = "vrx-sim-worker"
 
+# MCAP record framing (https://mcap.dev/spec), little endian throughout.
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_OP_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
+# Message record: opcode, record length, channel id, sequence, log time, publish time; the payload follows.
+_pack_message_header = struct.Struct("<BQHIQQ").pack
+_MESSAGE_FIELDS = 2 + 4 + 8 + 8  # record length = this + payload length
+# Chunk record up to its compression name: opcode, record length, message start time, message end time,
+# uncompressed size, uncompressed CRC, compression name length; then the name, the records length, the records.
+_CHUNK_HEAD = struct.Struct("<BQQQQII")
+_U64 = struct.Struct("<Q")
+_MESSAGE_INDEX_FIELDS = 2 + 4  # channel id, entries length in bytes; then (log time, offset) pairs
+
+# Chunk compression exactly as mcap.writer.Writer applies it: the MCAP name and the function.
+_COMPRESSORS: dict[CompressionType, tuple[bytes, Callable[[bytes | bytearray], bytes]]] = {
+    CompressionType.NONE: (b"", bytes),
+    CompressionType.LZ4: (b"lz4", lz4.frame.compress),
+    CompressionType.ZSTD: (b"zstd", zstandard.compress),
+}
+
+
+@dataclass(frozen=True)
+class _WriterIndexes:
+    """The two pieces of ``mcap.writer.Writer`` state that ``Writer.finish()`` writes the summary from and
+    that ``Writer.add_message`` would otherwise keep: the statistics and the ChunkIndex list.
+
+    ``Writer`` has no public way to add a chunk built elsewhere, so they are reached through its (name-mangled)
+    private attributes. Their names and types are checked when this module is imported, against a probe
+    writer, so an mcap release that renames them fails at import with this message instead of writing a file
+    with a wrong summary; the recording tests then compare the summary against what was written.
+    """
+
+    statistics: Statistics
+    chunk_indexes: list[ChunkIndex]
+
+    @staticmethod
+    def of(writer: Writer) -> _WriterIndexes:
+        statistics = getattr(writer, "_Writer__statistics", None)
+        chunk_indexes = getattr(writer, "_Writer__chunk_indices", None)
+        if not isinstance(statistics, Statistics) or not isinstance(chunk_indexes, list):
+            raise ImportError(
+                f"vrx_sim.recording hands its chunks to mcap.writer.Writer through the private attributes "
+                f"__statistics and __chunk_indices, which mcap {mcap.__version__} does not have as expected"
+            )
+        return _WriterIndexes(statistics, chunk_indexes)
+
+
+_WriterIndexes.of(Writer(io.BytesIO()))  # fail at import, not in the middle of an episode
+
+
+class _Chunk:
+    """The chunk in progress: framed Message records and the message index entries that locate them.
+
+    Records and offsets are exactly those ``mcap``'s ChunkBuilder produces (offsets count from the start of the
+    uncompressed records, and the first chunk starts with the Schema and Channel records). Index entries are
+    kept in flat lists, as cheaply as the hot path allows: ``ticks`` holds ``log_time, state offset, status
+    offset`` per tick, ``inputs`` and ``events`` hold ``log_time, offset`` per message. ``index()`` turns them
+    into the per-channel entries of the MessageIndex records, in order of each channel's first message (the
+    order mcap writes them in) with C-level slicing, so closing a chunk stays cheap too.
+    """
+
+    __slots__ = ("events", "inputs", "records", "ticks")
+
+    def __init__(self, prefix: bytes = b"") -> None:
+        self.records = bytearray(prefix)
+        self.ticks: list[int] = []
+        self.inputs: list[int] = []
+        self.events: list[int] = []
+
+    def index(
+        self, state_id: int, status_id: int, input_id: int, event_id: int
+    ) -> tuple[list[tuple[int, list[int]]], int, int]:
+        """Per channel that has messages here, its flat ``[log_time, offset, ...]`` entries, by first message;
+        and the chunk's message start and end times (inputs share their tick's log time)."""
+        ticks = self.ticks
+        times = ticks[0::3]
+        state = [0] * (2 * len(times))
+        state[0::2] = times
+        state[1::2] = ticks[1::3]
+        status = [0] * len(state)
+        status[0::2] = times
+        status[1::2] = ticks[2::3]
+        channels = [(state_id, state), (status_id, status), (input_id, self.inputs), (event_id, self.events)]
+        entries = sorted(((c, e) for c, e in channels if e), key=lambda item: item[1][1])
+        times += self.events[0::2]
+        return entries, min(times), max(times)
+
 
 class TrajectoryWriter:
     """Writes one episode to ``path`` (which must not exist yet: a recorded episode is never overwritten).
@@ -69,20 +176,28 @@ class TrajectoryWriter:
         if flush_interval_ticks < 1:
             raise ValueError(f"flush_interval_ticks must be >= 1, got {flush_interval_ticks}")
         self.path = Path(path)
-        self._flush_interval = flush_interval_ticks
-        self._ticks_since_flush = 0
+        self._flush_entries = 3 * flush_interval_ticks  # a chunk closes at this many _Chunk.ticks entries
         self._ticks = 0
+        self._compression_name, self._compress = _COMPRESSORS[compression]
         self._closed = True  # until the file exists: __del__ must not touch what was never opened
         self._file: IO[bytes] = self.path.open("xb")
         self._closed = False
         try:
+            # The writer's own chunking stays on, so that the summary carries chunk indexes, but it never sees a
+            # message, so it never writes a chunk: the Schema and Channel records it keeps for its first chunk
+            # are written by _close_chunk instead (a copy in _Chunk's prefix). Chunks go straight to self._file,
+            # which the writer also writes to directly; its own record buffer is empty between its calls, so the
+            # records interleave as they would have. Its data-section CRC (off by default) would not cover them.
             self._writer = Writer(self._file, chunk_size=_MAX_CHUNK_BYTES, compression=compression)
+            self._indexes = _WriterIndexes.of(self._writer)
             self._writer.start(profile=trajectory.PROFILE, library=_LIBRARY)
-            ids = {topic: self._register(topic, cls) for topic, cls in _MESSAGE_TYPES.items()}
+            definitions = RecordBuilder()  # the same records, for the first chunk built here
+            ids = {topic: self._register(topic, cls, definitions) for topic, cls in _MESSAGE_TYPES.items()}
             self._state_id = ids[trajectory.TOPIC_SIM_STATE]
             self._status_id = ids[trajectory.TOPIC_TASK_STATUS]
             self._input_id = ids[trajectory.TOPIC_OPERATOR_INPUT]
             self._event_id = ids[trajectory.TOPIC_EVENTS]
+            self._chunk = _Chunk(definitions.end())  # type: ignore[no-untyped-call]
             self._writer.add_metadata(trajectory.METADATA_EPISODE, header.to_metadata())
             now = time.time_ns()
             self._writer.add_attachment(
@@ -99,19 +214,20 @@ class TrajectoryWriter:
             self._file.close()
             self.path.unlink(missing_ok=True)
             raise
-        # Bound once: the hot path must not pay attribute lookups through the writer.
-        self._add_message = self._writer.add_message
 
-    def _register(self, topic: str, cls: type[ProtoMessage]) -> int:
+    def _register(self, topic: str, cls: type[ProtoMessage], definitions: RecordBuilder) -> int:
         """Registers a protobuf channel the way mcap-protobuf does, so Foxglove and mcap readers decode it."""
-        schema_id: int = self._writer.register_schema(
-            name=cls.DESCRIPTOR.full_name,
-            encoding=SchemaEncoding.Protobuf,
-            data=_SCHEMAS[topic],
-        )
+        name, encoding, data = cls.DESCRIPTOR.full_name, SchemaEncoding.Protobuf, _SCHEMAS[topic]
+        schema_id: int = self._writer.register_schema(name=name, encoding=encoding, data=data)
+        Schema(id=schema_id, name=name, encoding=encoding, data=data).write(definitions)
+        message_encoding = MessageEncoding.Protobuf
         channel_id: int = self._writer.register_channel(
-            topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_id
+            topic=topic, message_encoding=message_encoding, schema_id=schema_id
         )
+        channel = Channel(
+            id=channel_id, topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata={}
+        )
+        channel.write(definitions)
         return channel_id
 
     @property
@@ -128,23 +244,101 @@ class TrajectoryWriter:
         """Records one tick. Hot path: no lookups, allocations or syscalls beyond the minimum."""
         if self._closed:
             raise RuntimeError(f"trajectory {self.path} is closed")
-        add = self._add_message
+        chunk = self._chunk
+        records = chunk.records
         seq = self._ticks & 0xFFFFFFFF
-        add(self._state_id, log_time_ns, state.SerializeToString(), log_time_ns, seq)
-        add(self._status_id, log_time_ns, status.SerializeToString(), log_time_ns, seq)
+        data = state.SerializeToString()
+        at_state = len(records)
+        records += _pack_message_header(
+            _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._state_id, seq, log_time_ns, log_time_ns
+        )
+        records += data
+        data = status.SerializeToString()
+        at_status = len(records)
+        records += _pack_message_header(
+            _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._status_id, seq, log_time_ns, log_time_ns
+        )
+        records += data
         if operator_input is not None:
-            add(self._input_id, log_time_ns, operator_input.SerializeToString(), log_time_ns, seq)
+            data = operator_input.SerializeToString()
+            chunk.inputs += (log_time_ns, len(records))
+            records += _pack_message_header(
+                _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._input_id, seq, log_time_ns, log_time_ns
+            )
+            records += data
+        ticks = chunk.ticks
+        ticks += (log_time_ns, at_state, at_status)
         self._ticks += 1
-        self._ticks_since_flush += 1
-        if self._ticks_since_flush >= self._flush_interval:
-            self._ticks_since_flush = 0
-            self._writer.flush()  # type: ignore[no-untyped-call]
+        if len(ticks) >= self._flush_entries or len(records) > _MAX_CHUNK_BYTES:
+            self._close_chunk()
 
     def write_event(self, log_time_ns: int, event: episode_pb2.EpisodeEvent) -> None:
         """Records an episode event; it goes into the chunk in progress, in order with the ticks."""
         if self._closed:
             raise RuntimeError(f"trajectory {self.path} is closed")
-        self._add_message(self._event_id, log_time_ns, event.SerializeToString(), log_time_ns, 0)
+        data = event.SerializeToString()
+        chunk = self._chunk
+        records = chunk.records
+        chunk.events += (log_time_ns, len(records))
+        records += _pack_message_header(
+            _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._event_id, 0, log_time_ns, log_time_ns
+        )
+        records += data
+        if len(records) > _MAX_CHUNK_BYTES:
+            self._close_chunk()
+
+    def _close_chunk(self) -> None:
+        """Writes the chunk in progress (if it holds a message) and its message indexes, hands them to the OS,
+        and registers its ChunkIndex and statistics with the mcap writer for the summary.
+
+        Produces what ``Writer.flush()`` does for a chunk filled by ``Writer.add_message``. The chunk is taken
+        out first: a failed write loses it (as a crash would) rather than writing it twice.
+        """
+        chunk = self._chunk
+        if not chunk.ticks and not chunk.events:
+            return
+        self._chunk = _Chunk()
+        records = chunk.records
+        entries, start, end = chunk.index(self._state_id, self._status_id, self._input_id, self._event_id)
+        name = self._compression_name
+        compressed = self._compress(records)
+        body_length = _CHUNK_HEAD.size - 9 + len(name) + 8 + len(compressed)
+        head = _CHUNK_HEAD.pack(Opcode.CHUNK, body_length, start, end, len(records), zlib.crc32(records), len(name))
+        chunk_length = 9 + body_length
+        chunk_offset = self._file.tell()
+        parts = [head, name, _U64.pack(len(compressed)), compressed]
+        index_offsets: dict[int, int] = {}
+        at = chunk_offset + chunk_length
+        for channel_id, flat in entries:
+            index_offsets[channel_id] = at
+            n = len(flat)
+            parts.append(
+                struct.pack(f"<BQHI{n}Q", _OP_MESSAGE_INDEX, _MESSAGE_INDEX_FIELDS + 8 * n, channel_id, 8 * n, *flat)
+            )
+            at += 9 + _MESSAGE_INDEX_FIELDS + 8 * n
+        self._file.write(b"".join(parts))
+        self._file.flush()
+        self._indexes.chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=start,
+                message_end_time=end,
+                chunk_start_offset=chunk_offset,
+                chunk_length=chunk_length,
+                message_index_offsets=index_offsets,
+                message_index_length=at - chunk_offset - chunk_length,
+                compression=name.decode(),
+                compressed_size=len(compressed),
+                uncompressed_size=len(records),
+            )
+        )
+        stats = self._indexes.statistics
+        stats.message_start_time = min(stats.message_start_time, start) if stats.message_count else start
+        stats.message_end_time = max(stats.message_end_time, end)
+        stats.chunk_count += 1
+        counts = stats.channel_message_counts
+        for channel_id, flat in entries:
+            counts[channel_id] = counts.get(channel_id, 0) + len(flat) // 2
+            stats.message_count += len(flat) // 2
 
     def close(self, outcome: EpisodeOutcome) -> None:
         """Writes the outcome after the last chunk, then the summary and footer, and makes the file durable.
@@ -155,7 +349,7 @@ class TrajectoryWriter:
             raise RuntimeError(f"trajectory {self.path} is already closed")
         self._closed = True
         try:
-            self._writer.flush()  # type: ignore[no-untyped-call]
+            self._close_chunk()
             self._writer.add_metadata(trajectory.METADATA_OUTCOME, outcome.to_metadata())
             self._writer.finish()  # type: ignore[no-untyped-call]
             self._file.flush()
@@ -173,7 +367,7 @@ class TrajectoryWriter:
             return
         self._closed = True
         try:
-            self._writer.flush()  # type: ignore[no-untyped-call]
+            self._close_chunk()
         except (OSError, ValueError):
             pass
         finally:

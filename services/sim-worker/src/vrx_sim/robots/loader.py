@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 
 import mujoco
+
 from vrx_sim.errors import RobotDescriptionError
 from vrx_sim.robots.description import RobotDescription
 
@@ -77,6 +78,7 @@ def robot_spec(desc: RobotDescription) -> mujoco.MjSpec:
         spec.meshdir = str(src.root)
     if src.format == "urdf":
         spec.compiler.discardvisual = False
+        spec.compiler.fusestatic = False  # fused links would drop bodies the description names (IK geoms)
         _add_urdf_extras(spec, desc)
     _add_sites(spec, desc)
     roots = [b for b in spec.worldbody.bodies]

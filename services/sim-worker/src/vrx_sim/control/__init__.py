@@ -1,0 +1,1 @@
+"""The controller module: input admission, per-component mappings, pose filters and IK."""

@@ -1,0 +1,1 @@
+"""Robots as data: descriptions (TOML) and their loading from MJCF or URDF."""
