@@ -21,7 +21,11 @@ from vrx_sim.scene import TABLE_CENTER, TABLE_GEOM, TABLE_HALF, TABLE_TOP_Z
 
 
 def ik_model(desc: RobotDescription) -> mujoco.MjModel:
-    """Robot plus table; every geom named, since mink addresses collision geoms by name."""
+    """Robot plus table, collision geometry only, every geom named (mink addresses geoms by name).
+
+    Visual geoms and meshes go (IK never looks at them; their BVHs are nearly all of a model's 25 MB), and
+    the arena is small: each session's IK data then takes 1 MB instead of 14.
+    """
     spec = robot_spec(desc)
     spec.worldbody.add_geom(
         name=TABLE_GEOM,
@@ -29,9 +33,17 @@ def ik_model(desc: RobotDescription) -> mujoco.MjModel:
         size=list(TABLE_HALF),
         pos=[TABLE_CENTER[0], TABLE_CENTER[1], TABLE_TOP_Z - TABLE_HALF[2]],
     )
+    for geom in list(spec.geoms):
+        if geom.contype == 0 and geom.conaffinity == 0:
+            spec.delete(geom)
+    used = {g.meshname for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH}
+    for mesh in list(spec.meshes):
+        if mesh.name not in used:
+            spec.delete(mesh)
     for i, geom in enumerate(spec.geoms):
         if not geom.name:
             geom.name = f"_geom{i}"
+    spec.memory = IK_ARENA_BYTES
     return spec.compile()
 
 
@@ -49,6 +61,7 @@ def _colliding_geoms_of(model: mujoco.MjModel, bodies: tuple[str, ...]) -> list[
 
 NEAR_TABLE_M = 0.08
 SETTLED_RAD = 1e-9
+IK_ARENA_BYTES = 1 << 20
 LIMIT_GAIN = 0.95  # fraction of the distance to a joint limit that one step may cover (as mink's default)
 _NO_ROWS = {n: np.zeros((0, n)) for n in range(1, 64)}
 
