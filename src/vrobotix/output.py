@@ -9,7 +9,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 # People read stderr's progress and tables; stdout's last line stays machine-readable JSON where asked for.
-console = Console(stderr=True)
+# Off a terminal (CI logs, pipes) rich would wrap at 80 columns and cut the metrics table's headers.
+console = Console(stderr=True, width=None if sys.stderr.isatty() else 140)
 
 
 def print_json_line(payload: dict[str, object]) -> None:
