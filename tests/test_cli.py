@@ -97,3 +97,13 @@ def test_defaults_come_from_vrx_sim_settings(tmp_path: Path) -> None:
         env=env,
     )
     assert run.returncode == 2 and "r2d2" in run.stderr  # the robot named by VRX_SIM_ROBOT was used
+
+
+def test_demo_collects_every_task_with_both_modalities(tmp_path: Path) -> None:
+    run = vrobotix("demo", "--episodes", "1", "--out", str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    lines = [json.loads(line) for line in run.stdout.strip().splitlines()]
+    assert {(s["task"], s["mode"]) for s in lines} == {
+        (t, m) for t in ("push", "place", "stack") for m in ("controller", "posture")
+    }
+    assert len(list(tmp_path.rglob("*.mcap"))) == 6

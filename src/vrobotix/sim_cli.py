@@ -4,11 +4,16 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+from rich.progress import Progress
 
 from vrobotix.output import console, print_json_line, progress
+
+if TYPE_CHECKING:
+    from vrx_sim.metrics import MetricsSummary
+    from vrx_sim.world import World
 
 
 class TaskName(StrEnum):
@@ -27,6 +32,23 @@ def _fail(message: str) -> typer.Exit:
     return typer.Exit(code=2)
 
 
+def _collect_cell(
+    bar: Progress, task: str, mode: str, episodes: int, seed: int, out: Path, world: World | None = None
+) -> MetricsSummary:
+    """Record one (task, mode) cell with a progress bar, each episode's metrics read back from its file."""
+    from vrx_sim.collect import collect as run_collect
+    from vrx_sim.metrics import episode_metrics, summarize
+    from vrx_sim.recording import read_trajectory
+
+    job = bar.add_task(f"{task}/{mode}", total=episodes, status="")
+    metrics = []
+    for run in run_collect(task, mode, episodes, seed, out, world=world):
+        assert run.path is not None
+        metrics.append(episode_metrics(read_trajectory(run.path)))
+        bar.update(job, advance=1, status=f"{sum(m.success for m in metrics)}/{len(metrics)} succeeded")
+    return summarize(metrics)
+
+
 def collect(
     task: Annotated[TaskName, typer.Option(help="The paper's task: push, place or stack.")],
     mode: Annotated[Modality, typer.Option(help="Operator modality: handheld controllers or body posture.")],
@@ -42,10 +64,8 @@ def collect(
     json_line: Annotated[bool, typer.Option("--json", help="End with one JSON line of the summary.")] = False,
 ) -> None:
     """Record EPISODES demonstrations by scripted operators and print the paper's metrics table."""
-    from vrx_sim.collect import collect as run_collect
     from vrx_sim.errors import VrxSimError
-    from vrx_sim.metrics import episode_metrics, report_table, summarize
-    from vrx_sim.recording import read_trajectory
+    from vrx_sim.metrics import report_table
     from vrx_sim.settings import SimWorkerSettings
     from vrx_sim.world import shared_world
 
@@ -57,17 +77,9 @@ def collect(
     except VrxSimError as exc:
         raise _fail(str(exc)) from exc
     out.mkdir(parents=True, exist_ok=True)
-    metrics = []
     with progress() as bar:
-        job = bar.add_task(f"{task.value}/{mode.value}", total=episodes, status="")
-        succeeded = 0
-        for done, run in enumerate(run_collect(task.value, mode.value, episodes, seed, out, world=world), 1):
-            assert run.path is not None
-            metrics.append(episode_metrics(read_trajectory(run.path)))
-            succeeded += run.success
-            bar.update(job, advance=1, status=f"{succeeded}/{done} succeeded")
-    summary = summarize(metrics)
-    console.print(report_table([summary], title=f"{episodes} episodes in {out}"))
+        summary = _collect_cell(bar, task.value, mode.value, episodes, seed, out, world)
+    console.print(report_table([summary], title=f"{robot}: {episodes} episodes in {out}"))
     if json_line:
         print_json_line(summary.to_json())
 
@@ -107,21 +119,11 @@ def demo(
     seed: Annotated[int, typer.Option(min=0)] = 0,
 ) -> None:
     """The main job on one machine: collect every task with both modalities, then print the paper's table."""
-    from vrx_sim.collect import collect as run_collect
-    from vrx_sim.metrics import episode_metrics, report_table, summarize
-    from vrx_sim.recording import read_trajectory
+    from vrx_sim.metrics import report_table
 
-    summaries = []
     cells = [(t.value, m.value) for m in Modality for t in TaskName]
     with progress() as bar:
-        for task, mode in cells:
-            job = bar.add_task(f"{task}/{mode}", total=episodes, status="")
-            metrics = []
-            for run in run_collect(task, mode, episodes, seed, out / f"{task}_{mode}"):
-                assert run.path is not None
-                metrics.append(episode_metrics(read_trajectory(run.path)))
-                bar.update(job, advance=1, status=f"{sum(m.success for m in metrics)}/{len(metrics)} succeeded")
-            summaries.append(summarize(metrics))
+        summaries = [_collect_cell(bar, task, mode, episodes, seed, out / f"{task}_{mode}") for task, mode in cells]
     console.print(report_table(summaries, title=f"VRobotix demo: {episodes} scripted episodes per cell, in {out}"))
     for s in summaries:
         print_json_line(s.to_json())

@@ -8,8 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from vrx_sim.collect import LAPSE_SEED_OFFSET, scene_view
-from vrx_sim.operators import ScriptedOperator
+from vrx_sim.collect import scripted_operator
 from vrx_sim.recording import read_trajectory
 from vrx_sim.replay import kinematic_frames, resimulate
 from vrx_sim.session import SimSession
@@ -20,8 +19,7 @@ def record(task: str, tmp_path: Path, ticks: int = 400, seed: int = 3) -> tuple[
     """Run a scripted episode for `ticks` ticks; return its file and the live body poses after every tick."""
     session = SimSession(shared_world("panda", task), mode="controller", out_dir=tmp_path)
     session.start_episode(seed)
-    view = scene_view(session, np.random.default_rng(seed))
-    operator = ScriptedOperator(task, "controller", view, seed + LAPSE_SEED_OFFSET)
+    operator = scripted_operator(session, seed)
     m, d = session.model, session.data
     mujoco.mj_kinematics(m, d)
     xpos, xquat = [d.xpos.copy()], [d.xquat.copy()]

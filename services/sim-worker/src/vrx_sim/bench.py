@@ -16,8 +16,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from vrx_sim.collect import LAPSE_SEED_OFFSET, scene_view
-from vrx_sim.operators import ScriptedOperator
+from vrx_sim.collect import scripted_operator
 from vrx_sim.session import SimSession, TickTimings
 from vrx_sim.world import shared_world
 
@@ -57,7 +56,7 @@ def run_sim_bench(
     for i in range(sessions):
         s = SimSession(world, mode=mode, operator_id="bench", out_dir=Path(tmp.name) / str(i))
         s.start_episode(seed + i)
-        op = ScriptedOperator(task, mode, scene_view(s, np.random.default_rng(seed + i)), seed + i + LAPSE_SEED_OFFSET)
+        op = scripted_operator(s, seed + i)
         runs.append((s, op))
     dt = 1.0 / world.physics.tick_hz
 

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from vrx_sim.operators import SceneView, ScriptedOperator
 from vrx_sim.session import SimSession
 from vrx_sim.world import World, shared_world
 
-LAPSE_SEED_OFFSET = 1_000_003  # the operator's randomness is seeded apart from the scene's
+OPERATOR_SEED_OFFSET = 1_000_003  # the operator's randomness is seeded apart from the scene's
 
 
 @dataclass(frozen=True)
@@ -26,45 +24,35 @@ class EpisodeRun:
     path: Path | None
 
 
-def scene_view(session: SimSession, rng: np.random.Generator) -> SceneView:
+def scene_view(session: SimSession) -> SceneView:
+    """The scene as the operator of this session sees it, read live from its simulation."""
     task, data = session.task, session.data
-    lapse_prob = 0.0
-
-    def lapse() -> bool:
-        return bool(rng.uniform() < lapse_prob)
-
-    view = SceneView(
-        tcp=lambda: data.site_xpos[session.world.index.ee_site].copy(),
+    site = session.world.index.ee_site
+    return SceneView(
+        tcp=lambda: data.site_xpos[site].copy(),
         cube=lambda: task.cube_pos(data).copy(),
         target=lambda: task.target.copy(),
         grasped=lambda: task.is_grasped(session.model, data),
-        lapse=lapse,
     )
 
-    def set_lapse(p: float) -> None:
-        nonlocal lapse_prob
-        lapse_prob = p
 
-    view.set_lapse_prob = set_lapse  # type: ignore[attr-defined]
-    return view
-
-
-def run_episode(session: SimSession, seed: int, operator_id: str | None = None) -> EpisodeRun:
-    session.start_episode(seed)
-    rng = np.random.default_rng(seed + LAPSE_SEED_OFFSET)
-    view = scene_view(session, rng)
-    operator = ScriptedOperator(
+def scripted_operator(session: SimSession, seed: int) -> ScriptedOperator:
+    """The scripted operator of an episode with this seed, continuing the session's input sequence."""
+    return ScriptedOperator(
         session.world.task_name,
         session.mode,
-        view,
-        seed + LAPSE_SEED_OFFSET,
+        scene_view(session),
+        seed + OPERATOR_SEED_OFFSET,
         first_seq=session.gate.last_seq + 1,
     )
-    view.set_lapse_prob(operator.model.lapse_prob)  # type: ignore[attr-defined]
+
+
+def run_episode(session: SimSession, seed: int) -> EpisodeRun:
+    session.start_episode(seed)
+    operator = scripted_operator(session, seed)
     dt = 1.0 / session.world.physics.tick_hz
     while True:
-        t = session.tick_count * dt
-        msg = operator.act(t)
+        msg = operator.act(session.tick_count * dt)
         if msg is not None:
             session.offer_input(msg)
         if session.tick().done:
@@ -88,6 +76,3 @@ def collect(
     session = SimSession(world, mode=mode, operator_id=f"scripted-{mode}", out_dir=out_dir)
     for i in range(episodes):
         yield run_episode(session, seed + i)
-
-
-ProgressHook = Callable[[EpisodeRun], None]

@@ -89,11 +89,5 @@ def shared_world(robot: str, task: str) -> World:
 
 
 def model_from_mjb(mjb: bytes) -> mujoco.MjModel:
-    """Load a compiled model from the bytes a trajectory carries."""
-    import tempfile
-    from pathlib import Path
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "model.mjb"
-        path.write_bytes(mjb)
-        return mujoco.MjModel.from_binary_path(str(path))
+    """Load a compiled model from the bytes a trajectory carries (from memory, through MuJoCo's VFS)."""
+    return mujoco.MjModel.from_binary_path("model.mjb", {"model.mjb": mjb})

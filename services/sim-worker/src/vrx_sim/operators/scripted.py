@@ -54,6 +54,8 @@ class ScriptedOperator:
         self.model = model or MODELS[modality]
         self.view = view
         self.rng = np.random.default_rng(seed)
+        lapses = np.random.default_rng(seed)  # a stream of its own: slips do not shift the motor noise
+        view.lapse = lambda: bool(lapses.uniform() < self.model.lapse_prob)
         self.tracking = TrackingChannel(self.model, self.rng)
         self.pace = float(self.rng.lognormal(0.0, 0.15))  # some people are quicker than others, some days
         self.script: Iterator[Action] = SCRIPTS[task](view)

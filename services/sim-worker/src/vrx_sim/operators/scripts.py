@@ -8,7 +8,7 @@ the robot's tool centre point in the world frame.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -53,7 +53,8 @@ class SceneView:
     cube: Callable[[], Vec]
     target: Callable[[], Vec]
     grasped: Callable[[], bool]
-    lapse: Callable[[], bool]  # draws whether the person slips at this critical moment
+    # Whether the person slips at this critical moment; the operator that looks through this view sets it.
+    lapse: Callable[[], bool] = field(default=lambda: False)
 
     def cube_lifted(self) -> bool:
         return bool(self.grasped() and self.cube()[2] > CUBE_HALF + 0.02)
