@@ -79,3 +79,15 @@ class EpisodeEvent(_message.Message):
     kind: EventKind
     detail: str
     def __init__(self, tick: _Optional[int] = ..., time: _Optional[float] = ..., kind: _Optional[_Union[EventKind, str]] = ..., detail: _Optional[str] = ...) -> None: ...
+
+class ControlReply(_message.Message):
+    __slots__ = ("seq", "ok", "error", "episode_id")
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    OK_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_ID_FIELD_NUMBER: _ClassVar[int]
+    seq: int
+    ok: bool
+    error: str
+    episode_id: str
+    def __init__(self, seq: _Optional[int] = ..., ok: _Optional[bool] = ..., error: _Optional[str] = ..., episode_id: _Optional[str] = ...) -> None: ...

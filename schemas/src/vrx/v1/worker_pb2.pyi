@@ -1,0 +1,25 @@
+from google.protobuf.internal import containers as _containers
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable
+from typing import ClassVar as _ClassVar, Optional as _Optional
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class WorkerLoad(_message.Message):
+    __slots__ = ("worker_id", "sessions", "capacity", "scenes", "tick_rate_hz", "late_ticks_pct", "draining")
+    WORKER_ID_FIELD_NUMBER: _ClassVar[int]
+    SESSIONS_FIELD_NUMBER: _ClassVar[int]
+    CAPACITY_FIELD_NUMBER: _ClassVar[int]
+    SCENES_FIELD_NUMBER: _ClassVar[int]
+    TICK_RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    LATE_TICKS_PCT_FIELD_NUMBER: _ClassVar[int]
+    DRAINING_FIELD_NUMBER: _ClassVar[int]
+    worker_id: str
+    sessions: int
+    capacity: int
+    scenes: _containers.RepeatedScalarFieldContainer[str]
+    tick_rate_hz: float
+    late_ticks_pct: float
+    draining: bool
+    def __init__(self, worker_id: _Optional[str] = ..., sessions: _Optional[int] = ..., capacity: _Optional[int] = ..., scenes: _Optional[_Iterable[str]] = ..., tick_rate_hz: _Optional[float] = ..., late_ticks_pct: _Optional[float] = ..., draining: _Optional[bool] = ...) -> None: ...
