@@ -33,7 +33,7 @@ class World:
         """The robot-only model IK solves on, compiled once per world (sessions own their mink data)."""
         return ik_model(self.robot)
 
-    @property
+    @functools.cached_property
     def model_sha256(self) -> str:
         return hashlib.sha256(self.model_mjb).hexdigest()
 
