@@ -250,7 +250,7 @@ class SimSession:
         ctrl = self.data.ctrl
         ctrl[ix.arm_ctrl] = cmd.arm_q
         ctrl[ix.gripper_ctrl] = robot.gripper_closed + cmd.gripper_open * (robot.gripper_open - robot.gripper_closed)
-        np.clip(ctrl, ix.ctrl_low, ix.ctrl_high, out=ctrl)
+        np.minimum(np.maximum(ctrl, ix.ctrl_low, out=ctrl), ix.ctrl_high, out=ctrl)  # np.clip is 5x slower
 
     def _track_events(self, phase: int, grasped: bool) -> None:
         if grasped != self._was_grasped:

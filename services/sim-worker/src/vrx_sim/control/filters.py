@@ -39,7 +39,7 @@ class OneEuroFilter:
         self._t = t
         a_d = _alpha(dt, self.d_cutoff_hz)
         self._dx = a_d * (x - self._x) / dt + (1.0 - a_d) * self._dx
-        cutoff = self.min_cutoff_hz + self.beta * float(np.linalg.norm(self._dx))
+        cutoff = self.min_cutoff_hz + self.beta * math.sqrt(float(self._dx @ self._dx))
         a = _alpha(dt, cutoff)
         self._x = a * x + (1.0 - a) * self._x
         return self._x
@@ -62,5 +62,5 @@ class QuaternionFilter:
         if self._last is not None and float(q @ self._last) < 0.0:
             q = -q
         out = self._filter(q, t)
-        self._last = out / float(np.linalg.norm(out))
+        self._last = out / math.sqrt(float(out @ out))
         return self._last

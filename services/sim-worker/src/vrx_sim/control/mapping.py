@@ -160,9 +160,9 @@ class ControlMapping:
 
     def _move_target(self, pos: np.ndarray, rot: np.ndarray) -> None:
         """Clamp to the workspace and to the end-effector speed limit (no jumps however fast the hand moves)."""
-        pos = np.clip(pos, self._low, WORKSPACE_HIGH)
+        pos = np.minimum(np.maximum(pos, self._low), WORKSPACE_HIGH)  # np.clip costs 5 us on 3 values
         delta = pos - self.target_pos
-        dist = float(np.linalg.norm(delta))
+        dist = math.sqrt(float(delta @ delta))
         if dist > self._max_step:
             pos = self.target_pos + delta * (self._max_step / dist)
         self.target_pos = pos
@@ -215,5 +215,5 @@ class ControlMapping:
         if self.ik is not None:
             # Linearise around the commanded posture: smooth targets for position-controlled joints.
             self.q_cmd = self.ik.solve(self.q_cmd, self.target_pos, self.target_rot, self.dt)
-        self.q_cmd = np.clip(self.q_cmd, self.joint_low, self.joint_high)
+        self.q_cmd = np.minimum(np.maximum(self.q_cmd, self.joint_low), self.joint_high)
         return Command(arm_q=self.q_cmd.copy(), gripper_open=self.gripper)
