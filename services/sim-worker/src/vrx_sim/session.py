@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,6 +81,7 @@ class SimSession:
         out_dir: Path | None = None,
         campaign_id: str = "",
         flush_interval_ticks: int = 50,
+        on_closed: Callable[[Path], None] | None = None,
     ) -> None:
         self.world = world
         self.mode = mode
@@ -87,6 +89,7 @@ class SimSession:
         self.campaign_id = campaign_id
         self.out_dir = out_dir
         self.flush_interval_ticks = flush_interval_ticks
+        self.on_closed = on_closed  # e.g. the spool's commit: a closed file is ready for upload
         self.model = world.model
         self.data = mujoco.MjData(world.model)
         self.task = world.new_task()
@@ -235,6 +238,7 @@ class SimSession:
         if self.writer is not None:
             self.writer.close(self.outcome)
             self.writer = None
+            self._closed()
         return self.outcome
 
     def abort(self) -> None:
@@ -242,9 +246,14 @@ class SimSession:
         if self.writer is not None:
             self.writer.abort()
             self.writer = None
+            self._closed()
         self.outcome = EpisodeOutcome("interrupted", "aborted", self.tick_count, self.episode_time, False, False)
 
     # ---- internals ---------------------------------------------------------------------------------------
+    def _closed(self) -> None:
+        if self.on_closed is not None and self.path is not None:
+            self.on_closed(self.path)
+
     def _apply(self, cmd: Command) -> None:
         ix, robot = self.world.index, self.world.robot
         ctrl = self.data.ctrl

@@ -15,7 +15,19 @@ class SimWorkerSettings(BaseSettings):
     data_dir: Path = Field(Path("data"), description="Where trajectories are spooled before upload.")
     flush_interval_ticks: int = Field(50, ge=1, le=100, description="Ticks per MCAP chunk (<= 1 s at 100 Hz).")
     max_sessions: int = Field(30, ge=1, description="Sessions one worker process hosts.")
+    store_url: str = Field("", description="Object store for trajectories (file://, s3://); empty: data_dir/objects.")
+    keep_uploaded: bool = Field(False, description="Keep spooled files after registration (in spool/done).")
 
     @property
     def trajectory_dir(self) -> Path:
+        """Where `vrobotix collect` writes trajectories (no spool, no upload)."""
         return self.data_dir / "trajectories"
+
+    @property
+    def spool_dir(self) -> Path:
+        return self.data_dir / "spool"
+
+    @property
+    def registry_path(self) -> Path:
+        """The embedded registry (SQLite) that stands in for the API's registration until the API exists."""
+        return self.data_dir / "registry.sqlite"
