@@ -1,0 +1,12 @@
+"""The sim-worker runtime: many SimSessions in one process behind Zenoh, ticked at 100 Hz on deadlines.
+
+| module | role |
+|---|---|
+| `scheduler.py` | DeadlineScheduler: drift-free 100 Hz deadlines, late ticks, catch-up, tick rate, stage timings |
+| `render.py` | SessionState (body poses after mj_kinematics, float32) from a session; poses back from a state |
+| `protocol.py` | the worker-level keys (open/close a session) and the ControlMode <-> mode names |
+| `runtime.py` | WorkerRuntime: hosted sessions, their Zenoh input/state/control/events, load, liveliness, drain |
+| `settings.py` | WorkerSettings (VRX_WORKER_*), ZenohSettings (VRX_ZENOH_*), the Zenoh config they make |
+| `client.py` | HeadsetClient: a fake headset speaking Zenoh, driven by a scripted operator at 72 Hz |
+| `__main__.py` | `python -m vrx_sim.worker`: one worker process until SIGTERM/SIGINT, JSON log lines on stderr |
+"""

@@ -1,0 +1,73 @@
+"""`python -m vrx_sim.worker`: one sim-worker process on the Zenoh network until SIGTERM or SIGINT.
+
+Settings come from the environment: VRX_SIM_* (simulation, data dir, max sessions), VRX_WORKER_* (id, capacity,
+drain timeout, preload) and VRX_ZENOH_* (mode, connect, listen, multicast scouting). SIGTERM or SIGINT drains
+(no new sessions or episodes; running episodes get VRX_WORKER_DRAIN_TIMEOUT_S to finish, then end with reason
+'worker draining'); a second signal ends them at once. Exit status 0 after a drain.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+from types import FrameType
+
+import zenoh
+
+from vrx_sim.settings import SimWorkerSettings
+from vrx_sim.worker import logs
+from vrx_sim.worker.runtime import WorkerRuntime
+from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
+
+log = logging.getLogger("vrx_sim.worker")
+
+
+def main() -> int:
+    worker_settings = WorkerSettings()
+    logs.configure(worker_settings.log_level)
+    sim_settings = SimWorkerSettings()
+    zenoh_settings = ZenohSettings()
+    session = zenoh.open(zenoh_settings.config())
+    runtime = WorkerRuntime(
+        sim_settings,
+        session,
+        worker_settings.worker_id,
+        capacity=worker_settings.capacity,
+        worker_settings=worker_settings,
+    )
+    signals = 0
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        nonlocal signals
+        signals += 1
+        name = signal.Signals(signum).name
+        if signals == 1:
+            log.info("draining", extra={"signal": name, "timeout_s": worker_settings.drain_timeout_s})
+            runtime.drain()
+        else:
+            log.info("draining now", extra={"signal": name})
+            runtime.drain(0.0)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    runtime.start()
+    log.info(
+        "listening",
+        extra={
+            "worker_id": runtime.worker_id,
+            "zid": str(session.zid()),
+            "listen": zenoh_settings.listen,
+            "connect": zenoh_settings.connect,
+            "trajectory_dir": str(sim_settings.trajectory_dir),
+        },
+    )
+    while not runtime.wait(0.5):
+        pass
+    session.close()  # type: ignore[no-untyped-call]
+    log.info("exited", extra={"worker_id": runtime.worker_id})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,723 @@
+"""WorkerRuntime: many operators' SimSessions in one process, ticked together at 100 Hz, behind Zenoh.
+
+Threads and who owns what:
+
+- the tick thread (one) owns every SimSession: it drains inputs into them (offer_input), ticks them, renders and
+  publishes their states, and executes control requests. Nothing else calls into a session that is ticking.
+- Zenoh's threads run the callbacks: they parse bytes and hand the results over through lock-free queues
+  (queue.SimpleQueue): operator inputs to the session's inbox, control requests to the tick thread's command
+  queue. Malformed bytes are counted and dropped there. The load queryable answers from counters directly.
+- one preparation thread does what would stall a tick: declaring and undeclaring a session's Zenoh entities,
+  compiling a (robot, task) world the process has not compiled yet, and creating a SimSession and starting its
+  episode (which writes the trajectory header and the 12 MB model attachment). A session being prepared is
+  marked pending by the tick thread, which leaves it alone until the result comes back on the command queue.
+
+Per hosted session (keys from vrx_schemas.keys): a subscriber on session_input (OperatorInput), a publisher on
+session_state (SessionState every tick of a running episode, and the initial state at start), a queryable on
+session_control (ControlRequest -> ControlReply) and a publisher on session_events (EpisodeEvent: started, and
+the outcome: succeeded / failed / ended with the reason). Per worker: a liveliness token
+keys.worker_liveliness(id), a load queryable keys.worker_load(id) answering WorkerLoad, and the open/close
+queryables of protocol.worker_session_key.
+
+drain() (SIGTERM) stops accepting sessions and episodes, lets running episodes finish until the drain deadline,
+ends the rest with reason 'worker draining' (their files are closed with that outcome), undeclares everything
+and stops the tick thread; wait() returns once that is done.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import re
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from vrx.v1 import episode_pb2, input_pb2, worker_pb2
+from vrx_schemas import keys
+from vrx_sim.errors import VrxSimError
+from vrx_sim.robots.description import DESCRIPTIONS_DIR
+from vrx_sim.scene import PhysicsOptions
+from vrx_sim.session import SimSession
+from vrx_sim.settings import SimWorkerSettings
+from vrx_sim.tasks import TASKS
+from vrx_sim.worker import protocol
+from vrx_sim.worker.render import session_state
+from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, SchedulerStats, TickInfo
+from vrx_sim.worker.settings import WorkerSettings
+from vrx_sim.world import World, shared_world
+
+log = logging.getLogger("vrx_sim.worker")
+
+_ROBOT_NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+INBOX_LIMIT = 256  # inputs waiting for one session's next tick beyond this are dropped (a stalled tick thread)
+DRAINING = "worker draining"
+STAGES = ("commands", "inputs", "control", "physics", "task", "record", "render", "publish")
+
+
+def known_robots() -> list[str]:
+    return sorted(p.stem for p in DESCRIPTIONS_DIR.glob("*.toml"))
+
+
+def check_scene(robot: str, task: str) -> str | None:
+    """Why (robot, task) cannot be started, or None. Robots are names of packaged descriptions only: a client
+    must not make the worker read a file by path."""
+    if task not in TASKS:
+        return f"unknown task {task!r}; choose one of {', '.join(TASKS)}"
+    if not _ROBOT_NAME.match(robot) or not (DESCRIPTIONS_DIR / f"{robot}.toml").is_file():
+        return f"unknown robot {robot!r}; known robots: {', '.join(known_robots())}"
+    return None
+
+
+@dataclass(frozen=True)
+class StartParams:
+    robot: str
+    task: str
+    seed: int
+    mode: str
+    campaign_id: str
+
+
+@dataclass(eq=False)
+class HostedSession:
+    """One operator's session on this worker: its SimSession (tick thread) and Zenoh entities."""
+
+    session_id: str
+    operator_id: str
+    inbox: queue.SimpleQueue[input_pb2.OperatorInput] = field(default_factory=queue.SimpleQueue)
+    sim: SimSession | None = None
+    pending: bool = False  # the preparation thread holds it (start/reset in progress): the tick thread waits
+    closed: bool = False
+    last_start: StartParams | None = None
+    episode_id: str = ""
+    last_activity_ns: int = 0  # monotonic; any input or control request
+    # counters written by Zenoh callbacks (under _lock) and by the tick thread
+    received: int = 0
+    malformed: int = 0
+    overflow: int = 0
+    offered: int = 0
+    accepted: int = 0
+    states: int = 0
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+    subscriber: Any = None
+    state_pub: Any = None
+    events_pub: Any = None
+    control_q: Any = None
+
+    @property
+    def running(self) -> bool:
+        return self.sim is not None and not self.pending and self.sim.active
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "received": self.received,
+            "malformed": self.malformed,
+            "overflow": self.overflow,
+            "offered": self.offered,
+            "accepted": self.accepted,
+            "states": self.states,
+        }
+
+
+# ---- commands for the tick thread -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Attach:
+    hosted: HostedSession
+
+
+@dataclass(frozen=True)
+class _Close:
+    hosted: HostedSession
+    reason: str
+    query: Any = None
+
+
+@dataclass(frozen=True)
+class _Control:
+    hosted: HostedSession
+    request: episode_pb2.ControlRequest
+    query: Any
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    hosted: HostedSession
+    seq: int
+    query: Any
+    sim: SimSession | None
+    error: str = ""
+
+
+_Command = _Attach | _Close | _Control | _Prepared
+
+
+def _reply(query: Any, seq: int, ok: bool, error: str = "", episode_id: str = "") -> None:
+    if query is None:
+        return
+    msg = episode_pb2.ControlReply(seq=seq, ok=ok, error=error, episode_id=episode_id)
+    try:
+        query.reply(query.key_expr, msg.SerializeToString())
+        query.drop()
+    except Exception:  # the querier is gone or the session closed: nothing to answer
+        log.debug("could not reply to a query", exc_info=True)
+
+
+class WorkerRuntime:
+    def __init__(
+        self,
+        settings: SimWorkerSettings,
+        session: zenoh.Session,
+        worker_id: str,
+        capacity: int | None = None,
+        worker_settings: WorkerSettings | None = None,
+        clock: Callable[[], int] = time.perf_counter_ns,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        keys.worker_liveliness(worker_id)  # validates the id
+        self.settings = settings
+        self.worker_settings = worker_settings or WorkerSettings(worker_id=worker_id)
+        self.zenoh = session
+        self.worker_id = worker_id
+        self.capacity = capacity or self.worker_settings.capacity or settings.max_sessions
+        self.physics = PhysicsOptions()
+        self.clock = clock
+        self.scheduler = DeadlineScheduler(
+            period_s=1.0 / self.physics.tick_hz,
+            tolerance_s=self.worker_settings.late_tolerance_ms / 1e3,
+            clock=clock,
+            sleep=sleep,
+            stages=STAGES,
+        )
+        self.sessions: dict[str, HostedSession] = {}  # registry, under _lock (reserved on open, removed on close)
+        self._lock = threading.Lock()
+        self._ticking: list[HostedSession] = []  # tick thread only
+        self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
+        self._prep = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-prep")
+        self._scenes: set[str] = set()
+        self._draining = False
+        self._drain_deadline_ns: int | None = None
+        self._stopped = threading.Event()
+        self._stats_every = max(1, round(self.worker_settings.stats_interval_s * self.physics.tick_hz))
+        self._thread: threading.Thread | None = None
+        self._token: Any = None
+        self._worker_entities: list[Any] = []
+        self._count_lock = threading.Lock()
+        self.inputs_received = 0  # every session, since start (Zenoh callbacks, under _count_lock)
+        self.malformed_inputs = 0
+        self.io_ns = 0  # Zenoh callback time (parse + hand-over) of inputs, off the tick thread
+        self.episodes_started = 0
+        self.episodes_ended = 0
+
+    # ---- lifecycle ----------------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Declare the worker's Zenoh entities and start the tick thread."""
+        if self._thread is not None:
+            raise RuntimeError("the worker runtime is started already")
+        z = self.zenoh
+        wid = self.worker_id
+        self._worker_entities = [
+            z.declare_queryable(keys.worker_load(wid), self._on_load),
+            z.declare_queryable(protocol.worker_session_key(wid, "open"), self._on_open),
+            z.declare_queryable(protocol.worker_session_key(wid, "close"), self._on_close),
+        ]
+        for scene in self.worker_settings.preload:
+            robot, task = scene.split("/")
+            self._prep.submit(self._preload, robot, task)
+        self.scheduler.start()
+        self._thread = threading.Thread(target=self._run, name=f"vrx-tick-{wid}", daemon=True)
+        self._thread.start()
+        self._token = z.liveliness().declare_token(keys.worker_liveliness(wid))
+        log.info("worker started", extra={"worker_id": wid, "capacity": self.capacity})
+
+    def drain(self, timeout_s: float | None = None) -> None:
+        """Stop accepting sessions and episodes; end running episodes after timeout_s (default: the settings'
+        drain timeout). Safe to call from a signal handler: it only sets flags. A second call can shorten it."""
+        timeout = self.worker_settings.drain_timeout_s if timeout_s is None else timeout_s
+        deadline = self.clock() + round(timeout * NS_PER_S)
+        if self._drain_deadline_ns is None or deadline < self._drain_deadline_ns:
+            self._drain_deadline_ns = deadline
+        self._draining = True
+
+    @property
+    def draining(self) -> bool:
+        return self._draining
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until the runtime has drained and stopped (True) or timeout passes (False)."""
+        return self._stopped.wait(timeout)
+
+    def close(self, timeout_s: float = 0.0) -> None:
+        """Drain (ending episodes after timeout_s) and wait for the runtime to stop."""
+        if self._thread is None:
+            return
+        self.drain(timeout_s)
+        self._stopped.wait()
+        self._thread.join()
+
+    def __enter__(self) -> WorkerRuntime:
+        self.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # ---- observation ----------------------------------------------------------------------------------------
+    def stats(self) -> SchedulerStats:
+        return self.scheduler.stats()
+
+    def load(self) -> worker_pb2.WorkerLoad:
+        st = self.scheduler.stats()
+        with self._lock:
+            n = len(self.sessions)
+            scenes = sorted(self._scenes)
+        return worker_pb2.WorkerLoad(
+            worker_id=self.worker_id,
+            sessions=n,
+            capacity=self.capacity,
+            scenes=scenes,
+            tick_rate_hz=st.tick_rate_hz,
+            late_ticks_pct=st.late_pct,
+            draining=self._draining,
+        )
+
+    def io_overhead_us(self) -> dict[str, float]:
+        """Mean per session-tick of the Zenoh side of a tick (inputs handed in, state rendered and published),
+        plus the callback time spent per received input off the tick thread."""
+        st = self.scheduler.stats()
+        s = st.stages_us
+        with self._count_lock:
+            received, io_ns = self.inputs_received - self.malformed_inputs, self.io_ns
+        return {
+            "inputs_us": s.get("inputs", 0.0),
+            "render_us": s.get("render", 0.0),
+            "publish_us": s.get("publish", 0.0),
+            "per_tick_us": s.get("inputs", 0.0) + s.get("render", 0.0) + s.get("publish", 0.0),
+            "callback_us_per_input": io_ns / max(received, 1) / 1e3,
+        }
+
+    # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------
+    def _on_load(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, self.load().SerializeToString())
+
+    def _on_open(self, query: zenoh.Query) -> None:
+        params = query.parameters
+        sid = params.get(protocol.SESSION_ID) or ""
+        operator = params.get(protocol.OPERATOR_ID) or "anonymous"
+        try:
+            keys.session_input(sid)
+        except ValueError as exc:
+            _reply(query, 0, False, f"open: {exc}")
+            return
+        with self._lock:
+            if sid in self.sessions:
+                _reply(query, 0, True)  # idempotent: a retry after a lost reply
+                return
+            if self._draining:
+                _reply(query, 0, False, f"{DRAINING}: no new sessions")
+                return
+            if len(self.sessions) >= self.capacity:
+                _reply(query, 0, False, f"worker full: {len(self.sessions)} of {self.capacity} sessions hosted")
+                return
+            hosted = HostedSession(sid, operator, last_activity_ns=self.clock())
+            self.sessions[sid] = hosted
+        try:
+            self._prep.submit(self._declare, hosted, query)
+        except RuntimeError:  # the runtime is stopping: its preparation thread is shut down
+            with self._lock:
+                self.sessions.pop(sid, None)
+            _reply(query, 0, False, f"{DRAINING}: no new sessions")
+
+    def _on_close(self, query: zenoh.Query) -> None:
+        sid = query.parameters.get(protocol.SESSION_ID) or ""
+        with self._lock:
+            hosted = self.sessions.get(sid)
+        if hosted is None or self._stopped.is_set():
+            _reply(query, 0, False, f"close: session {sid!r} is not hosted by worker {self.worker_id}")
+            return
+        self._commands.put(_Close(hosted, "session closed", query))
+
+    def _on_input(self, hosted: HostedSession, sample: zenoh.Sample) -> None:
+        t0 = time.perf_counter_ns()
+        hosted.last_activity_ns = self.clock()
+        try:
+            msg = input_pb2.OperatorInput.FromString(sample.payload.to_bytes())
+        except Exception as exc:  # DecodeError and anything a garbled buffer raises: count, drop, carry on
+            with hosted._lock:
+                hosted.received += 1
+                hosted.malformed += 1
+                first = hosted.malformed == 1
+            with self._count_lock:
+                self.inputs_received += 1
+                self.malformed_inputs += 1
+            if first:
+                log.warning(
+                    "malformed operator input dropped (further ones are only counted)",
+                    extra={"session_id": hosted.session_id, "error": str(exc), "bytes": len(sample.payload)},
+                )
+            return
+        with hosted._lock:
+            hosted.received += 1
+            overflow = hosted.inbox.qsize() >= INBOX_LIMIT
+            if overflow:
+                hosted.overflow += 1
+        if not overflow:
+            hosted.inbox.put(msg)
+        dt = time.perf_counter_ns() - t0
+        with self._count_lock:
+            self.inputs_received += 1
+            self.io_ns += dt
+
+    def _on_control(self, hosted: HostedSession, query: zenoh.Query) -> None:
+        hosted.last_activity_ns = self.clock()
+        payload = query.payload
+        try:
+            req = episode_pb2.ControlRequest.FromString(payload.to_bytes() if payload is not None else b"")
+        except Exception as exc:
+            _reply(query, 0, False, f"malformed control request: {exc}")
+            return
+        if req.WhichOneof("request") is None:
+            _reply(query, req.seq, False, "empty control request: set start, reset or end")
+            return
+        self._commands.put(_Control(hosted, req, query))
+
+    # ---- preparation thread ----------------------------------------------------------------------------------
+    def _preload(self, robot: str, task: str) -> None:
+        error = check_scene(robot, task)
+        if error is not None:
+            log.error("preload skipped", extra={"scene": f"{robot}/{task}", "error": error})
+            return
+        self._world(robot, task)
+
+    def _world(self, robot: str, task: str) -> World:
+        t0 = time.perf_counter()
+        world = shared_world(robot, task)
+        scene = f"{robot}/{task}"
+        with self._lock:
+            new = scene not in self._scenes
+            self._scenes.add(scene)
+        if new:
+            log.info("scene compiled", extra={"scene": scene, "seconds": round(time.perf_counter() - t0, 3)})
+        return world
+
+    def _declare(self, hosted: HostedSession, query: zenoh.Query) -> None:
+        z, sid = self.zenoh, hosted.session_id
+        try:
+            hosted.state_pub = z.declare_publisher(keys.session_state(sid), express=True)
+            hosted.events_pub = z.declare_publisher(keys.session_events(sid))
+            hosted.subscriber = z.declare_subscriber(keys.session_input(sid), lambda s: self._on_input(hosted, s))
+            hosted.control_q = z.declare_queryable(keys.session_control(sid), lambda q: self._on_control(hosted, q))
+        except Exception as exc:
+            log.exception("could not declare the session's entities", extra={"session_id": sid})
+            self._undeclare(hosted)
+            with self._lock:
+                self.sessions.pop(sid, None)
+            _reply(query, 0, False, f"open: {exc}")
+            return
+        self._commands.put(_Attach(hosted))
+        log.info("session opened", extra={"session_id": sid, "operator_id": hosted.operator_id})
+        _reply(query, 0, True)
+
+    def _undeclare(self, hosted: HostedSession) -> None:
+        for name in ("control_q", "subscriber", "state_pub", "events_pub"):
+            entity = getattr(hosted, name)
+            if entity is not None:
+                try:
+                    entity.undeclare()
+                except Exception:
+                    log.debug("undeclare failed", exc_info=True)
+                setattr(hosted, name, None)
+
+    def _prepare(self, hosted: HostedSession, params: StartParams, seq: int, query: Any) -> None:
+        """Compile or reuse the world, make or reuse the SimSession, start the episode (tick thread waits)."""
+        try:
+            world = self._world(params.robot, params.task)
+            sim = hosted.sim
+            if sim is None or sim.world is not world or sim.mode != params.mode:
+                sim = SimSession(
+                    world,
+                    mode=params.mode,
+                    operator_id=hosted.operator_id,
+                    out_dir=self.settings.trajectory_dir,
+                    campaign_id=params.campaign_id,
+                    flush_interval_ticks=self.settings.flush_interval_ticks,
+                )
+            sim.campaign_id = params.campaign_id
+            sim.start_episode(params.seed)
+        except (VrxSimError, OSError, ValueError) as exc:
+            self._commands.put(_Prepared(hosted, seq, query, None, f"start: {exc}"))
+            return
+        except Exception as exc:  # a bug: refuse this start, keep the worker
+            log.exception("start failed", extra={"session_id": hosted.session_id})
+            self._commands.put(_Prepared(hosted, seq, query, None, f"start: internal error: {exc}"))
+            return
+        self._commands.put(_Prepared(hosted, seq, query, sim))
+
+    # ---- tick thread ---------------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            self.scheduler.run(self._tick, self._drained)
+        except Exception:
+            log.exception("tick loop failed: ending every episode")
+        finally:
+            self._finish()
+
+    def _tick(self, info: TickInfo) -> None:
+        clock, sched = time.perf_counter_ns, self.scheduler
+        t0 = clock()
+        self._process_commands()
+        sched.add_stage("commands", clock() - t0)
+        for hosted in self._ticking:
+            self._tick_session(hosted)
+        if info.index % self.physics.tick_hz == 0:
+            self._reap_idle()
+        if info.index % self._stats_every == 0 and info.index and self._ticking:
+            log.info("tick stats", extra={"sessions": len(self._ticking), **self.scheduler.stats().to_json()})
+
+    def _tick_session(self, hosted: HostedSession) -> None:
+        sim = hosted.sim
+        inbox = hosted.inbox
+        if sim is None or hosted.pending or not sim.active:
+            while not inbox.empty():  # between episodes: the headset streams on, nothing to apply it to
+                inbox.get_nowait()
+            return
+        clock, sched = time.perf_counter_ns, self.scheduler
+        t0 = clock()
+        offered = accepted = 0
+        while not inbox.empty():
+            offered += 1
+            accepted += sim.offer_input(inbox.get_nowait())
+        hosted.offered += offered
+        hosted.accepted += accepted
+        t1 = clock()
+        tm = sim.timings
+        before = (tm.control_ns, tm.physics_ns, tm.task_ns, tm.record_ns)
+        try:
+            result = sim.tick()
+        except Exception as exc:  # a bug in one session must not take the others down
+            log.exception("tick failed: episode ended", extra={"session_id": hosted.session_id})
+            if sim.active:
+                sim.end_episode("failed", f"internal error: {exc}")
+            self._publish_outcome(hosted)
+            return
+        t2 = clock()
+        state = session_state(sim, result)
+        t3 = clock()
+        hosted.state_pub.put(state.SerializeToString())
+        hosted.states += 1
+        t4 = clock()
+        sched.add_stage("inputs", t1 - t0)
+        sched.add_stage("control", tm.control_ns - before[0])
+        sched.add_stage("physics", tm.physics_ns - before[1])
+        sched.add_stage("task", tm.task_ns - before[2])
+        sched.add_stage("record", tm.record_ns - before[3])
+        sched.add_stage("render", t3 - t2)
+        sched.add_stage("publish", t4 - t3)
+        if result.done:
+            self._publish_outcome(hosted)
+
+    def _process_commands(self) -> None:
+        commands = self._commands
+        while not commands.empty():
+            cmd = commands.get_nowait()
+            try:
+                self._execute(cmd)
+            except Exception:
+                log.exception("command failed", extra={"command": type(cmd).__name__})
+
+    def _execute(self, cmd: _Command) -> None:
+        if isinstance(cmd, _Attach):
+            if not cmd.hosted.closed:
+                self._ticking.append(cmd.hosted)
+        elif isinstance(cmd, _Close):
+            self._close_session(cmd.hosted, cmd.reason, cmd.query)
+        elif isinstance(cmd, _Prepared):
+            self._on_prepared(cmd)
+        else:
+            self._control(cmd.hosted, cmd.request, cmd.query)
+
+    def _control(self, hosted: HostedSession, req: episode_pb2.ControlRequest, query: Any) -> None:
+        kind, seq = req.WhichOneof("request"), req.seq
+        if hosted.closed:
+            _reply(query, seq, False, "session closed")
+            return
+        if hosted.pending:
+            _reply(query, seq, False, "a start is in progress: wait for its reply")
+            return
+        if kind == "end":
+            if not hosted.running:
+                _reply(query, seq, False, "no episode is running")
+                return
+            assert hosted.sim is not None
+            hosted.sim.end_episode("ended", req.end or "ended by operator")
+            self._publish_outcome(hosted)
+            _reply(query, seq, True, episode_id=hosted.episode_id)
+            return
+        if self._draining:
+            _reply(query, seq, False, f"{DRAINING}: no new episodes")
+            return
+        if kind == "start":
+            s = req.start
+            robot = s.robot or self.settings.robot
+            error = check_scene(robot, s.task)
+            mode = protocol.MODE_NAMES.get(int(s.mode))
+            if error is None and mode is None:
+                error = f"unknown control mode {int(s.mode)}"
+            if error is None and hosted.running:
+                error = "an episode is running: end it before starting another"
+            if error is not None:
+                _reply(query, seq, False, error)
+                return
+            assert mode is not None
+            params = StartParams(robot, s.task, int(s.seed), mode, s.campaign_id)
+        else:  # reset: the same scene and seed again, ending the running episode first
+            if hosted.last_start is None:
+                _reply(query, seq, False, "nothing to reset: no episode was started in this session")
+                return
+            if hosted.running:
+                assert hosted.sim is not None
+                hosted.sim.end_episode("ended", "reset by operator")
+                self._publish_outcome(hosted)
+            params = hosted.last_start
+        hosted.pending = True
+        hosted.last_start = params
+        self._prep.submit(self._prepare, hosted, params, seq, query)
+
+    def _on_prepared(self, cmd: _Prepared) -> None:
+        hosted, sim = cmd.hosted, cmd.sim
+        hosted.pending = False
+        if sim is None:
+            _reply(cmd.query, cmd.seq, False, cmd.error)
+            return
+        hosted.sim = sim
+        header = sim.header
+        assert header is not None
+        if hosted.closed or self._draining:
+            sim.end_episode("ended", "session closed" if hosted.closed else DRAINING)
+            _reply(cmd.query, cmd.seq, False, "session closed" if hosted.closed else f"{DRAINING}: no new episodes")
+            return
+        hosted.episode_id = header.episode_id
+        while not hosted.inbox.empty():  # inputs sent before the start belong to no episode
+            hosted.inbox.get_nowait()
+        self.episodes_started += 1
+        self._publish_event(hosted, episode_pb2.EVENT_KIND_STARTED, f"task={header.task} seed={header.seed}")
+        hosted.state_pub.put(session_state(sim, None).SerializeToString())  # tick 0: the scene before input
+        _reply(cmd.query, cmd.seq, True, episode_id=header.episode_id)
+        log.info(
+            "episode started",
+            extra={
+                "session_id": hosted.session_id,
+                "episode_id": header.episode_id,
+                "task": header.task,
+                "robot": header.robot,
+                "seed": header.seed,
+                "mode": header.control_mode,
+            },
+        )
+
+    def _publish_event(self, hosted: HostedSession, kind: int, detail: str) -> None:
+        sim = hosted.sim
+        tick, t = (sim.tick_count, sim.episode_time) if sim is not None else (0, 0.0)
+        ev = episode_pb2.EpisodeEvent(tick=tick, time=t, kind=kind, detail=detail)  # type: ignore[arg-type]
+        if hosted.events_pub is not None:
+            hosted.events_pub.put(ev.SerializeToString())
+
+    def _publish_outcome(self, hosted: HostedSession) -> None:
+        sim = hosted.sim
+        assert sim is not None
+        out = sim.outcome
+        if out is None:
+            return
+        kind = {"succeeded": episode_pb2.EVENT_KIND_SUCCEEDED, "failed": episode_pb2.EVENT_KIND_FAILED}.get(
+            out.status, episode_pb2.EVENT_KIND_ENDED
+        )
+        self.episodes_ended += 1
+        self._publish_event(hosted, kind, out.reason)
+        log.info(
+            "episode ended",
+            extra={
+                "session_id": hosted.session_id,
+                "episode_id": hosted.episode_id,
+                "status": out.status,
+                "reason": out.reason,
+                "ticks": out.ticks,
+                "path": str(sim.path) if sim.path is not None else None,
+                **hosted.counters(),
+            },
+        )
+
+    def _close_session(self, hosted: HostedSession, reason: str, query: Any = None) -> None:
+        if hosted.closed:
+            _reply(query, 0, True, episode_id=hosted.episode_id)
+            return
+        hosted.closed = True
+        if hosted.running:
+            assert hosted.sim is not None
+            hosted.sim.end_episode("ended", reason)
+            self._publish_outcome(hosted)
+        if hosted in self._ticking:
+            self._ticking.remove(hosted)
+        with self._lock:
+            self.sessions.pop(hosted.session_id, None)
+        self._prep.submit(self._undeclare, hosted)
+        _reply(query, 0, True, episode_id=hosted.episode_id)
+        log.info("session closed", extra={"session_id": hosted.session_id, "reason": reason, **hosted.counters()})
+
+    def _reap_idle(self) -> None:
+        now = self.clock()
+        limit = round(self.worker_settings.idle_timeout_s * NS_PER_S)
+        for hosted in list(self._ticking):
+            if not hosted.pending and now - hosted.last_activity_ns > limit:
+                self._close_session(hosted, f"operator idle for {self.worker_settings.idle_timeout_s:.0f} s")
+
+    def _drained(self) -> bool:
+        """The loop's stop condition: draining, and every episode over or the drain deadline passed."""
+        if not self._draining:
+            return False
+        deadline = self._drain_deadline_ns
+        if deadline is not None and self.clock() >= deadline:
+            return True
+        return not any(h.running or h.pending for h in self._ticking)
+
+    def _finish(self) -> None:
+        """End every episode with 'worker draining', close every session, undeclare, stop."""
+        self._draining = True
+        try:
+            self._process_commands()
+            for hosted in list(self._ticking):
+                self._close_session(hosted, DRAINING)
+            self._prep.shutdown(wait=True)  # preparations in flight finish; their results are refused below
+            while not self._commands.empty():
+                cmd = self._commands.get_nowait()
+                if isinstance(cmd, _Prepared) and cmd.sim is not None and cmd.sim.active:
+                    cmd.sim.end_episode("ended", DRAINING)
+                if isinstance(cmd, _Control):
+                    _reply(cmd.query, cmd.request.seq, False, f"{DRAINING}: no new episodes")
+                elif isinstance(cmd, _Prepared):
+                    _reply(cmd.query, cmd.seq, False, f"{DRAINING}: no new episodes")
+                elif isinstance(cmd, _Attach | _Close):
+                    cmd.hosted.closed = True
+                    self._undeclare(cmd.hosted)
+                    _reply(cmd.query if isinstance(cmd, _Close) else None, 0, True)
+            with self._lock:
+                leftover = list(self.sessions.values())
+                self.sessions.clear()
+            for hosted in leftover:
+                self._undeclare(hosted)
+            for entity in self._worker_entities:
+                try:
+                    entity.undeclare()
+                except Exception:
+                    log.debug("undeclare failed", exc_info=True)
+            self._worker_entities = []
+            if self._token is not None:
+                self._token.undeclare()
+                self._token = None
+            st = self.scheduler.stats()
+            log.info("worker stopped", extra={"worker_id": self.worker_id, **st.to_json()})
+        finally:
+            self._stopped.set()

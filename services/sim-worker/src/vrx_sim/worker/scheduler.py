@@ -1,0 +1,189 @@
+"""Deadline scheduler: one 100 Hz tick for every session of a process, without drift, skips or silent lateness.
+
+Tick k is due at t0 + k * period (each deadline is the previous one plus the period, never "now + period"), so
+a slow tick does not shift the ones after it and 100 ticks take one second of wall time over any stretch. A tick
+that starts more than `tolerance` after its deadline is counted late; when the loop is behind (a slow tick, a
+GC pause, a loaded machine), the due ticks run back to back until it has caught up: ticks are never skipped,
+so simulated time and wall time stay equal and every input is applied in the tick it was due.
+
+The logic is separate from time: the clock (integer nanoseconds) and the sleep are passed in, so tests drive
+the scheduler with a fake clock and production uses time.perf_counter_ns and time.sleep.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+NS_PER_S = 1_000_000_000
+
+Clock = Callable[[], int]  # monotonic nanoseconds
+Sleep = Callable[[float], None]  # seconds
+
+
+@dataclass(frozen=True)
+class TickInfo:
+    """What the tick function is told about the tick it runs."""
+
+    index: int  # 0, 1, 2, ... without gaps
+    deadline_ns: int  # when it was due
+    started_ns: int  # when it started
+    late: bool  # started after deadline + tolerance
+
+    @property
+    def lateness_ns(self) -> int:
+        return self.started_ns - self.deadline_ns
+
+
+@dataclass(frozen=True)
+class SchedulerStats:
+    """A snapshot of the counters (what the worker exports and its load reply carries)."""
+
+    ticks: int
+    late_ticks: int
+    late_pct: float
+    tick_rate_hz: float  # measured from the tick starts of the last rate window (one second)
+    backlog: int  # ticks due now and not yet run (0 when on time)
+    max_backlog: int  # the most ticks that were overdue behind a starting tick (0: never more than one late)
+    max_lateness_ms: float
+    mean_tick_us: float  # time spent in the tick function per tick
+    max_tick_us: float
+    stages_us: dict[str, float] = field(default_factory=dict)  # mean per recorded call of each stage
+
+    def to_json(self) -> dict[str, object]:
+        out: dict[str, object] = {}
+        for k, v in self.__dict__.items():
+            if isinstance(v, dict):
+                out[k] = {s: round(x, 2) for s, x in v.items()}
+            else:
+                out[k] = round(v, 3) if isinstance(v, float) else v
+        return out
+
+
+class DeadlineScheduler:
+    def __init__(
+        self,
+        period_s: float = 0.01,
+        tolerance_s: float = 0.001,
+        clock: Clock = time.perf_counter_ns,
+        sleep: Sleep = time.sleep,
+        rate_window_s: float = 1.0,
+        stages: Iterable[str] = (),
+    ) -> None:
+        if period_s <= 0:
+            raise ValueError(f"period must be positive, not {period_s}")
+        self.period_ns = round(period_s * NS_PER_S)
+        self.tolerance_ns = round(tolerance_s * NS_PER_S)
+        self.clock = clock
+        self.sleep = sleep
+        self.rate_window_ns = round(rate_window_s * NS_PER_S)
+        self.t0_ns: int | None = None
+        self.next_deadline_ns = 0
+        self.ticks = 0
+        self.late_ticks = 0
+        self.max_backlog = 0
+        self.max_lateness_ns = 0
+        self.busy_ns = 0
+        self.max_busy_ns = 0
+        self.tick_rate_hz = 0.0
+        self._starts: deque[int] = deque()
+        # Stage timings: name -> [total ns, calls]. Pre-declared stages keep the dict from growing while another
+        # thread copies it.
+        self._stages: dict[str, list[int]] = {name: [0, 0] for name in stages}
+
+    # ---- pure logic: everything takes `now` --------------------------------------------------------------
+    def start(self, now_ns: int | None = None) -> None:
+        """Tick 0 is due now (or at now_ns)."""
+        self.t0_ns = self.clock() if now_ns is None else now_ns
+        self.next_deadline_ns = self.t0_ns
+
+    @property
+    def started(self) -> bool:
+        return self.t0_ns is not None
+
+    def wait_ns(self, now_ns: int) -> int:
+        """How long until the next tick is due (0: due now or overdue)."""
+        return max(0, self.next_deadline_ns - now_ns)
+
+    def backlog(self, now_ns: int) -> int:
+        """Ticks due at now_ns and not yet started."""
+        if now_ns < self.next_deadline_ns:
+            return 0
+        return (now_ns - self.next_deadline_ns) // self.period_ns + 1
+
+    def begin(self, now_ns: int) -> TickInfo:
+        """Account for the start of the next tick at now_ns and advance the deadline by exactly one period.
+
+        Called early (before the deadline) it still runs the tick: the caller decides when to wait."""
+        if self.t0_ns is None:
+            self.start(now_ns)
+        deadline = self.next_deadline_ns
+        lateness = now_ns - deadline
+        late = lateness > self.tolerance_ns
+        if late:
+            self.late_ticks += 1
+            self.max_backlog = max(self.max_backlog, self.backlog(now_ns) - 1)
+        self.max_lateness_ns = max(self.max_lateness_ns, lateness)
+        info = TickInfo(self.ticks, deadline, now_ns, late)
+        self.ticks += 1
+        self.next_deadline_ns = deadline + self.period_ns
+        starts = self._starts
+        starts.append(now_ns)
+        horizon = now_ns - self.rate_window_ns
+        while starts and starts[0] <= horizon:
+            starts.popleft()
+        span = starts[-1] - starts[0]
+        self.tick_rate_hz = (len(starts) - 1) * NS_PER_S / span if span > 0 else 0.0
+        return info
+
+    def end(self, info: TickInfo, now_ns: int) -> None:
+        busy = now_ns - info.started_ns
+        self.busy_ns += busy
+        self.max_busy_ns = max(self.max_busy_ns, busy)
+
+    def add_stage(self, name: str, ns: int, calls: int = 1) -> None:
+        """Add time spent in one stage of a tick (per session: calls counts the sessions it covered)."""
+        entry = self._stages.get(name)
+        if entry is None:
+            entry = self._stages[name] = [0, 0]
+        entry[0] += ns
+        entry[1] += calls
+
+    def stats(self, now_ns: int | None = None) -> SchedulerStats:
+        """Counters as of now (thread-safe enough to call from another thread: it only reads)."""
+        now = self.clock() if now_ns is None else now_ns
+        n = self.ticks
+        stages = {name: (tot / calls / 1e3 if calls else 0.0) for name, (tot, calls) in list(self._stages.items())}
+        return SchedulerStats(
+            ticks=n,
+            late_ticks=self.late_ticks,
+            late_pct=100.0 * self.late_ticks / n if n else 0.0,
+            tick_rate_hz=self.tick_rate_hz,
+            backlog=self.backlog(now) if self.started else 0,
+            max_backlog=self.max_backlog,
+            max_lateness_ms=max(self.max_lateness_ns, 0) / 1e6,
+            mean_tick_us=self.busy_ns / n / 1e3 if n else 0.0,
+            max_tick_us=self.max_busy_ns / 1e3,
+            stages_us=stages,
+        )
+
+    # ---- with time ------------------------------------------------------------------------------------------
+    def run_once(self, tick: Callable[[TickInfo], object]) -> TickInfo:
+        """Wait for the next deadline (not at all when behind), then run one tick."""
+        if self.t0_ns is None:
+            self.start()
+        now = self.clock()
+        while (wait := self.wait_ns(now)) > 0:
+            self.sleep(wait / NS_PER_S)
+            now = self.clock()
+        info = self.begin(now)
+        tick(info)
+        self.end(info, self.clock())
+        return info
+
+    def run(self, tick: Callable[[TickInfo], object], stop: Callable[[], bool]) -> None:
+        """Run ticks until stop() is true (checked before each tick)."""
+        while not stop():
+            self.run_once(tick)

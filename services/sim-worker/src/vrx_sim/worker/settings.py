@@ -1,0 +1,95 @@
+"""Settings of the worker runtime (VRX_WORKER_*) and of its Zenoh session (VRX_ZENOH_*), from the environment.
+
+The simulation settings proper (robot, data dir, chunking, max sessions) stay in vrx_sim.settings
+(SimWorkerSettings, VRX_SIM_*); these classes add what only a networked worker needs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+from typing import Annotated, Literal
+
+import zenoh
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+_NOT_ID = re.compile(r"[^A-Za-z0-9_\-]")
+
+
+def default_worker_id() -> str:
+    """host-pid, reduced to the characters a key id may hold."""
+    return _NOT_ID.sub("-", f"{socket.gethostname()}-{os.getpid()}")[-64:]
+
+
+def _split(value: object) -> object:
+    """Comma-separated lists from the environment ("a,b"), JSON lists ('["a","b"]') or lists as they are."""
+    if isinstance(value, str):
+        text = value.strip()
+        if text.startswith("["):
+            return json.loads(text)
+        return [part.strip() for part in text.split(",") if part.strip()]
+    return value
+
+
+class ZenohSettings(BaseSettings):
+    """How this process joins the Zenoh network. Multicast scouting is off by default: peers find each other
+    through the explicit endpoints only, which makes loopback tests and deployments deterministic."""
+
+    model_config = SettingsConfigDict(env_prefix="VRX_ZENOH_", env_file=".env", extra="ignore")
+
+    mode: Literal["peer", "client", "router"] = Field("peer", description="Zenoh session mode.")
+    connect: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Endpoints to connect to, e.g. tcp/127.0.0.1:7447 (comma-separated)."
+    )
+    listen: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Endpoints to listen on; empty: Zenoh's default for the mode."
+    )
+    multicast_scouting: bool = Field(False, description="Discover peers by UDP multicast (off: explicit only).")
+
+    @field_validator("connect", "listen", mode="before")
+    @classmethod
+    def _lists(cls, value: object) -> object:
+        return _split(value)
+
+    def config(self) -> zenoh.Config:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(self.listen))
+        return conf
+
+
+class WorkerSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="VRX_WORKER_", env_file=".env", extra="ignore")
+
+    worker_id: str = Field(default_factory=default_worker_id, pattern=r"^[A-Za-z0-9_\-]{1,64}$")
+    capacity: int | None = Field(None, ge=1, description="Sessions hosted at most; default VRX_SIM_MAX_SESSIONS.")
+    drain_timeout_s: float = Field(60.0, ge=0.0, description="After SIGTERM, how long running episodes may go on.")
+    idle_timeout_s: float = Field(
+        120.0, gt=0.0, description="A session without input or control for this long is ended and closed."
+    )
+    late_tolerance_ms: float = Field(1.0, ge=0.0, description="A tick starting later than its deadline + this is late.")
+    preload: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="'robot/task' scenes compiled at start (comma-separated), e.g. panda/push."
+    )
+    log_level: str = Field("INFO", description="Logging level of the worker process.")
+    stats_interval_s: float = Field(30.0, gt=0.0, description="Tick statistics are logged this often.")
+
+    @field_validator("preload", mode="before")
+    @classmethod
+    def _lists(cls, value: object) -> object:
+        return _split(value)
+
+    @field_validator("preload")
+    @classmethod
+    def _scenes(cls, value: list[str]) -> list[str]:
+        for scene in value:
+            if scene.count("/") != 1:
+                raise ValueError(f"preload entry {scene!r} must be 'robot/task', e.g. panda/push")
+        return value

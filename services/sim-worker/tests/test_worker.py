@@ -1,0 +1,390 @@
+"""The sim-worker runtime: deadline scheduler (fake clock), rendering, and a worker behind real Zenoh on loopback
+(peer mode, explicit tcp/127.0.0.1 endpoints, multicast scouting off) driven by the fake headset client."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import zenoh
+
+from vrx.v1 import episode_pb2, input_pb2, state_pb2, worker_pb2
+from vrx_schemas import keys
+from vrx_sim.collect import scripted_operator
+from vrx_sim.recording import read_trajectory
+from vrx_sim.session import SimSession
+from vrx_sim.settings import SimWorkerSettings
+from vrx_sim.worker import protocol
+from vrx_sim.worker.client import ClientError, HeadsetClient, RemoteScene
+from vrx_sim.worker.render import body_poses, session_state
+from vrx_sim.worker.runtime import WorkerRuntime
+from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
+from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
+from vrx_sim.world import shared_world
+
+PERIOD_NS = 10_000_000
+WAIT_S = 20.0  # generous: CI machines are loaded
+
+
+# ---- scheduler, fake clock ---------------------------------------------------------------------------------
+class FakeClock:
+    def __init__(self, oversleep_ns: int = 0) -> None:
+        self.now = 1_000_000_000_000
+        self.oversleep_ns = oversleep_ns  # a real sleep returns late
+
+    def __call__(self) -> int:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += round(seconds * NS_PER_S) + self.oversleep_ns
+
+
+def run_ticks(clock: FakeClock, n: int, cost_ns: Callable[[int], int]) -> tuple[DeadlineScheduler, list[TickInfo], int]:
+    sched = DeadlineScheduler(period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep)
+    sched.start()
+    t0 = clock.now
+    infos: list[TickInfo] = []
+
+    def tick(info: TickInfo) -> None:
+        infos.append(info)
+        clock.now += cost_ns(info.index)
+
+    sched.run(tick, lambda: len(infos) >= n)
+    return sched, infos, t0
+
+
+def test_scheduler_deadlines_do_not_drift_over_1000_ticks() -> None:
+    rng = np.random.default_rng(0)
+    costs = rng.integers(0, 9_000_000, size=1000)  # up to 9 ms of a 10 ms period
+    clock = FakeClock(oversleep_ns=300_000)  # every sleep returns 0.3 ms late, as an OS does
+    sched, infos, t0 = run_ticks(clock, 1000, lambda i: int(costs[i]))
+    assert [i.index for i in infos] == list(range(1000))
+    assert [i.deadline_ns - t0 for i in infos] == [k * PERIOD_NS for k in range(1000)]
+    lateness = np.array([i.lateness_ns for i in infos])
+    assert lateness.min() >= 0 and lateness.max() <= 300_000  # oversleep never accumulates
+    st = sched.stats()
+    assert st.ticks == 1000 and st.late_ticks == 0 and st.late_pct == 0.0
+    assert st.tick_rate_hz == pytest.approx(100.0, rel=0.01)
+    assert clock.now - t0 < 1000 * PERIOD_NS  # the 1000th tick ended within its own period
+
+
+def test_scheduler_counts_late_ticks_and_catches_up_without_skipping() -> None:
+    clock = FakeClock()
+    # tick 5 takes 35 ms: ticks 6, 7, 8 are due before it ends and run back to back; tick 9 is on time again
+    sched, infos, t0 = run_ticks(clock, 20, lambda i: 35_000_000 if i == 5 else 1_000_000)
+    assert [i.index for i in infos] == list(range(20))
+    assert [i.deadline_ns - t0 for i in infos] == [k * PERIOD_NS for k in range(20)]  # none skipped
+    late = [i.index for i in infos if i.late]
+    assert late == [6, 7, 8]
+    assert infos[7].started_ns == infos[6].started_ns + 1_000_000  # back to back
+    assert infos[9].started_ns == infos[9].deadline_ns  # caught up: waits for its deadline again
+    st = sched.stats(clock.now)
+    assert st.late_ticks == 3 and st.late_pct == pytest.approx(15.0)
+    assert st.max_backlog == 2 and st.backlog == 0
+    assert st.max_lateness_ms == pytest.approx(25.0)  # tick 6: due at 60 ms, started at 85
+
+
+def test_scheduler_reports_backlog_and_stage_timings() -> None:
+    sched = DeadlineScheduler(period_s=0.01, clock=lambda: 0, stages=("physics",))
+    sched.start(0)
+    assert sched.backlog(0) == 1 and sched.backlog(25_000_000) == 3
+    info = sched.begin(25_000_000)
+    assert info.late and info.lateness_ns == 25_000_000 and sched.next_deadline_ns == PERIOD_NS
+    sched.add_stage("physics", 3000, calls=2)
+    sched.add_stage("physics", 3000)
+    assert sched.stats(25_000_000).stages_us["physics"] == pytest.approx(2.0)  # 6 us over 3 session-ticks
+
+
+# ---- rendering ------------------------------------------------------------------------------------------------
+def _inputs(n: int, seed: int = 3) -> list[input_pb2.OperatorInput | None]:
+    session = SimSession(shared_world("panda", "push"), mode="controller")
+    session.start_episode(seed)
+    op = scripted_operator(session, seed)
+    out = []
+    for _ in range(n):
+        msg = op.act(session.tick_count / 100)
+        out.append(msg)
+        if msg is not None:
+            session.offer_input(msg)
+        session.tick()
+    return out
+
+
+def test_session_state_has_current_float32_poses_and_echoes_the_applied_input() -> None:
+    world = shared_world("panda", "push")
+    inputs = _inputs(120)
+    plain, rendered = SimSession(world), SimSession(world)
+    for s in (plain, rendered):
+        s.start_episode(3)
+    state = state_pb2.SessionState()
+    for msg in inputs:
+        for s in (plain, rendered):
+            if msg is not None:
+                s.offer_input(msg)
+        plain.tick()
+        result = rendered.tick()
+        state = session_state(rendered, result, stamp_ns=42)
+    # rendering (mj_kinematics on the session's data) leaves the simulation bitwise unchanged
+    assert np.array_equal(plain.data.qpos, rendered.data.qpos)
+    assert np.array_equal(plain.data.qvel, rendered.data.qvel)
+    nbody = world.model.nbody
+    pos, quat = body_poses(state, nbody)
+    assert pos.shape == (nbody, 3) and quat.shape == (nbody, 4)
+    check = mujoco.MjData(world.model)
+    check.qpos[:], check.mocap_pos[:], check.mocap_quat[:] = (
+        plain.data.qpos,
+        plain.data.mocap_pos,
+        plain.data.mocap_quat,
+    )
+    mujoco.mj_kinematics(world.model, check)
+    assert np.array_equal(pos, check.xpos.astype(np.float32))  # poses of qpos now, not of the last substep
+    assert np.array_equal(quat, check.xquat.astype(np.float32))
+    last = next(m for m in reversed(inputs) if m is not None)
+    assert state.tick == 120 and state.sim_time == pytest.approx(1.2)
+    assert state.input_seq == last.seq and state.input_stamp_ns == last.stamp_ns and state.state_stamp_ns == 42
+    # the client's view from the state alone: the tool centre and cube where the simulation has them
+    scene = RemoteScene(world, 3)
+    scene.update(state)
+    assert np.allclose(scene.tcp(), check.site_xpos[world.index.ee_site], atol=1e-5)
+    assert np.allclose(scene.cube(), rendered.task.cube_pos(rendered.data), atol=1e-5)
+    assert np.allclose(scene.target(), rendered.task.target)
+
+
+# ---- a worker on loopback ---------------------------------------------------------------------------------------
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def open_peer(connect: str) -> zenoh.Session:
+    return zenoh.open(ZenohSettings(connect=[connect], listen=["tcp/127.0.0.1:0"]).config())
+
+
+def port_open(endpoint: str) -> bool:
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    try:
+        with socket.create_connection((host, int(port)), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+@dataclass
+class Worker:
+    runtime: WorkerRuntime
+    endpoint: str
+    data_dir: Path
+    peers: list[zenoh.Session]
+
+    def peer(self) -> zenoh.Session:
+        s = open_peer(self.endpoint)
+        self.peers.append(s)
+        return s
+
+    def client(self, **kw: object) -> HeadsetClient:
+        c = HeadsetClient(self.peer(), self.runtime.worker_id, timeout_s=WAIT_S, **kw)  # type: ignore[arg-type]
+        return c
+
+
+@pytest.fixture
+def make_worker(tmp_path: Path) -> Iterator[Callable[..., Worker]]:
+    made: list[tuple[Worker, zenoh.Session]] = []
+
+    def make(capacity: int = 4, **settings: object) -> Worker:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        zs = zenoh.open(ZenohSettings(listen=[endpoint]).config())
+        wid = f"test-{len(made)}-{os.getpid()}"
+        runtime = WorkerRuntime(
+            SimWorkerSettings(data_dir=tmp_path),
+            zs,
+            wid,
+            capacity=capacity,
+            worker_settings=WorkerSettings(worker_id=wid, **settings),  # type: ignore[arg-type]
+        )
+        runtime.start()
+        w = Worker(runtime, endpoint, tmp_path / "trajectories", [])
+        made.append((w, zs))
+        return w
+
+    yield make
+    for w, zs in made:
+        w.runtime.close()
+        for p in w.peers:
+            p.close()  # type: ignore[no-untyped-call]
+        zs.close()  # type: ignore[no-untyped-call]
+
+
+def wait_for(what: str, cond: Callable[[], object], timeout_s: float = WAIT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(0.02)
+
+
+def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[..., Worker]) -> None:
+    worker = make_worker(capacity=2)
+    with worker.client() as client:
+        report = client.run_episode("push", seed=3, max_wall_s=40.0)
+    # an outcome came back over the events key, states streamed, inputs were applied
+    # the task's own outcome (real time on a loaded machine: a scripted person may fail, as people do), not the
+    # client's time budget running out
+    assert report.status in ("succeeded", "failed"), report.summary()
+    assert report.states >= 300 and report.inputs_sent >= 200, report.summary()
+    assert report.latency_ms and report.latency(50) < 1000.0
+    assert report.dropped_frames <= report.states // 10
+    kinds = [e.kind for e in client.events]
+    assert kinds[0] == episode_pb2.EVENT_KIND_STARTED and kinds[-1] in protocol.OUTCOME_KINDS
+    files = sorted(worker.data_dir.glob("push_controller_000003_*.mcap"))
+    assert len(files) == 1
+    traj = read_trajectory(files[0])
+    assert traj.header.episode_id == report.episode_id and not traj.interrupted and not traj.truncated
+    assert traj.outcome is not None and traj.outcome.status == report.status
+    assert 0 <= len(traj) - 1 - report.last_tick <= 5  # the client saw the ticks up to (about) the last
+    assert len(traj.inputs) > 0.5 * report.inputs_sent  # applied inputs are recorded (the newest per tick)
+    st = worker.runtime.stats()
+    assert st.ticks > 300 and st.stages_us["publish"] > 0
+
+
+def test_malformed_input_is_counted_and_the_session_carries_on(make_worker: Callable[..., Worker]) -> None:
+    worker = make_worker()
+    with worker.client() as client:
+        reply = client.start("push", seed=1)
+        assert reply.ok, reply.error
+        client.send_raw(b"\xff\xff\xff")  # a truncated varint: no OperatorInput
+        hosted = worker.runtime.sessions[client.session_id]
+        wait_for("the malformed input to be counted", lambda: hosted.malformed == 1)
+        for seq in (1, 2, 3):
+            client.send_raw(input_pb2.OperatorInput(seq=seq, stamp_ns=seq).SerializeToString())
+            wait_for(
+                f"a state applying input {seq}",
+                lambda seq=seq: (s := client.latest_state()) is not None and s.input_seq == seq,  # type: ignore[misc]
+            )
+        assert worker.runtime.malformed_inputs == 1 and hosted.accepted == 3
+        end = client.end("test over")
+        assert end.ok and end.episode_id == reply.episode_id, end.error
+        again = client.end()
+        assert not again.ok and "no episode" in again.error
+    (path,) = worker.data_dir.glob("push_*.mcap")
+    traj = read_trajectory(path)
+    assert traj.outcome is not None and traj.outcome.status == "ended" and traj.outcome.reason == "test over"
+    assert [m.seq for m in traj.inputs] == [1, 2, 3]
+
+
+def test_control_errors_name_what_is_wrong(make_worker: Callable[..., Worker]) -> None:
+    worker = make_worker()
+    with worker.client() as client:
+        reply = client.start("juggle", seed=0)
+        assert not reply.ok and "juggle" in reply.error and "push" in reply.error
+        assert reply.seq == 1
+        bad_robot = client.start("push", seed=0, robot="../../etc/passwd")
+        assert not bad_robot.ok and "unknown robot" in bad_robot.error
+        assert not client.reset().ok
+        raw = next(iter(client.zenoh.get(keys.session_control(client.session_id), payload=b"\xff", timeout=WAIT_S)))
+        assert raw.ok is not None
+        assert "malformed" in episode_pb2.ControlReply.FromString(raw.ok.payload.to_bytes()).error
+    assert not list(worker.data_dir.glob("*.mcap"))
+
+
+def query_load(session: zenoh.Session, worker_id: str) -> worker_pb2.WorkerLoad:
+    for reply in session.get(keys.worker_load(worker_id), timeout=WAIT_S):
+        assert reply.ok is not None
+        return worker_pb2.WorkerLoad.FromString(reply.ok.payload.to_bytes())
+    raise AssertionError("no load reply")
+
+
+def test_a_full_worker_refuses_a_new_session(make_worker: Callable[..., Worker]) -> None:
+    worker = make_worker(capacity=1)
+    first, second = worker.client(), worker.client()
+    first.open()
+    with pytest.raises(ClientError, match="full"):
+        second.open()
+    load = query_load(worker.peer(), worker.runtime.worker_id)
+    assert load.worker_id == worker.runtime.worker_id and load.sessions == 1 and load.capacity == 1
+    assert not load.draining and load.tick_rate_hz > 10  # ticking (100 Hz unless the machine is starved)
+    first.open()  # opening again is idempotent, not a second session
+    first.close()
+    wait_for("the session to close", lambda: not worker.runtime.sessions)
+    second.open()
+    second.close()
+
+
+def test_drain_refuses_new_work_then_ends_running_episodes_and_closes_files(
+    make_worker: Callable[..., Worker],
+) -> None:
+    worker = make_worker()
+    runtime = worker.runtime
+    client = worker.client()
+    client.open()
+    assert client.start("push", seed=2).ok
+    runtime.drain(timeout_s=3.0)
+    ticks_at_drain = runtime.stats().ticks
+    with pytest.raises(ClientError, match="draining"):
+        worker.client().open()
+    assert query_load(worker.peer(), runtime.worker_id).draining
+    wait_for("the episode to go on while draining", lambda: runtime.stats().ticks > ticks_at_drain + 20)
+    assert runtime.sessions[client.session_id].running
+    assert runtime.wait(WAIT_S), "the worker did not stop after its drain deadline"
+    outcome = client.wait_outcome(timeout_s=WAIT_S)
+    assert outcome is not None and outcome.kind == episode_pb2.EVENT_KIND_ENDED and outcome.detail == "worker draining"
+    (path,) = worker.data_dir.glob("push_*.mcap")
+    traj = read_trajectory(path)
+    assert not traj.interrupted and not traj.truncated
+    assert traj.outcome is not None and traj.outcome.reason == "worker draining" and len(traj) > 20
+    assert not runtime.sessions
+
+
+def live_workers(session: zenoh.Session) -> list[str]:
+    return [str(r.ok.key_expr) for r in session.liveliness().get(keys.ALL_WORKERS, timeout=5) if r.ok is not None]
+
+
+def test_liveliness_token_is_visible_until_the_worker_stops(make_worker: Callable[..., Worker]) -> None:
+    worker = make_worker()
+    observer = worker.peer()
+    token = keys.worker_liveliness(worker.runtime.worker_id)
+    wait_for("the worker's liveliness token", lambda: token in live_workers(observer))
+    worker.runtime.close()
+    wait_for("the token to go", lambda: token not in live_workers(observer))
+
+
+def test_worker_process_serves_until_sigterm_then_exits_cleanly(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = {
+        **os.environ,
+        "VRX_ZENOH_LISTEN": endpoint,
+        "VRX_WORKER_WORKER_ID": "proc-worker",
+        "VRX_WORKER_CAPACITY": "3",
+        "VRX_SIM_DATA_DIR": str(tmp_path),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    observer: zenoh.Session | None = None
+    try:
+        wait_for("the worker process to listen", lambda: proc.poll() is None and port_open(endpoint), 60)
+        observer = open_peer(endpoint)
+        token = keys.worker_liveliness("proc-worker")
+        wait_for("the worker process's token", lambda: token in live_workers(observer), 30)
+        assert query_load(observer, "proc-worker").capacity == 3
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert '"msg": "draining"' in err and '"msg": "exited"' in err  # JSON log lines
+        wait_for("the token to go", lambda: token not in live_workers(observer))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if observer is not None:
+            observer.close()  # type: ignore[no-untyped-call]
