@@ -28,6 +28,7 @@ def test_session_keys_share_one_prefix_per_session() -> None:
     assert keys.session_state("s1") == "vrx/session/s1/state"
     assert keys.session_control("s1").startswith("vrx/session/s1/")
     assert keys.worker_liveliness("w-3") == "vrx/workers/w-3"
+    assert keys.worker_sessions("w-3", "open") == "vrx/workers/w-3/sessions/open"
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "*", "x" * 65, "sp ace"])

@@ -44,4 +44,11 @@ def worker_load(worker_id: str) -> str:
     return f"{ROOT}/workers/{_checked('worker', worker_id)}/load"
 
 
+def worker_sessions(worker_id: str, verb: str) -> str:
+    """Queryable of a worker that opens or closes sessions on it (verb: 'open' or 'close')."""
+    if verb not in ("open", "close"):
+        raise ValueError(f"verb must be 'open' or 'close', not {verb!r}")
+    return f"{ROOT}/workers/{_checked('worker', worker_id)}/sessions/{verb}"
+
+
 ALL_WORKERS = f"{ROOT}/workers/*"

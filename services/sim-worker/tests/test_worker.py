@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import signal
 import socket
@@ -24,6 +25,7 @@ from vrx_sim.collect import scripted_operator
 from vrx_sim.recording import read_trajectory
 from vrx_sim.session import SimSession
 from vrx_sim.settings import SimWorkerSettings
+from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import protocol
 from vrx_sim.worker.client import ClientError, HeadsetClient, RemoteScene
 from vrx_sim.worker.render import body_poses, session_state
@@ -377,11 +379,23 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(tmp_path: Path) 
         token = keys.worker_liveliness("proc-worker")
         wait_for("the worker process's token", lambda: token in live_workers(observer), 30)
         assert query_load(observer, "proc-worker").capacity == 3
+        with HeadsetClient(observer, "proc-worker") as client:
+            started = client.start("push", seed=2)
+            assert started.ok, started.error
+            wait_for("a state", lambda: (st := client.latest_state()) is not None and st.tick > 20, 30)
+            ended = client.end("test over")
+            assert ended.ok, ended.error
         proc.send_signal(signal.SIGTERM)
-        _out, err = proc.communicate(timeout=30)
+        _out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
         assert '"msg": "draining"' in err and '"msg": "exited"' in err  # JSON log lines
         wait_for("the token to go", lambda: token not in live_workers(observer))
+        # The episode went from the spool to the object store and was registered before the process exited.
+        (record,) = LocalRegistry(tmp_path / "registry.sqlite").records()
+        assert record.episode_id == started.episode_id and record.status == "ended"
+        stored = tmp_path / "objects" / record.object_key
+        assert stored.is_file() and hashlib.sha256(stored.read_bytes()).hexdigest() == record.sha256
+        assert not any((tmp_path / "spool" / "ready").glob("*.mcap"))
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -81,7 +81,7 @@ class SimSession:
         out_dir: Path | None = None,
         campaign_id: str = "",
         flush_interval_ticks: int = 50,
-        on_closed: Callable[[Path], None] | None = None,
+        on_closed: Callable[[Path], object] | None = None,
     ) -> None:
         self.world = world
         self.mode = mode

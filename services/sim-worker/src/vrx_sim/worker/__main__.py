@@ -11,16 +11,20 @@ from __future__ import annotations
 import logging
 import signal
 import sys
+import threading
+import time
 from types import FrameType
 
 import zenoh
 
 from vrx_sim.settings import SimWorkerSettings
+from vrx_sim.storage import LocalRegistry, Spool, TrajectoryStore, Uploader, default_store_url
 from vrx_sim.worker import logs
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
 
 log = logging.getLogger("vrx_sim.worker")
+UPLOAD_DRAIN_S = 10.0
 
 
 def main() -> int:
@@ -28,6 +32,14 @@ def main() -> int:
     logs.configure(worker_settings.log_level)
     sim_settings = SimWorkerSettings()
     zenoh_settings = ZenohSettings()
+    # Spool first: files a killed predecessor left behind become interrupted trajectories before any session.
+    spool = Spool(sim_settings.spool_dir, keep_done=sim_settings.keep_uploaded)
+    recovered = spool.recover()
+    store = TrajectoryStore.from_url(sim_settings.store_url or default_store_url(sim_settings.data_dir))
+    uploader = Uploader(spool, store, LocalRegistry(sim_settings.registry_path))
+    uploads_stop = threading.Event()
+    uploads = threading.Thread(target=uploader.run, args=(uploads_stop.is_set,), name="vrx-upload", daemon=True)
+    uploads.start()
     session = zenoh.open(zenoh_settings.config())
     runtime = WorkerRuntime(
         sim_settings,
@@ -35,6 +47,7 @@ def main() -> int:
         worker_settings.worker_id,
         capacity=worker_settings.capacity,
         worker_settings=worker_settings,
+        spool=spool,
     )
     signals = 0
 
@@ -59,12 +72,17 @@ def main() -> int:
             "zid": str(session.zid()),
             "listen": zenoh_settings.listen,
             "connect": zenoh_settings.connect,
-            "trajectory_dir": str(sim_settings.trajectory_dir),
+            "spool": str(sim_settings.spool_dir),
+            "recovered": len(recovered.recovered),
+            "quarantined": len(recovered.quarantined),
         },
     )
     while not runtime.wait(0.5):
         pass
     session.close()  # type: ignore[no-untyped-call]
+    uploads_stop.set()
+    uploads.join()
+    uploader.drain(time.time() + UPLOAD_DRAIN_S)  # one more try for what the episodes just closed
     log.info("exited", extra={"worker_id": runtime.worker_id})
     return 0
 

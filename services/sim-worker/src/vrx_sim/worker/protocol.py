@@ -44,10 +44,8 @@ OUTCOME_KINDS = frozenset(
 
 
 def worker_session_key(worker_id: str, verb: SessionVerb) -> str:
-    """The key of a worker's open/close queryable (the only place it is spelled)."""
-    if verb not in ("open", "close"):
-        raise ValueError(f"verb must be 'open' or 'close', not {verb!r}")
-    return f"{keys.worker_load(worker_id)}/{verb}"
+    """The key of a worker's open/close queryable (spelled in vrx_schemas.keys)."""
+    return keys.worker_sessions(worker_id, verb)
 
 
 def session_selector(worker_id: str, verb: SessionVerb, session_id: str, operator_id: str = "") -> str:

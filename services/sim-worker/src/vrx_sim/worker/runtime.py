@@ -45,6 +45,7 @@ from vrx_sim.robots.description import DESCRIPTIONS_DIR
 from vrx_sim.scene import PhysicsOptions
 from vrx_sim.session import SimSession
 from vrx_sim.settings import SimWorkerSettings
+from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
 from vrx_sim.worker import protocol
 from vrx_sim.worker.render import session_state
@@ -177,8 +178,10 @@ class WorkerRuntime:
         worker_settings: WorkerSettings | None = None,
         clock: Callable[[], int] = time.perf_counter_ns,
         sleep: Callable[[float], None] = time.sleep,
+        spool: Spool | None = None,
     ) -> None:
         keys.worker_liveliness(worker_id)  # validates the id
+        self.spool = spool  # sessions write into spool/recording and commit closed files for upload
         self.settings = settings
         self.worker_settings = worker_settings or WorkerSettings(worker_id=worker_id)
         self.zenoh = session
@@ -442,9 +445,10 @@ class WorkerRuntime:
                     world,
                     mode=params.mode,
                     operator_id=hosted.operator_id,
-                    out_dir=self.settings.trajectory_dir,
+                    out_dir=self.spool.recording_dir if self.spool else self.settings.trajectory_dir,
                     campaign_id=params.campaign_id,
                     flush_interval_ticks=self.settings.flush_interval_ticks,
+                    on_closed=self.spool.commit if self.spool else None,
                 )
             sim.campaign_id = params.campaign_id
             sim.start_episode(params.seed)
