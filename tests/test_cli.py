@@ -107,3 +107,24 @@ def test_demo_collects_every_task_with_both_modalities(tmp_path: Path) -> None:
         (t, m) for t in ("push", "place", "stack") for m in ("controller", "posture")
     }
     assert len(list(tmp_path.rglob("*.mcap"))) == 6
+
+
+def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> None:
+    run = vrobotix("bench", "load", "--operators", "2", "--workers", "1", "--seconds", "6")
+    assert run.returncode == 0, run.stderr
+    result = last_json_line(run.stdout)
+    for key in (
+        "operators",
+        "workers",
+        "tick_rate_p50_hz",
+        "late_ticks_pct",
+        "input_to_state_ms_p50",
+        "input_to_state_ms_p99",
+        "zenoh_rtt_us_p50",
+        "dropped_frames",
+        "trajectories_uploaded",
+    ):
+        assert key in result, key
+    assert result["operators"] == 2 and result["workers"] == 1
+    assert float(result["tick_rate_p50_hz"]) > 50  # type: ignore[arg-type]
+    assert int(result["trajectories_uploaded"]) >= 2  # type: ignore[call-overload]  # both episodes registered

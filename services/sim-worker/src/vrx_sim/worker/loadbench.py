@@ -1,0 +1,188 @@
+"""`vrobotix bench load`: worker processes on this machine, N fake headsets over Zenoh, one JSON line.
+
+Workers run as real processes (python -m vrx_sim.worker), each listening on its own loopback port; the fake
+headsets (HeadsetClient, scripted operators at 72 Hz) run in this process, one thread each, and play episodes
+back to back for the given time. The bare Zenoh round trip (a queryable echo on the same network) is measured
+in the same run as the baseline. Workers are then drained, so their trajectories are uploaded and registered.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from vrx.v1 import worker_pb2
+from vrx_schemas import keys
+from vrx_sim.storage import LocalRegistry
+from vrx_sim.worker.client import ClientError, EpisodeReport, HeadsetClient
+from vrx_sim.worker.settings import ZenohSettings
+
+RTT_KEY = "vrx/bench/echo"
+
+
+@dataclass(frozen=True)
+class LoadBenchResult:
+    operators: int
+    workers: int
+    seconds: float
+    tick_rate_p50_hz: float
+    late_ticks_pct: float
+    input_to_state_ms_p50: float
+    input_to_state_ms_p99: float
+    zenoh_rtt_us_p50: float
+    dropped_frames: int
+    trajectories_uploaded: int
+    episodes: int
+    episodes_succeeded: int
+    client_errors: int
+
+    def to_json(self) -> dict[str, object]:
+        return {k: round(v, 3) if isinstance(v, float) else v for k, v in asdict(self).items()}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError(f"a worker did not listen on port {port} within {timeout_s:.0f} s")
+
+
+def _zenoh_rtt_us(session: zenoh.Session, samples: int = 300) -> float:
+    """Median round trip of a tiny query to the echo queryable (another session on the same network)."""
+    times = []
+    for _ in range(samples):
+        t0 = time.perf_counter_ns()
+        if any(reply.ok is not None for reply in session.get(RTT_KEY, timeout=2.0)):
+            times.append((time.perf_counter_ns() - t0) / 1e3)
+    if len(times) < samples // 2:
+        raise RuntimeError(f"the Zenoh echo answered {len(times)} of {samples} queries")
+    return float(statistics.median(times))
+
+
+def _load(session: zenoh.Session, worker_id: str) -> worker_pb2.WorkerLoad | None:
+    for reply in session.get(keys.worker_load(worker_id), timeout=5.0):
+        if reply.ok is not None:
+            return worker_pb2.WorkerLoad.FromString(reply.ok.payload.to_bytes())
+    return None
+
+
+def run_load_bench(operators: int = 8, seconds: float = 20.0, workers: int = 2, task: str = "push") -> LoadBenchResult:
+    root = Path(tempfile.mkdtemp(prefix="vrx-load-"))
+    ports = [_free_port() for _ in range(workers)]
+    capacity = -(-operators // workers) + 1
+    procs = []
+    for i, port in enumerate(ports):
+        env = {
+            **os.environ,
+            "VRX_ZENOH_LISTEN": f"tcp/127.0.0.1:{port}",
+            "VRX_WORKER_WORKER_ID": f"load-{i}",
+            "VRX_WORKER_CAPACITY": str(capacity),
+            "VRX_WORKER_PRELOAD": f"panda/{task}",
+            "VRX_WORKER_DRAIN_TIMEOUT_S": "5",
+            "VRX_SIM_DATA_DIR": str(root / f"worker{i}"),
+        }
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            )
+        )
+    session: zenoh.Session | None = None
+    echo_port = _free_port()
+    echo = zenoh.open(ZenohSettings(connect=[], listen=[f"tcp/127.0.0.1:{echo_port}"]).config())
+    echo_queryable = echo.declare_queryable(RTT_KEY, lambda q: q.reply(RTT_KEY, b"x"))
+    try:
+        for port in ports:
+            _wait_port(port, 60)
+        endpoints = [f"tcp/127.0.0.1:{p}" for p in [*ports, echo_port]]
+        session = zenoh.open(ZenohSettings(connect=endpoints, listen=["tcp/127.0.0.1:0"]).config())
+        for i in range(workers):  # wait until every worker answers (its scene compiled)
+            deadline = time.monotonic() + 60
+            while _load(session, f"load-{i}") is None and time.monotonic() < deadline:
+                time.sleep(0.3)
+        time.sleep(2.0)
+        rtt = _zenoh_rtt_us(session)
+        reports: list[EpisodeReport] = []
+        errors = [0]
+        lock = threading.Lock()
+        stop_at = time.monotonic() + seconds
+
+        def operator(k: int) -> None:
+            assert session is not None
+            seed = 1000 * k
+            try:
+                with HeadsetClient(session, f"load-{k % workers}", operator_id=f"load-op-{k}") as client:
+                    while time.monotonic() < stop_at:
+                        left = max(1.0, stop_at - time.monotonic())
+                        report = client.run_episode(task, seed, max_wall_s=left)
+                        with lock:
+                            reports.append(report)
+                        seed += 1
+            except ClientError:
+                with lock:
+                    errors[0] += 1
+
+        threads = [threading.Thread(target=operator, args=(k,), daemon=True) for k in range(operators)]
+        for t in threads:
+            t.start()
+        rates: list[float] = []  # sampled once a second while the operators play: the rate they experience
+        while any(t.is_alive() for t in threads) and time.monotonic() < stop_at + 120:
+            time.sleep(1.0)
+            if time.monotonic() < stop_at:
+                rates += [ld.tick_rate_hz for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
+        loads = [ld for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=90)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        if session is not None:
+            session.close()  # type: ignore[no-untyped-call]
+        echo_queryable.undeclare()  # type: ignore[no-untyped-call]
+        echo.close()  # type: ignore[no-untyped-call]
+    latencies = np.array([ms for r in reports for ms in r.latency_ms])
+    uploaded = sum(
+        len(LocalRegistry(root / f"worker{i}" / "registry.sqlite").records())
+        for i in range(workers)
+        if (root / f"worker{i}" / "registry.sqlite").exists()
+    )
+    return LoadBenchResult(
+        operators=operators,
+        workers=workers,
+        seconds=seconds,
+        tick_rate_p50_hz=float(np.median(rates)) if rates else float("nan"),
+        late_ticks_pct=float(np.mean([ld.late_ticks_pct for ld in loads])) if loads else float("nan"),
+        input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
+        input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
+        zenoh_rtt_us_p50=rtt,
+        dropped_frames=sum(r.dropped_frames for r in reports),
+        trajectories_uploaded=uploaded,
+        episodes=len(reports),
+        episodes_succeeded=sum(r.success for r in reports),
+        client_errors=errors[0],
+    )
