@@ -50,6 +50,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
+from vrx_sim.files import fsync_directory
 
 # Message classes of the channels, by topic; must match trajectory.CHANNELS (checked at import).
 _MESSAGE_TYPES: dict[str, type[ProtoMessage]] = {
@@ -207,7 +208,7 @@ class TrajectoryWriter:
                 now, now, trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, model_xml.encode()
             )
             self._sync()
-            _fsync_directory(self.path.parent)
+            fsync_directory(self.path.parent)
         except BaseException:
             # Nothing was recorded yet: remove the stub so that a retry can create the file again.
             self._closed = True
@@ -389,12 +390,3 @@ class TrajectoryWriter:
         # A writer dropped without close() still hands its last chunk to the OS, as abort() does.
         if not getattr(self, "_closed", True):
             self.abort()
-
-
-def _fsync_directory(directory: Path) -> None:
-    """Makes the new directory entry durable too: a fsynced file in an unsynced directory can vanish."""
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -8,6 +8,7 @@ in the same run as the baseline. Workers are then drained, so their trajectories
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import socket
@@ -49,7 +50,11 @@ class LoadBenchResult:
     client_errors: int
 
     def to_json(self) -> dict[str, object]:
-        return {k: round(v, 3) if isinstance(v, float) else v for k, v in asdict(self).items()}
+        """Rounded; a value that could not be measured (NaN) becomes null, as JSON has no NaN."""
+        return {
+            k: (round(v, 3) if math.isfinite(v) else None) if isinstance(v, float) else v
+            for k, v in asdict(self).items()
+        }
 
 
 def _free_port() -> int:
