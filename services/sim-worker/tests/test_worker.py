@@ -402,3 +402,20 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(tmp_path: Path) 
             proc.wait()
         if observer is not None:
             observer.close()  # type: ignore[no-untyped-call]
+
+
+def test_session_state_says_when_the_cube_is_grasped() -> None:
+    sim = SimSession(shared_world("panda", "place"))
+    sim.start_episode(seed=3)
+    operator = scripted_operator(sim, 3)
+    result = None
+    while sim.active and sim.tick_count < 1500:
+        msg = operator.act(sim.tick_count / 100)
+        if msg is not None:
+            sim.offer_input(msg)
+        result = sim.tick()
+        if result.grasped:
+            break
+    assert result is not None and result.grasped, "the scripted operator grasps the cube within 15 s"
+    assert session_state(sim, result).grasped
+    assert not session_state(sim, None).grasped

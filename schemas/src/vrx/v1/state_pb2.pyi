@@ -45,7 +45,7 @@ class TaskStatus(_message.Message):
     def __init__(self, tick: _Optional[int] = ..., phase: _Optional[int] = ..., phase_name: _Optional[str] = ..., grasped: _Optional[bool] = ..., success: _Optional[bool] = ..., episode_time: _Optional[float] = ..., input_seq: _Optional[int] = ...) -> None: ...
 
 class SessionState(_message.Message):
-    __slots__ = ("tick", "sim_time", "body_pos", "body_quat", "phase", "phase_name", "episode_time", "success", "input_seq", "input_stamp_ns", "state_stamp_ns")
+    __slots__ = ("tick", "sim_time", "body_pos", "body_quat", "phase", "phase_name", "episode_time", "success", "input_seq", "input_stamp_ns", "state_stamp_ns", "grasped")
     TICK_FIELD_NUMBER: _ClassVar[int]
     SIM_TIME_FIELD_NUMBER: _ClassVar[int]
     BODY_POS_FIELD_NUMBER: _ClassVar[int]
@@ -57,6 +57,7 @@ class SessionState(_message.Message):
     INPUT_SEQ_FIELD_NUMBER: _ClassVar[int]
     INPUT_STAMP_NS_FIELD_NUMBER: _ClassVar[int]
     STATE_STAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    GRASPED_FIELD_NUMBER: _ClassVar[int]
     tick: int
     sim_time: float
     body_pos: _containers.RepeatedScalarFieldContainer[float]
@@ -68,4 +69,5 @@ class SessionState(_message.Message):
     input_seq: int
     input_stamp_ns: int
     state_stamp_ns: int
-    def __init__(self, tick: _Optional[int] = ..., sim_time: _Optional[float] = ..., body_pos: _Optional[_Iterable[float]] = ..., body_quat: _Optional[_Iterable[float]] = ..., phase: _Optional[int] = ..., phase_name: _Optional[str] = ..., episode_time: _Optional[float] = ..., success: _Optional[bool] = ..., input_seq: _Optional[int] = ..., input_stamp_ns: _Optional[int] = ..., state_stamp_ns: _Optional[int] = ...) -> None: ...
+    grasped: bool
+    def __init__(self, tick: _Optional[int] = ..., sim_time: _Optional[float] = ..., body_pos: _Optional[_Iterable[float]] = ..., body_quat: _Optional[_Iterable[float]] = ..., phase: _Optional[int] = ..., phase_name: _Optional[str] = ..., episode_time: _Optional[float] = ..., success: _Optional[bool] = ..., input_seq: _Optional[int] = ..., input_stamp_ns: _Optional[int] = ..., state_stamp_ns: _Optional[int] = ..., grasped: _Optional[bool] = ...) -> None: ...

@@ -9,8 +9,7 @@ so body and site ids agree; the client checks the body count):
   (site_xpos as MuJoCo computes it);
 - target: the task's target for the seed, from the local task's reset(seed) (the same seeded draw the worker
   makes; it is not in the state);
-- grasped: not in SessionState; estimated as "the cube centre is within 3 cm of the tool centre" (the scripts
-  only ask it together with "the cube is lifted", where that estimate is right).
+- grasped: the task's own grasp detection, carried in SessionState.grasped.
 
 Inputs are stamped with the client's wall clock (time.time_ns) at sending; the worker echoes the stamp of the
 input it applied in each state, so latency = receive time - echoed stamp, counted once per input (the first
@@ -52,7 +51,6 @@ from vrx_sim.world import World, shared_world
 log = logging.getLogger("vrx_sim.worker.client")
 
 FRAME_HZ = 72.0
-GRASP_ESTIMATE_M = 0.03
 
 
 class ClientError(RuntimeError):
@@ -102,9 +100,11 @@ class RemoteScene:
         self.site = world.index.ee_site
         self.pos = np.zeros((model.nbody, 3))
         self.quat = np.tile([1.0, 0.0, 0.0, 0.0], (model.nbody, 1))
+        self._grasped = False
 
     def update(self, state: state_pb2.SessionState) -> None:
         self.pos, self.quat = body_poses(state, self.model.nbody)
+        self._grasped = state.grasped
 
     def tcp(self) -> np.ndarray:
         return site_position(self.model, self.site, self.pos, self.quat)
@@ -116,7 +116,7 @@ class RemoteScene:
         return self._target.copy()
 
     def grasped(self) -> bool:
-        return bool(np.linalg.norm(self.cube() - self.tcp()) < GRASP_ESTIMATE_M)
+        return self._grasped
 
     def view(self) -> SceneView:
         return SceneView(tcp=self.tcp, cube=self.cube, target=self.target, grasped=self.grasped)

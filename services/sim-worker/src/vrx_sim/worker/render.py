@@ -40,6 +40,7 @@ def session_state(
         phase_name=sim.task.phases[phase],
         episode_time=sim.episode_time,
         success=bool(result.success) if result is not None else False,
+        grasped=bool(result.grasped) if result is not None else False,
         input_seq=inp.seq if inp is not None else 0,
         input_stamp_ns=inp.stamp_ns if inp is not None else 0,
         state_stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns,
