@@ -12,7 +12,7 @@ import mujoco
 import pytest
 
 from vrx_sim.errors import RobotDescriptionError, VrxSimError
-from vrx_sim.robots.description import DESCRIPTIONS_DIR, known_robots, load_description
+from vrx_sim.robots.description import DESCRIPTIONS_DIR, is_packaged, known_robots, load_description
 from vrx_sim.robots.loader import robot_spec
 from vrx_sim.world import build_world
 
@@ -260,3 +260,13 @@ def test_arm_actuators_need_one_per_arm_joint(tmp_path: Path) -> None:
     path = write(tmp_path, edit(', "panda0_joint7"]', "]"))
     with pytest.raises(RobotDescriptionError, match=r"arm\.actuators"):
         load_description(path)
+
+
+@pytest.mark.parametrize("name", ["panda", "vrx_arm6"])
+def test_packaged_robots_are_recognised(name: str) -> None:
+    assert is_packaged(name)
+
+
+@pytest.mark.parametrize("name", ["../descriptions/panda", "/etc/passwd", "panda.toml", "", "r2d2"])
+def test_paths_and_unknown_names_are_not_packaged_robots(name: str) -> None:
+    assert not is_packaged(name)

@@ -8,6 +8,7 @@ limits, and what URDF lacks (actuators, sites) for the loader to add through MjS
 from __future__ import annotations
 
 import importlib.util
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -177,3 +178,11 @@ def load_description(name_or_path: str | Path) -> RobotDescription:
 
 def known_robots() -> list[str]:
     return sorted(p.stem for p in DESCRIPTIONS_DIR.glob("*.toml"))
+
+
+_PACKAGED_NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+def is_packaged(name: str) -> bool:
+    """Whether name is one of the packaged descriptions (what untrusted callers may ask for: never a path)."""
+    return bool(_PACKAGED_NAME.match(name)) and (DESCRIPTIONS_DIR / f"{name}.toml").is_file()

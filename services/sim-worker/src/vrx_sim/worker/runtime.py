@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import logging
 import queue
-import re
 import threading
 import time
 from collections.abc import Callable
@@ -41,7 +40,7 @@ import zenoh
 from vrx.v1 import episode_pb2, input_pb2, worker_pb2
 from vrx_schemas import keys
 from vrx_sim.errors import VrxSimError
-from vrx_sim.robots.description import DESCRIPTIONS_DIR
+from vrx_sim.robots.description import is_packaged, known_robots
 from vrx_sim.scene import PhysicsOptions
 from vrx_sim.session import SimSession
 from vrx_sim.settings import SimWorkerSettings
@@ -55,14 +54,9 @@ from vrx_sim.world import World, shared_world
 
 log = logging.getLogger("vrx_sim.worker")
 
-_ROBOT_NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 INBOX_LIMIT = 256  # inputs waiting for one session's next tick beyond this are dropped (a stalled tick thread)
 DRAINING = "worker draining"
 STAGES = ("commands", "inputs", "control", "physics", "task", "record", "render", "publish")
-
-
-def known_robots() -> list[str]:
-    return sorted(p.stem for p in DESCRIPTIONS_DIR.glob("*.toml"))
 
 
 def check_scene(robot: str, task: str) -> str | None:
@@ -70,7 +64,7 @@ def check_scene(robot: str, task: str) -> str | None:
     must not make the worker read a file by path."""
     if task not in TASKS:
         return f"unknown task {task!r}; choose one of {', '.join(TASKS)}"
-    if not _ROBOT_NAME.match(robot) or not (DESCRIPTIONS_DIR / f"{robot}.toml").is_file():
+    if not is_packaged(robot):
         return f"unknown robot {robot!r}; known robots: {', '.join(known_robots())}"
     return None
 
