@@ -101,9 +101,14 @@ class EpisodeHeader:
         )
 
 
+STATUS_INTERRUPTED = "interrupted"
+INTERRUPTED_REASON = "no outcome record: the recording stopped before the episode ended"
+
+
 @dataclass(frozen=True)
 class EpisodeOutcome:
-    """How an episode ended. status: 'succeeded', 'failed' or 'ended' (stopped by the operator)."""
+    """How an episode ended. status: 'succeeded', 'failed', 'ended' (stopped by the operator) or 'interrupted'
+    (the recording stopped first: no outcome record in the file)."""
 
     status: str
     reason: str
@@ -111,6 +116,11 @@ class EpisodeOutcome:
     duration_s: float
     success: bool
     grasped: bool
+
+    @classmethod
+    def interrupted(cls, ticks: int, duration_s: float, reason: str = INTERRUPTED_REASON) -> EpisodeOutcome:
+        """The outcome of an episode whose recording stopped before it ended: a failed trial."""
+        return cls(STATUS_INTERRUPTED, reason, ticks, duration_s, success=False, grasped=False)
 
     def to_metadata(self) -> dict[str, str]:
         return {k: str(v) for k, v in asdict(self).items()}

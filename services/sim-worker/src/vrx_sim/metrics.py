@@ -259,13 +259,12 @@ def episode_metrics(traj: Trajectory) -> EpisodeMetrics:
     joint_acc = _accelerations(traj.qvel[:, where.arm_dof], dt)
     final = traj.qpos[-1, where.cube_qpos : where.cube_qpos + 3]
 
-    outcome = traj.outcome
-    interrupted = outcome is None
-    success = bool(outcome.success) if outcome is not None else False
+    outcome = traj.effective_outcome
+    success = bool(outcome.success)
     task = TASKS.get(header.task)
     uses_grasp = task.uses_grasp if task is not None else True
-    grasp: bool | None = (bool(outcome.grasped) if outcome is not None else False) if uses_grasp else None
-    duration_s = float(outcome.duration_s) if outcome is not None else float(ticks[-1]) / header.tick_hz
+    grasp: bool | None = bool(outcome.grasped) if uses_grasp else None
+    duration_s = float(outcome.duration_s)
     return EpisodeMetrics(
         task=header.task,
         mode=header.control_mode,
@@ -278,7 +277,7 @@ def episode_metrics(traj: Trajectory) -> EpisodeMetrics:
         rms_cube_acc=float(np.sqrt(np.mean(np.sum(cube_acc * cube_acc, axis=1)))),  # sqrt(mean_i |a_i|^2)
         rms_joint_acc=float(np.sqrt(np.mean(joint_acc * joint_acc))) if joint_acc.size else 0.0,
         duration_s=duration_s,
-        interrupted=interrupted,
+        interrupted=traj.interrupted,
     )
 
 

@@ -247,7 +247,7 @@ class SimSession:
             self.writer.abort()
             self.writer = None
             self._closed()
-        self.outcome = EpisodeOutcome("interrupted", "aborted", self.tick_count, self.episode_time, False, False)
+        self.outcome = EpisodeOutcome.interrupted(self.tick_count, self.episode_time, reason="aborted")
 
     # ---- internals ---------------------------------------------------------------------------------------
     def _closed(self) -> None:

@@ -83,6 +83,14 @@ class Trajectory:
     def interrupted(self) -> bool:
         return self.outcome is None
 
+    @property
+    def effective_outcome(self) -> EpisodeOutcome:
+        """The recorded outcome, or for an interrupted file the one its last tick implies (a failed trial)."""
+        if self.outcome is not None:
+            return self.outcome
+        ticks = int(self.tick[-1]) if len(self) else 0
+        return EpisodeOutcome.interrupted(ticks, ticks / self.header.tick_hz)
+
     def __len__(self) -> int:
         return int(self.tick.shape[0])
 

@@ -22,6 +22,8 @@ import re
 from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any
 
+from vrx_schemas.trajectory import STATUS_INTERRUPTED
+
 if TYPE_CHECKING:
     from vrx_sim.recording.reader import Trajectory
 
@@ -32,9 +34,7 @@ CHECKSUM_ATTRIBUTE = "sha256"  # user-defined object metadata
 CHECKSUM_SIDECAR_SUFFIX = ".sha256"
 CONTENT_TYPE = "application/x-mcap"
 
-STATUSES = ("succeeded", "failed", "ended", "interrupted")
-STATUS_INTERRUPTED = "interrupted"
-INTERRUPTED_REASON = "no outcome record: the recording stopped before the episode ended"
+STATUSES = ("succeeded", "failed", "ended", STATUS_INTERRUPTED)
 
 _SEGMENT = re.compile(r"^[A-Za-z0-9_\-][A-Za-z0-9_.\-]{0,127}$")
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
@@ -135,14 +135,7 @@ class TrajectoryRecord:
     @classmethod
     def from_trajectory(cls, traj: Trajectory, *, sha256: str, size_bytes: int) -> TrajectoryRecord:
         """The record of a file that was read with read_trajectory; the object key follows from its header."""
-        h, out = traj.header, traj.outcome
-        if out is not None:
-            status, reason, ticks = out.status, out.reason, out.ticks
-            duration_s, success, grasped = out.duration_s, out.success, out.grasped
-        else:
-            ticks = int(traj.tick[-1]) if len(traj) else 0
-            status, reason = STATUS_INTERRUPTED, INTERRUPTED_REASON
-            duration_s, success, grasped = ticks / h.tick_hz, False, False
+        h, out = traj.header, traj.effective_outcome
         return cls(
             episode_id=h.episode_id,
             campaign_id=h.campaign_id,
@@ -151,12 +144,12 @@ class TrajectoryRecord:
             task=h.task,
             seed=h.seed,
             control_mode=h.control_mode,
-            status=status,
-            reason=reason,
-            ticks=ticks,
-            duration_s=duration_s,
-            success=success,
-            grasped=grasped,
+            status=out.status,
+            reason=out.reason,
+            ticks=out.ticks,
+            duration_s=out.duration_s,
+            success=out.success,
+            grasped=out.grasped,
             sha256=sha256,
             size_bytes=size_bytes,
             object_key=trajectory_key(h.campaign_id, h.task, h.episode_id),
