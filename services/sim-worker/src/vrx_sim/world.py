@@ -25,13 +25,17 @@ class World:
     model: mujoco.MjModel
     index: RobotIndex
     model_mjb: bytes
-    model_mjb_zst: bytes  # the trajectory attachment, compressed once per world
     model_xml: str
 
     @functools.cached_property
     def ik_model(self) -> mujoco.MjModel:
         """The robot-only model IK solves on, compiled once per world (sessions own their mink data)."""
         return ik_model(self.robot)
+
+    @functools.cached_property
+    def model_mjb_zst(self) -> bytes:
+        """The trajectory attachment, compressed once per world when the first recording needs it (0.6 s)."""
+        return compress_model(self.model_mjb)
 
     @functools.cached_property
     def model_sha256(self) -> str:
@@ -77,7 +81,6 @@ def build_world(robot: str | RobotDescription, task: str, physics: PhysicsOption
         model=model,
         index=RobotIndex.build(model, desc),
         model_mjb=mjb,
-        model_mjb_zst=compress_model(mjb),
         model_xml=spec.to_xml(),
     )
 
