@@ -4,8 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# System packages the services need (none beyond Python for the simulation core yet). Add names here.
-APT_PACKAGES=()
+# System packages: Chromium (dashboard and client tests), ffmpeg (video decoding for LeRobot datasets), Mesa GL
+# for headless rendering (EGL by default, OSMesa as fallback). Add names here.
+APT_PACKAGES=(chromium ffmpeg libosmesa6 libegl1 libgl1-mesa-dri)
 missing=()
 for pkg in "${APT_PACKAGES[@]}"; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")

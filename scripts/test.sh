@@ -4,6 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
+bash scripts/services.sh
 
 uv run ruff check .
 uv run ruff format --check .
