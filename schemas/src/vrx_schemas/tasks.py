@@ -19,6 +19,8 @@ Both are idempotent for the same payload (a redelivered task finds the published
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
 from typing import Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -74,6 +76,22 @@ TASK_PAYLOADS: Final[dict[str, type[_Payload]]] = {
     VERIFY_TRAJECTORY: VerifyTrajectory,
     EXPORT_DATASET: ExportDataset,
 }
+
+
+def default_broker_url(data_dir: Path) -> str:
+    """The embedded queue: Celery's SQLAlchemy transport on a SQLite file in the data dir (the API and the replay
+    workers of one machine share it). Production uses Redis (``redis://host:6379/0``)."""
+    return f"sqla+sqlite:///{(Path(data_dir).resolve() / 'queue.sqlite').as_posix()}"
+
+
+def assign_split(trajectory_id: str, seed: int, validation_fraction: float) -> Split:
+    """The split of a dataset member: deterministic for (seed, trajectory id), independent of the order and of
+    the other members, so a dataset grown by new trajectories keeps every earlier assignment."""
+    if not 0.0 <= validation_fraction <= 1.0:
+        raise ValueError(f"validation_fraction must be within [0, 1], not {validation_fraction}")
+    digest = hashlib.sha256(f"{seed}:{trajectory_id}".encode()).digest()
+    unit = int.from_bytes(digest[:8], "big") / 2**64
+    return "validation" if unit < validation_fraction else "train"
 
 
 def export_prefix(export_id: str) -> str:
