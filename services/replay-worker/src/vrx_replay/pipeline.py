@@ -1,0 +1,399 @@
+"""Replay of one trajectory into an ``EpisodeData``: kinematic replay (physics off), verified, rendered.
+
+Steps: read the file; check the carried model is the recorded one (its sha256); verify the recorded states
+(below); pick the output frames (the tick nearest each multiple of 1/fps, never interpolated); per frame set the
+recorded state, run kinematics, and render every camera; assemble the arrays the episode contract defines.
+
+Verification: the file holds states, not body poses, so the poses are checked against the physics that made
+them. Every recorded state is predicted by one physics step from the recorded state before it with the recorded
+controls (the step is warm-started by the chain of previous steps, as it was live): on the recording's MuJoCo
+build the prediction equals the recording bit for bit, and the body poses of both are compared within a
+tolerance. A state that was altered after recording (or a model that is not the one recorded) fails at the tick
+it was altered, naming the body that moved most, the error and the output frame that would show it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from vrx_replay.cameras import CameraRig, CameraSpec, intrinsics, mat_to_quat, resolve
+from vrx_replay.episode import MODALITIES, CameraFrames, EpisodeData, Float64
+from vrx_replay.errors import ReplayError
+from vrx_replay.randomize import RandomizationSpec, camera_jitter, randomize_model
+from vrx_replay.render import FrameRenderer, Images, clip_planes, preset, render_model
+from vrx_sim.errors import VrxSimError
+from vrx_sim.recording import Trajectory, read_trajectory
+from vrx_sim.recording.reader import TrajectoryError
+from vrx_sim.replay import replay_model
+from vrx_sim.robots.description import RobotDescription, load_description
+from vrx_sim.scene import RobotIndex
+
+Progress = Callable[[int, int], None]
+
+INSTRUCTIONS = {
+    "push": "push the red cube into the green target zone",
+    "place": "pick up the blue cube and place it on the green target",
+    "stack": "stack the yellow cube on top of the tower",
+}
+
+
+def instruction(task: str) -> str:
+    return INSTRUCTIONS.get(task, f"do the {task} task")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    cameras: tuple[CameraSpec, ...]
+    fps: float = 30.0
+    modalities: tuple[str, ...] = ("rgb", "depth")
+    randomization: RandomizationSpec | None = None
+    quality: str = "fast"  # render preset: "fast" (CPU: no shadows, reflections, skybox, multisampling), "high"
+    verify: bool = True
+    tolerance_m: float = 1e-6  # body position error beyond which a replayed pose has diverged
+    tolerance_rad: float = 1e-6  # body orientation error, likewise
+
+    def __post_init__(self) -> None:
+        if not self.cameras:
+            raise ReplayError("a replay needs at least one camera (e.g. front)")
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise ReplayError(f"output rate {self.fps} is not a positive number of frames per second")
+        if unknown := [m for m in self.modalities if m not in MODALITIES]:
+            raise ReplayError(f"unknown modality {', '.join(unknown)}; choose among {', '.join(MODALITIES)}")
+        preset(self.quality)
+
+
+class ReplayDivergenceError(ReplayError):
+    """A replayed state does not reproduce the recorded body poses."""
+
+    def __init__(self, tick: int, frame: int, body: str, error_m: float, error_rad: float) -> None:
+        self.tick, self.frame, self.body = tick, frame, body
+        self.error_m, self.error_rad = error_m, error_rad
+        super().__init__(
+            f"replay diverged at tick {tick} (output frame {frame}): body {body!r} is off by {error_m:.3g} m and "
+            f"{error_rad:.3g} rad from the physics of the previous state; the trajectory was altered after "
+            "recording or is replayed on another MuJoCo build (replay without verification to render it anyway)"
+        )
+
+
+def frame_rows(tick_times: Float64, fps: float) -> np.ndarray[Any, np.dtype[np.int64]]:
+    """Row of the recorded tick nearest to each output time k / fps, k = 0.. up to the last tick's time."""
+    if tick_times.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    duration = float(tick_times[-1] - tick_times[0])
+    n = math.floor(duration * fps + 1e-9) + 1
+    if tick_times.size == 1:
+        return np.zeros(n, dtype=np.int64)
+    targets = tick_times[0] + np.arange(n) / fps
+    right = np.clip(np.searchsorted(tick_times, targets), 1, tick_times.size - 1)
+    left = right - 1
+    rows = np.where((targets - tick_times[left]) <= (tick_times[right] - targets), left, right)
+    return rows.astype(np.int64)
+
+
+# --- loading -------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Source:
+    """A trajectory with what replay needs of it: its model, the robot's addresses and the output rows."""
+
+    path: Path
+    traj: Trajectory
+    model: mujoco.MjModel
+    robot: RobotDescription
+    index: RobotIndex
+    rows: np.ndarray[Any, np.dtype[np.int64]]
+    fps: float
+
+    @property
+    def tick_times(self) -> Float64:
+        ticks = self.traj.tick.astype(np.float64)
+        return (ticks - ticks[0]) / self.traj.header.tick_hz
+
+
+def load(path: Path, fps: float) -> Source:
+    """Read and check a trajectory; errors name the file and what to do."""
+    path = Path(path)
+    if not path.is_file():
+        raise ReplayError(f"{path}: no such trajectory file; give the path of a recorded .mcap episode")
+    try:
+        traj = read_trajectory(path)
+    except (TrajectoryError, OSError) as exc:
+        raise ReplayError(f"cannot replay {path}: {exc}") from exc
+    if len(traj) == 0:
+        raise ReplayError(f"{path}: the trajectory holds no recorded tick; nothing to replay")
+    if not traj.model_mjb:
+        raise ReplayError(f"{path}: the file was cut before its model attachment; it cannot be replayed")
+    if hashlib.sha256(traj.model_mjb).hexdigest() != traj.header.model_sha256:
+        raise ReplayError(f"{path}: the carried model does not hash to the header's model_sha256; file corrupted")
+    try:
+        robot = load_description(traj.header.robot)
+    except VrxSimError as exc:
+        raise ReplayError(f"{path}: robot {traj.header.robot!r} has no description here: {exc}") from exc
+    model = replay_model(traj)
+    ticks = traj.tick.astype(np.float64)
+    rows = frame_rows((ticks - ticks[0]) / traj.header.tick_hz, fps)
+    return Source(path, traj, model, robot, RobotIndex.build(model, robot), rows, fps)
+
+
+# --- verification --------------------------------------------------------------------------------------------
+
+
+def _set_recorded(model: mujoco.MjModel, data: mujoco.MjData, traj: Trajectory, row: int) -> None:
+    data.qpos[:] = traj.qpos[row]
+    if model.nmocap:
+        data.mocap_pos[:] = traj.mocap_pos[row].reshape(model.nmocap, 3)
+        data.mocap_quat[:] = traj.mocap_quat[row].reshape(model.nmocap, 4)
+
+
+def _pose_errors(model: mujoco.MjModel, a: mujoco.MjData, b: mujoco.MjData) -> tuple[int, float, float]:
+    """The body that differs most between two kinematic states: id, position error (m), rotation error (rad)."""
+    pos_err = np.linalg.norm(a.xpos - b.xpos, axis=1)
+    dots = np.clip(np.abs(np.sum(a.xquat * b.xquat, axis=1)), 0.0, 1.0)
+    rot_err = 2.0 * np.arccos(dots)
+    body = int(np.argmax(np.maximum(pos_err, rot_err)))
+    return body, float(pos_err[body]), float(rot_err[body])
+
+
+def verify(source: Source, tolerance_m: float = 1e-6, tolerance_rad: float = 1e-6) -> None:
+    """Raise ReplayDivergenceError at the first recorded state that the physics of the one before does not
+    reproduce (see the module docstring)."""
+    traj, model = source.traj, source.model
+    sim, rec = mujoco.MjData(model), mujoco.MjData(model)
+    substeps = traj.header.substeps
+    for row in range(1, len(traj)):
+        sim.qpos[:] = traj.qpos[row - 1]
+        sim.qvel[:] = traj.qvel[row - 1]
+        sim.act[:] = traj.act[row - 1]
+        sim.time = traj.time[row - 1]
+        if model.nmocap:
+            sim.mocap_pos[:] = traj.mocap_pos[row - 1].reshape(model.nmocap, 3)
+            sim.mocap_quat[:] = traj.mocap_quat[row - 1].reshape(model.nmocap, 4)
+        sim.ctrl[:] = traj.ctrl[row]
+        mujoco.mj_step(model, sim, substeps)
+        if np.array_equal(sim.qpos, traj.qpos[row]):
+            continue
+        mujoco.mj_kinematics(model, sim)
+        _set_recorded(model, rec, traj, row)
+        rec.mocap_pos[:], rec.mocap_quat[:] = sim.mocap_pos, sim.mocap_quat  # compare bodies, not mocap inputs
+        mujoco.mj_kinematics(model, rec)
+        body, err_m, err_rad = _pose_errors(model, sim, rec)
+        if err_m > tolerance_m or err_rad > tolerance_rad or not np.isfinite(traj.qpos[row]).all():
+            frame = int(np.searchsorted(source.rows, row))
+            tick = int(traj.tick[row])
+            raise ReplayDivergenceError(tick, frame, model.body(body).name, err_m, err_rad)
+
+
+# --- rendering -----------------------------------------------------------------------------------------------
+
+
+class Scene:
+    """The render side of one replay: a visual copy of the model, its data, one renderer per image size, and
+    each camera bound to the model (with its randomised jitter)."""
+
+    def __init__(self, model: mujoco.MjModel, config: ReplayConfig) -> None:
+        width = max(c.width for c in config.cameras)
+        height = max(c.height for c in config.cameras)
+        self.quality = preset(config.quality)
+        self.model = render_model(model, self.quality, (width, height))
+        if config.randomization is not None:
+            randomize_model(self.model, config.randomization)
+        self.data = mujoco.MjData(self.model)
+        self.rigs: list[CameraRig] = []
+        for spec in config.cameras:
+            jitter = camera_jitter(config.randomization, spec.name) if config.randomization else None
+            self.rigs.append(resolve(spec, self.model, jitter))
+        self.renderers: dict[tuple[int, int], FrameRenderer] = {}
+        self.modalities = config.modalities
+
+    def renderer(self, width: int, height: int) -> FrameRenderer:
+        key = (width, height)
+        if key not in self.renderers:
+            self.renderers[key] = FrameRenderer(self.model, width, height, self.quality)
+        return self.renderers[key]
+
+    def set_state(self, traj: Trajectory, row: int) -> None:
+        _set_recorded(self.model, self.data, traj, row)
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+
+    def render(self, rig: CameraRig) -> tuple[Float64, Float64, Images]:
+        """Camera position, rotation and images of the current state."""
+        pos, mat = rig.pose(self.data)
+        renderer = self.renderer(rig.spec.width, rig.spec.height)
+        renderer.set_scene(self.data, pos, mat, rig.fovy)
+        images = renderer.render(
+            rgb="rgb" in self.modalities,
+            depth="depth" in self.modalities,
+            segmentation="segmentation" in self.modalities,
+        )
+        return pos.copy(), mat.copy(), images
+
+    def close(self) -> None:
+        for renderer in self.renderers.values():
+            renderer.close()
+        self.renderers.clear()
+
+
+@dataclass
+class _CameraBuffers:
+    rig: CameraRig
+    position: Float64
+    quaternion: Float64
+    arrays: dict[str, np.ndarray[Any, Any]]
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One output frame as it is rendered (for streaming consumers): camera name -> pose and images."""
+
+    index: int
+    row: int
+    cameras: dict[str, tuple[Float64, Float64, Images]]
+
+
+def iter_frames(source: Source, scene: Scene) -> Iterator[Frame]:
+    for k, row in enumerate(source.rows):
+        scene.set_state(source.traj, int(row))
+        yield Frame(k, int(row), {rig.spec.name: scene.render(rig) for rig in scene.rigs})
+
+
+def _allocate(rig: CameraRig, n: int, modalities: tuple[str, ...]) -> _CameraBuffers:
+    h, w = rig.spec.height, rig.spec.width
+    shapes = {"rgb": ((n, h, w, 3), np.uint8), "depth": ((n, h, w), np.float32), "segmentation": ((n, h, w), np.int32)}
+    arrays = {m: np.empty(shapes[m][0], dtype=shapes[m][1]) for m in modalities}
+    return _CameraBuffers(rig, np.empty((n, 3)), np.empty((n, 4)), arrays)
+
+
+def replay_episode(path: Path, config: ReplayConfig, *, progress: Progress | None = None) -> EpisodeData:
+    """Replay, verify and render one trajectory file at the config's rate and cameras."""
+    source = load(path, config.fps)
+    if config.verify:
+        verify(source, config.tolerance_m, config.tolerance_rad)
+    scene = Scene(source.model, config)
+    n = len(source.rows)
+    buffers = {rig.spec.name: _allocate(rig, n, config.modalities) for rig in scene.rigs}
+    try:
+        for frame in iter_frames(source, scene):
+            for name, (pos, mat, images) in frame.cameras.items():
+                buf = buffers[name]
+                buf.position[frame.index] = pos
+                buf.quaternion[frame.index] = mat_to_quat(mat)
+                for modality, array in buf.arrays.items():
+                    array[frame.index] = getattr(images, modality)
+            if progress is not None:
+                progress(frame.index + 1, n)
+    finally:
+        scene.close()
+    near, far = clip_planes(scene.model)
+    cameras = {
+        name: CameraFrames(
+            name=name,
+            intrinsics=intrinsics(b.rig.spec.width, b.rig.spec.height, b.rig.fovy, near, far),
+            position=b.position,
+            quaternion=b.quaternion,
+            rgb=b.arrays.get("rgb"),
+            depth=b.arrays.get("depth"),
+            segmentation=b.arrays.get("segmentation"),
+        )
+        for name, b in buffers.items()
+    }
+    return episode_data(source, cameras)
+
+
+# --- the episode's arrays ------------------------------------------------------------------------------------
+
+
+def _gripper_opening(values: Float64, robot: RobotDescription) -> Float64:
+    span = robot.gripper_open - robot.gripper_closed
+    return np.clip((values.mean(axis=1) - robot.gripper_closed) / span, 0.0, 1.0)
+
+
+def _robot_joints(model: mujoco.MjModel, robot: RobotDescription) -> list[int]:
+    """Hinge and slide joints of the robot's body tree."""
+    root = int(model.body_rootid[model.jnt_bodyid[model.joint(robot.arm_joints[0]).id]])
+    slide_hinge = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    return [
+        j
+        for j in range(model.njnt)
+        if int(model.jnt_type[j]) in slide_hinge and int(model.body_rootid[model.jnt_bodyid[j]]) == root
+    ]
+
+
+def _kinematic_arrays(source: Source) -> tuple[Float64, Float64]:
+    """End-effector poses (T, 7) and body poses (T, nbody - 1, 7) of the output frames."""
+    model, traj = source.model, source.traj
+    data = mujoco.MjData(model)
+    site = source.index.ee_site
+    n = len(source.rows)
+    ee = np.empty((n, 7))
+    bodies = np.empty((n, model.nbody - 1, 7))
+    for k, row in enumerate(source.rows):
+        _set_recorded(model, data, traj, int(row))
+        mujoco.mj_kinematics(model, data)
+        ee[k, :3] = data.site_xpos[site]
+        ee[k, 3:] = mat_to_quat(data.site_xmat[site].reshape(3, 3))
+        bodies[k, :, :3] = data.xpos[1:]
+        bodies[k, :, 3:] = data.xquat[1:]
+    return ee, bodies
+
+
+def episode_data(source: Source, cameras: dict[str, CameraFrames]) -> EpisodeData:
+    traj, model, index, robot, rows = source.traj, source.model, source.index, source.robot, source.rows
+    header = traj.header
+    last = len(traj) - 1
+    # The action of a frame is the command that follows its observation: the targets applied in the next tick
+    # (the recorded ctrl of a tick is the one that produced that tick's state).
+    action_rows = np.minimum(rows + 1, last)
+    qpos, ctrl = traj.qpos[rows], traj.ctrl[action_rows]
+    state = np.column_stack([qpos[:, index.arm_qpos], _gripper_opening(qpos[:, index.gripper_qpos], robot)])
+    action = np.column_stack([ctrl[:, index.arm_ctrl], _gripper_opening(ctrl[:, index.gripper_ctrl], robot)])
+    status_of = {int(s.tick): s for s in traj.statuses}
+    statuses = [status_of.get(int(traj.tick[r])) for r in rows]
+    phase = np.array([s.phase if s is not None else 0 for s in statuses], dtype=np.int32)
+    success_now = np.array([bool(s.success) if s is not None else False for s in statuses])
+    reward = np.maximum.accumulate(success_now).astype(np.float32) if len(rows) else np.zeros(0, np.float32)
+    joints = _robot_joints(model, robot)
+    ee_pose, body_pose = _kinematic_arrays(source)
+    outcome = traj.effective_outcome
+    return EpisodeData(
+        episode_id=header.episode_id,
+        campaign_id=header.campaign_id,
+        operator_id=header.operator_id,
+        robot=header.robot,
+        task=header.task,
+        instruction=instruction(header.task),
+        control_mode=header.control_mode,
+        seed=header.seed,
+        success=outcome.success,
+        interrupted=traj.interrupted,
+        fps=source.fps,
+        source_hz=header.tick_hz,
+        timestamps=np.arange(len(rows), dtype=np.float64) / source.fps,
+        source_ticks=traj.tick[rows].astype(np.int64),
+        state=state.astype(np.float32),
+        action=action.astype(np.float32),
+        state_names=(*robot.arm_joints, "gripper"),
+        qpos=qpos.copy(),
+        qvel=traj.qvel[rows].copy(),
+        phase=phase,
+        reward=reward,
+        ee_pose=ee_pose,
+        body_names=tuple(model.body(b).name for b in range(1, model.nbody)),
+        body_pose=body_pose,
+        joint_names=tuple(model.joint(j).name for j in joints),
+        joint_position=qpos[:, [int(model.jnt_qposadr[j]) for j in joints]].copy(),
+        joint_velocity=traj.qvel[rows][:, [int(model.jnt_dofadr[j]) for j in joints]].copy(),
+        model_xml=traj.model_xml,
+        header=dataclasses.asdict(header),
+        cameras=cameras,
+    )
