@@ -1,5 +1,5 @@
-"""robomimic HDF5: one ``<dataset>.hdf5`` file in the layout robomimic's readers expect (robomimic itself is
-not needed to write or read it; h5py is).
+"""robomimic HDF5: one ``<dataset>.hdf5`` file in the layout robomimic's readers expect (robomimic itself is not
+needed to write or read it; h5py is). <dataset> is the dataset's name, or its last part for a repository id.
 
 Layout (robomimic's names; what we add is marked "ours"):
     data                attrs total (frames of all demos), env_args (JSON: env_name, type, env_kwargs)
@@ -31,7 +31,7 @@ import numpy as np
 
 from vrx_replay.episode import EpisodeData, optical_from_mujoco
 from vrx_replay.exporters.base import DatasetSpec, ExportError, register_exporter
-from vrx_replay.exporters.hdf5_rosbag_checks import EpisodeLayout, check_episode, path_component
+from vrx_replay.exporters.hdf5_rosbag_checks import EpisodeLayout, check_episode, dataset_stem
 
 FORMAT = "hdf5"
 # Not one of robomimic's EnvType values (1 robosuite, 2 gym, 3 ig_momart): training reads the file as is, but a
@@ -199,7 +199,7 @@ class RobomimicExporter:
 
     def __init__(self, out_dir: Path, spec: DatasetSpec) -> None:
         self.spec = spec
-        self.relative_path = f"{path_component(spec.name, 'dataset name')}.hdf5"
+        self.relative_path = f"{dataset_stem(spec)}.hdf5"
         self.path = Path(out_dir) / self.relative_path
         self._file: h5py.File | None = None
         self._layout: EpisodeLayout | None = None

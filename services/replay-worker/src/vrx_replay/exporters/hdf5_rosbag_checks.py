@@ -148,3 +148,8 @@ def path_component(value: str, what: str) -> str:
     if not value or value in {".", ".."} or "/" in value or "\\" in value or "\0" in value:
         raise ExportError(f"{what} {value!r} cannot be used as a file name; use letters, digits, '-', '_' or '.'")
     return value
+
+
+def dataset_stem(spec: DatasetSpec) -> str:
+    """The file name a dataset's files take: its name, or the last part of a repository id ("org/stack")."""
+    return path_component(spec.name.strip("/").rsplit("/", 1)[-1], "dataset name")
