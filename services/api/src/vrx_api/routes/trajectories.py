@@ -1,0 +1,246 @@
+"""Trajectories: registration by sim-workers (idempotent by content hash, automatic QA, replay enqueued in the
+same transaction), filtered keyset listing, replay results, human QA labels, and downloads."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any
+
+import sqlalchemy as sa
+from fastapi import APIRouter, Query, Request, Response
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from vrx_api import qa
+from vrx_api.deps import Admin, ContextDep, IdPath, Service, SessionDep, TrajectoryReader
+from vrx_api.errors import FORBIDDEN, Responses, conflict, forbidden, not_found
+from vrx_api.pagination import before, encode
+from vrx_api.schemas import (
+    Page,
+    QaLabelIn,
+    QaLabelOut,
+    TrajectoryOut,
+    TrajectoryPatch,
+    TrajectoryRecordIn,
+    UTCTime,
+)
+from vrx_api.store import download_response
+from vrx_schemas.db import utcnow
+from vrx_schemas.db.models import OutboxTask, QaLabel, Trajectory
+from vrx_schemas.tasks import VERIFY_TRAJECTORY, VerifyTrajectory
+
+router = APIRouter(prefix="/api/v1", tags=["trajectories"])
+NOT_FOUND: Responses = {404: {"description": "No such trajectory (operators see their own only)."}}
+IdQuery = Annotated[str | None, Query(max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")]
+
+
+def _existing(session: Session, body: TrajectoryRecordIn) -> Trajectory | None:
+    """The registered trajectory this record repeats; 409 when it clashes with one (naming which way)."""
+    rows = session.scalars(
+        sa.select(Trajectory).where(sa.or_(Trajectory.id == body.episode_id, Trajectory.sha256 == body.sha256))
+    ).all()
+    for row in rows:
+        if row.id == body.episode_id and row.sha256 == body.sha256:
+            return row
+    for row in rows:
+        if row.id == body.episode_id:
+            raise conflict(f"episode {body.episode_id} is registered with sha256 {row.sha256}, not {body.sha256}")
+        raise conflict(f"content {body.sha256} is registered as episode {row.id}, not {body.episode_id}")
+    return None
+
+
+@router.post(
+    "/trajectories",
+    status_code=201,
+    summary="Register an uploaded trajectory (sim-workers; idempotent by episode id and sha256)",
+    response_model=TrajectoryOut,
+    responses=FORBIDDEN
+    | {
+        200: {"description": "Already registered with the same content: nothing changed."},
+        409: {"description": "The episode id is registered with other content, or the content under another id."},
+    },
+)
+def register(
+    body: TrajectoryRecordIn, session: SessionDep, context: ContextDep, request: Request, response: Response,
+    _: Service,
+) -> TrajectoryOut:  # fmt: skip
+    metrics = request.app.state.metrics
+    try:
+        existing = _existing(session, body)
+    except Exception:
+        metrics.registrations.labels("conflict").inc()
+        raise
+    if existing is not None:
+        metrics.registrations.labels("duplicate").inc()
+        response.status_code = 200
+        return TrajectoryOut.model_validate(existing)
+    record = body.model_dump()
+    problems = qa.record_problems(record)
+    record["id"] = record.pop("episode_id")
+    if not math.isfinite(record["duration_s"]):
+        record["duration_s"] = 0.0
+    row = Trajectory(
+        **record, qa_auto=qa.verdict(problems), qa_problems=problems, replay_state="pending", registered_at=utcnow()
+    )
+    task = VerifyTrajectory(
+        trajectory_id=row.id, object_key=row.object_key, sha256=row.sha256, campaign_id=row.campaign_id
+    )
+    session.add(row)
+    session.add(OutboxTask(task_name=VERIFY_TRAJECTORY, payload=task.model_dump(mode="json")))
+    try:
+        session.commit()
+    except IntegrityError:  # registered concurrently: answer as if it had been first
+        session.rollback()
+        existing = _existing(session, body)
+        if existing is None:
+            raise
+        response.status_code = 200
+        metrics.registrations.labels("duplicate").inc()
+        return TrajectoryOut.model_validate(existing)
+    context.outbox_written()
+    metrics.registrations.labels("new").inc()
+    return TrajectoryOut.model_validate(row)
+
+
+@router.get(
+    "/trajectories",
+    summary="List trajectories, newest first, with filters (operators: their own)",
+    response_model=Page[TrajectoryOut],
+)
+def list_trajectories(
+    session: SessionDep,
+    principal: TrajectoryReader,
+    campaign_id: IdQuery = None,
+    operator_id: IdQuery = None,
+    task: IdQuery = None,
+    status: Annotated[str | None, Query(pattern="^(succeeded|failed|ended|interrupted)$")] = None,
+    success: bool | None = None,
+    qa_label: Annotated[str | None, Query(pattern="^(accept|reject|none)$")] = None,
+    qa_auto: Annotated[str | None, Query(pattern="^(passed|failed)$")] = None,
+    registered_after: Annotated[UTCTime | None, Query()] = None,
+    registered_before: Annotated[UTCTime | None, Query()] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    cursor: Annotated[str | None, Query(max_length=512)] = None,
+) -> Page[TrajectoryOut]:
+    if principal.role == "operator":
+        if operator_id not in (None, principal.operator_id):
+            raise forbidden(("admin", "consumer"), "operator (who sees only their own trajectories)")
+        operator_id = principal.operator_id
+    query = sa.select(Trajectory).order_by(Trajectory.registered_at.desc(), Trajectory.id.desc())
+    equal: dict[str, Any] = {
+        "campaign_id": campaign_id, "operator_id": operator_id, "task": task, "status": status, "success": success,
+        "qa_auto": qa_auto,
+    }  # fmt: skip
+    for name, value in equal.items():
+        if value is not None:
+            query = query.where(getattr(Trajectory, name) == value)
+    if qa_label == "none":
+        query = query.where(Trajectory.qa_label.is_(None))
+    elif qa_label:
+        query = query.where(Trajectory.qa_label == qa_label)
+    if registered_after is not None:
+        query = query.where(Trajectory.registered_at >= registered_after)
+    if registered_before is not None:
+        query = query.where(Trajectory.registered_at < registered_before)
+    if cursor:
+        query = query.where(before(Trajectory.registered_at, Trajectory.id, cursor))
+    rows = list(session.scalars(query.limit(limit + 1)))
+    more = len(rows) > limit
+    rows = rows[:limit]
+    return Page[TrajectoryOut](
+        items=[TrajectoryOut.model_validate(r) for r in rows],
+        next_cursor=encode(rows[-1].registered_at, rows[-1].id) if more else None,
+    )
+
+
+def _visible(session: Session, trajectory_id: str, operator_id: str | None) -> Trajectory:
+    row = session.get(Trajectory, trajectory_id)
+    if row is None or (operator_id is not None and row.operator_id != operator_id):
+        raise not_found("trajectory", trajectory_id)
+    return row
+
+
+@router.get(
+    "/trajectories/{trajectory_id}",
+    summary="One trajectory with its metrics and QA",
+    response_model=TrajectoryOut,
+    responses=FORBIDDEN | NOT_FOUND,
+)
+def get_trajectory(trajectory_id: IdPath, session: SessionDep, principal: TrajectoryReader) -> TrajectoryOut:
+    own = principal.operator_id if principal.role == "operator" else None
+    return TrajectoryOut.model_validate(_visible(session, trajectory_id, own))
+
+
+@router.patch(
+    "/trajectories/{trajectory_id}",
+    summary="Report what the replay worker found: replay state and detail, metrics, QA problems of the file",
+    response_model=TrajectoryOut,
+    responses=FORBIDDEN | NOT_FOUND,
+)
+def patch_trajectory(trajectory_id: IdPath, body: TrajectoryPatch, session: SessionDep, _: Service) -> TrajectoryOut:
+    row = _visible(session, trajectory_id, None)
+    if body.replay_state is not None:
+        row.replay_state = body.replay_state
+    if body.replay_detail is not None:
+        row.replay_detail = body.replay_detail
+    if body.metrics is not None:
+        row.metrics = body.metrics
+    if body.qa_problems is not None:
+        from_record = [p for p in row.qa_problems if p.get("source", "record") == "record"]
+        found = [p.model_dump() | {"source": p.source if p.source != "record" else "file"} for p in body.qa_problems]
+        row.qa_problems = from_record + found
+        row.qa_auto = qa.verdict(row.qa_problems)
+        row.qa_file_checked_at = utcnow()
+    session.commit()
+    return TrajectoryOut.model_validate(row)
+
+
+@router.post(
+    "/trajectories/{trajectory_id}/qa",
+    status_code=201,
+    summary="Label a trajectory (accept or reject, with a reason); the history is kept",
+    response_model=QaLabelOut,
+    responses=FORBIDDEN | NOT_FOUND,
+)
+def label(trajectory_id: IdPath, body: QaLabelIn, session: SessionDep, principal: Admin) -> QaLabelOut:
+    row = _visible(session, trajectory_id, None)
+    entry = QaLabel(
+        trajectory_id=row.id, label=body.label, reason=body.reason, labeled_by=principal.operator_id,
+        created_at=utcnow(),
+    )  # fmt: skip
+    row.qa_label, row.qa_reason = body.label, body.reason
+    session.add(entry)
+    session.commit()
+    return QaLabelOut.model_validate(entry)
+
+
+@router.get(
+    "/trajectories/{trajectory_id}/qa",
+    summary="The labelling history of a trajectory, oldest first",
+    response_model=list[QaLabelOut],
+    responses=FORBIDDEN | NOT_FOUND,
+)
+def label_history(trajectory_id: IdPath, session: SessionDep, _: Admin) -> list[QaLabelOut]:
+    _visible(session, trajectory_id, None)
+    rows = session.scalars(
+        sa.select(QaLabel).where(QaLabel.trajectory_id == trajectory_id).order_by(QaLabel.created_at, QaLabel.id)
+    )
+    return [QaLabelOut.model_validate(r) for r in rows]
+
+
+@router.get(
+    "/trajectories/{trajectory_id}/download",
+    summary="The MCAP file: streamed from the object store, or a redirect to a presigned URL (S3)",
+    response_class=Response,
+    responses=FORBIDDEN
+    | NOT_FOUND
+    | {
+        200: {"content": {"application/x-mcap": {}}, "description": "The file."},
+        307: {"description": "Presigned URL."},
+    },
+)
+def download(trajectory_id: IdPath, session: SessionDep, context: ContextDep, principal: TrajectoryReader) -> Response:
+    own = principal.operator_id if principal.role == "operator" else None
+    row = _visible(session, trajectory_id, own)
+    session.close()  # the stream may take long: hold no connection meanwhile
+    return download_response(context, row.object_key, filename=f"{row.id}.mcap", media_type="application/x-mcap")
