@@ -52,3 +52,13 @@ def worker_sessions(worker_id: str, verb: str) -> str:
 
 
 ALL_WORKERS = f"{ROOT}/workers/*"
+ALL_WORKER_LOADS = f"{ROOT}/workers/*/load"
+"""Every worker's load queryable: one get collects the load of the whole pool."""
+
+
+def worker_id_of(key: str) -> str:
+    """The worker id in a key of the vrx/workers/<id>[/...] family (a liveliness token or a load reply)."""
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != ROOT or parts[1] != "workers":
+        raise ValueError(f"{key!r} is not a worker key (vrx/workers/<id>...)")
+    return _checked("worker", parts[2])

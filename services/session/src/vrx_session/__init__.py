@@ -1,3 +1,8 @@
-"""Session service: operator auth, assignment to sim-workers, WebSocket gateway, embedded Zenoh router.
+"""Session service: operator auth, assignment of sessions to sim-workers, the WebSocket gateway for browsers and
+the embedded Zenoh router of the single-machine default.
 
-Not built yet: see the open issue for this service and docs/architecture.md."""
+Modules: settings (VRX_SESSION_*), auth (token verifiers), resume (resume tokens), assign (the worker directory:
+liveliness and load), envelope (the gateway's wire envelope), limits (rate and input checks), metrics, router
+(the embedded Zenoh router), service (sessions, assignment, reassignment), gateway (WebSocket connections),
+client (a fake headset that speaks the browser's protocol), __main__ (`python -m vrx_session`).
+"""

@@ -1,0 +1,289 @@
+"""The WebSocket gateway (websockets, asyncio): browsers' binary frames <-> the SessionService's sessions.
+
+One connection: Hello (token, optional resume token) -> Welcome, or a GatewayError and close 4401; then
+OpenSession -> SessionAssigned; OperatorInput frames are admitted (rate limit, parse, finite and in-range values,
+new sequence number) and published on the session's input key; ControlRequest frames are forwarded to the worker
+and answered with its ControlReply; states, events and notices flow back. Frames larger than max_message_bytes
+close the connection (1009); sustained input far above the rate closes it (4429). Every rejection is counted by
+reason. The same HTTP port answers GET /healthz and /metrics.
+
+Outgoing messages are queued per connection (Outbox) from any thread and written by one task; a client that
+cannot keep up loses states (counted), never events or replies.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import threading
+import time
+from collections import deque
+from http import HTTPStatus
+from typing import Any
+
+import websockets
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from vrx.v1 import gateway_pb2
+from vrx_session import envelope, limits
+from vrx_session.auth import Operator, TokenRefused
+from vrx_session.resume import ResumeRefused
+from vrx_session.service import Binding, SessionRefused, SessionService
+from vrx_session.service import Request as SessionRequest
+
+log = logging.getLogger("vrx_session.gateway")
+
+OUTBOX_LIMIT = 256  # queued messages of one connection beyond which states are dropped
+
+
+class Connection:
+    """One client's outgoing queue and current binding (the service's Sink)."""
+
+    def __init__(self, ws: ServerConnection, loop: asyncio.AbstractEventLoop, service: SessionService) -> None:
+        self.ws = ws
+        self.loop = loop
+        self.service = service
+        self.binding: Binding | None = None
+        self.operator: Operator | None = None
+        self.closed = False
+        self._out: deque[bytes] = deque()
+        self._lock = threading.Lock()
+        self._wake = asyncio.Event()
+        self._scheduled = False
+
+    # ---- Sink -----------------------------------------------------------------------------------------------
+    def push(self, data: bytes, droppable: bool = False) -> None:
+        with self._lock:
+            if self.closed:
+                return
+            if droppable and len(self._out) >= OUTBOX_LIMIT:
+                self.service.metrics.states_dropped.inc()
+                return
+            self._out.append(data)
+            if self._scheduled:
+                return
+            self._scheduled = True
+        self.loop.call_soon_threadsafe(self._wake.set)
+
+    def rebind(self, binding: Binding | None) -> None:
+        self.binding = binding
+        if binding is not None and self.closed:  # reassigned while the client left: nobody will use it
+            self.service.detach(binding, close_on_worker=True)
+
+    # ---- writer task ------------------------------------------------------------------------------------------
+    async def writer(self) -> None:
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            with self._lock:
+                batch = list(self._out)
+                self._out.clear()
+                self._scheduled = False
+            for data in batch:
+                await self.ws.send(data)
+
+
+class Gateway:
+    def __init__(self, service: SessionService) -> None:
+        self.service = service
+        self.settings = service.settings
+        self.metrics = service.metrics
+        self.connections: set[Connection] = set()
+        self.started = time.time()
+        self.server: Server | None = None
+
+    async def start(self, host: str | None = None, port: int | None = None) -> Server:
+        s = self.settings
+        self.server = await serve(
+            self.handle,
+            host or s.host,
+            s.port if port is None else port,
+            max_size=s.max_message_bytes,
+            compression=None,
+            process_request=self.http,
+            max_queue=64,
+        )
+        return self.server
+
+    @property
+    def port(self) -> int:
+        assert self.server is not None
+        return int(next(iter(self.server.sockets)).getsockname()[1])
+
+    async def shutdown(self) -> None:
+        """Close every connection with 1012 (service restart: reconnect and resume), then the server."""
+        for conn in list(self.connections):
+            await conn.ws.close(envelope.CLOSE_SHUTDOWN, "session service restarting: reconnect and resume")
+        if self.server is not None:
+            self.server.close()
+            await self.server.wait_closed()
+
+    # ---- HTTP: health and metrics ---------------------------------------------------------------------------
+    def health(self) -> dict[str, Any]:
+        return {
+            "status": "ok",
+            "workers": len(self.service.directory.live()),
+            "sessions": len(self.service.bindings),
+            "connections": len(self.connections),
+            "uptime_s": round(time.time() - self.started, 1),
+        }
+
+    def http(self, connection: ServerConnection, request: Request) -> Response | None:
+        path = request.path.split("?")[0]
+        if path == "/healthz":
+            body, ctype = json.dumps(self.health()).encode(), "application/json"
+        elif path == "/metrics":
+            body, ctype = self.metrics.render(), "text/plain; version=0.0.4; charset=utf-8"
+        elif request.headers.get("Upgrade", "").lower() != "websocket":
+            return connection.respond(HTTPStatus.NOT_FOUND, "not found: use a WebSocket, /healthz or /metrics\n")
+        else:
+            return None
+        headers = Headers([("Content-Type", ctype), ("Content-Length", str(len(body)))])
+        return Response(200, "OK", headers, body)
+
+    # ---- one connection ---------------------------------------------------------------------------------------
+    def _reject(self, conn: Connection, reason: str, seen: dict[str, float], detail: str = "") -> None:
+        """Count a rejected message; tell the client at most once a second per reason."""
+        self.metrics.rejected.labels(reason).inc()
+        now = time.monotonic()
+        if now - seen.get(reason, -10.0) >= 1.0:
+            seen[reason] = now
+            notice = gateway_pb2.Notice(
+                kind=gateway_pb2.NOTICE_KIND_INPUT_DROPPED, detail=f"{reason}{': ' + detail if detail else ''}", count=1
+            )
+            conn.push(envelope.server(notice=notice))
+
+    async def _fatal(self, conn: Connection, code: int, reason: str) -> None:
+        await conn.ws.send(envelope.error(reason, code=code, fatal=True))
+        await conn.ws.close(code, reason[:120])
+
+    async def handle(self, ws: ServerConnection) -> None:
+        loop = asyncio.get_running_loop()
+        conn = Connection(ws, loop, self.service)
+        self.connections.add(conn)
+        self.metrics.connections.inc()
+        writer = asyncio.create_task(conn.writer())
+        clean = False
+        try:
+            clean = await self._serve(conn)
+        except ConnectionClosed as exc:
+            if exc.sent is not None and exc.sent.code == 1009:
+                self.metrics.rejected.labels(limits.OVERSIZED).inc()
+                log.warning("oversized message: connection closed", extra={"operator_id": _op(conn)})
+            clean = exc.rcvd is not None and exc.rcvd.code in (1000, 1001)
+        finally:
+            with conn._lock:
+                conn.closed = True
+            self.connections.discard(conn)
+            self.metrics.connections.dec()
+            writer.cancel()
+            binding = conn.binding
+            if binding is not None:
+                await asyncio.to_thread(self.service.detach, binding, clean)
+            log.info("connection closed", extra={"operator_id": _op(conn), "clean": clean})
+
+    async def _serve(self, conn: Connection) -> bool:
+        ws, service, s = conn.ws, self.service, self.settings
+        try:
+            first = await asyncio.wait_for(ws.recv(), s.hello_timeout_s)
+        except TimeoutError:
+            await self._fatal(conn, envelope.CLOSE_TIMEOUT, f"no Hello within {s.hello_timeout_s:.0f} s")
+            return False
+        hello = _parse(first)
+        if hello is None or hello.WhichOneof("body") != "hello":
+            self.metrics.rejected.labels(limits.MALFORMED).inc()
+            await self._fatal(conn, envelope.CLOSE_PROTOCOL, "the first message must be a ClientMessage with hello")
+            return False
+        try:
+            operator = await asyncio.to_thread(service.authenticate, hello.hello.token)
+        except TokenRefused as exc:
+            log.info("token refused", extra={"reason": exc.reason})
+            await self._fatal(conn, envelope.CLOSE_UNAUTHORIZED, str(exc))
+            return False
+        conn.operator = operator
+        conn.push(
+            envelope.server(
+                welcome=gateway_pb2.Welcome(operator_id=operator.id, role=operator.role, name=operator.name)
+            )
+        )
+        if hello.hello.resume_token:
+            try:
+                back, resumed = await asyncio.to_thread(service.resume, operator, hello.hello.resume_token, conn)
+            except (ResumeRefused, SessionRefused) as exc:
+                conn.push(envelope.error(f"cannot resume: {exc}"))
+            else:
+                conn.rebind(back)
+                conn.push(envelope.server(session=back.assigned(resumed, "resumed" if resumed else "session gone")))
+        bucket = limits.TokenBucket(s.inputs_per_s, s.input_burst)
+        check = limits.InputCheck()
+        seen: dict[str, float] = {}
+        metrics, pub_count = self.metrics, self.metrics.inputs
+        async for raw in ws:
+            if not bucket.take():
+                self._reject(conn, limits.RATE, seen)
+                if bucket.abusive():
+                    await self._fatal(conn, envelope.CLOSE_RATE, f"more than {2 * s.inputs_per_s:.0f} messages/s")
+                    return False
+                continue
+            msg = _parse(raw)
+            if msg is None:
+                self._reject(conn, limits.MALFORMED, seen, "not a ClientMessage")
+                continue
+            kind = msg.WhichOneof("body")
+            if kind == "input":
+                binding = conn.binding
+                if binding is None or binding.input_pub is None:
+                    self._reject(conn, limits.NO_SESSION, seen, "open a session first")
+                    continue
+                reason = check.admit(msg.input)
+                if reason is not None:
+                    self._reject(conn, reason, seen, f"seq {msg.input.seq}")
+                    continue
+                binding.input_pub.put(msg.input.SerializeToString())
+                pub_count.inc()
+            elif kind == "control":
+                binding = conn.binding
+                if binding is None:
+                    self._reject(conn, limits.NO_SESSION, seen, "open a session first")
+                    continue
+                conn.push(await asyncio.to_thread(service.control, binding, msg.control))
+            elif kind == "open":
+                await self._open(conn, operator, msg.open)
+            else:
+                metrics.rejected.labels(limits.MALFORMED).inc()
+                conn.push(envelope.error("hello is only valid as the first message"))
+        return True
+
+    async def _open(self, conn: Connection, operator: Operator, req: gateway_pb2.OpenSession) -> None:
+        request = SessionRequest(req.robot or self.settings.default_robot, req.task, int(req.mode), req.campaign_id)
+        old = conn.binding
+        if old is not None:  # a new request replaces the session this connection had
+            conn.rebind(None)
+            await asyncio.to_thread(self.service.detach, old, True)
+        try:
+            binding = await asyncio.to_thread(self.service.open, operator, request, conn)
+        except SessionRefused as exc:
+            conn.push(envelope.error(str(exc)))
+            return
+        conn.rebind(binding)
+        conn.push(envelope.server(session=binding.assigned(False, "opened")))
+
+
+def _parse(raw: str | bytes) -> gateway_pb2.ClientMessage | None:
+    if isinstance(raw, str):
+        return None
+    try:
+        return gateway_pb2.ClientMessage.FromString(raw)
+    except Exception:  # DecodeError and whatever a garbled buffer raises
+        return None
+
+
+def _op(conn: Connection) -> str | None:
+    return conn.operator.id if conn.operator else None
+
+
+__all__ = ["Connection", "Gateway", "websockets"]

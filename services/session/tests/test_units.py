@@ -1,0 +1,107 @@
+"""Pure parts of the session service: worker ranking, the envelope's cheap path, rate limit and input checks."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from vrx.v1 import common_pb2, episode_pb2, gateway_pb2, input_pb2, state_pb2, worker_pb2
+from vrx_schemas import keys
+from vrx_session import envelope, limits
+from vrx_session.assign import NoWorker, rank_workers
+
+
+def load(
+    wid: str, sessions: int, capacity: int = 10, scenes: tuple[str, ...] = ("panda/push",), draining: bool = False
+) -> worker_pb2.WorkerLoad:
+    return worker_pb2.WorkerLoad(
+        worker_id=wid, sessions=sessions, capacity=capacity, scenes=list(scenes), draining=draining
+    )
+
+
+def test_least_loaded_worker_with_the_scene_comes_first_and_full_or_draining_ones_never() -> None:
+    loads = [
+        load("busy", 8),
+        load("idle", 1),
+        load("full", 4, capacity=4),
+        load("draining", 0, draining=True),
+        load("cold", 0, scenes=("panda/stack",)),  # would compile panda/push on demand
+        load("half", 5),
+    ]
+    assert rank_workers(loads, "panda", "push") == ["idle", "half", "busy", "cold"]
+    assert rank_workers(loads, "panda", "push", exclude=["idle"]) == ["half", "busy", "cold"]
+    assert rank_workers(loads, "panda", "stack")[0] == "cold"
+
+
+def test_no_worker_refusals_say_why() -> None:
+    with pytest.raises(NoWorker, match="no sim-worker is running"):
+        rank_workers([], "panda", "push")
+    with pytest.raises(NoWorker, match="1 full, 1 draining of 2"):
+        rank_workers([load("a", 2, capacity=2), load("b", 0, draining=True)], "panda", "push")
+
+
+def test_worker_keys_round_trip() -> None:
+    assert keys.worker_id_of(keys.worker_liveliness("w-1")) == "w-1"
+    assert keys.worker_id_of(keys.worker_load("w-2")) == "w-2"
+    with pytest.raises(ValueError, match="not a worker key"):
+        keys.worker_id_of("vrx/session/x/state")
+
+
+@pytest.mark.parametrize("size", [0, 5, 127, 128, 300, 20_000])
+def test_wrapped_states_events_and_replies_equal_the_typed_envelope(size: int) -> None:
+    state = state_pb2.SessionState(tick=7, body_pos=[0.5] * size, phase_name="reach")
+    raw = state.SerializeToString()
+    wrapped = envelope.wrap(envelope.STATE_TAG, raw)
+    assert wrapped == gateway_pb2.ServerMessage(state=state).SerializeToString()
+    assert gateway_pb2.ServerMessage.FromString(wrapped).state == state
+    event = episode_pb2.EpisodeEvent(tick=size, kind=episode_pb2.EVENT_KIND_SUCCEEDED, detail="x" * size)
+    assert (
+        envelope.wrap(envelope.EVENT_TAG, event.SerializeToString())
+        == gateway_pb2.ServerMessage(event=event).SerializeToString()
+    )
+    reply = episode_pb2.ControlReply(seq=size, ok=True, episode_id="e")
+    assert (
+        envelope.wrap(envelope.CONTROL_TAG, reply.SerializeToString())
+        == gateway_pb2.ServerMessage(control=reply).SerializeToString()
+    )
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_token_bucket_allows_the_rate_with_a_burst_and_flags_abuse() -> None:
+    clock = Clock()
+    bucket = limits.TokenBucket(200.0, 20, clock=clock)
+    assert sum(bucket.take() for _ in range(50)) == 20  # the burst at once
+    assert not bucket.abusive()
+    admitted = 0
+    for _ in range(200):  # 1 s at 200/s
+        clock.now += 0.005
+        admitted += bucket.take()
+    assert admitted == pytest.approx(200, abs=1)
+    for _ in range(500):  # a flood: 500 in one instant, after a new window starts
+        bucket.take()
+    assert bucket.abusive()
+
+
+def pose(x: float) -> common_pb2.Pose:
+    return common_pb2.Pose(position=common_pb2.Vec3(x=x, y=0, z=1), orientation=common_pb2.Quat(w=1))
+
+
+def test_input_check_refuses_replays_non_finite_and_out_of_range_values() -> None:
+    check = limits.InputCheck()
+    assert check.admit(input_pb2.OperatorInput(seq=1, head=pose(0.1))) is None
+    assert check.admit(input_pb2.OperatorInput(seq=1)) == limits.REPLAYED
+    assert check.admit(input_pb2.OperatorInput(seq=0)) == limits.REPLAYED
+    assert check.admit(input_pb2.OperatorInput(seq=2, head=pose(math.nan))) == limits.NON_FINITE
+    right = input_pb2.Controller(tracked=True, pose=pose(0.2), trigger=math.inf)
+    assert check.admit(input_pb2.OperatorInput(seq=3, right=right)) == limits.NON_FINITE
+    assert check.admit(input_pb2.OperatorInput(seq=4, head=pose(50.0))) == limits.OUT_OF_RANGE
+    assert check.admit(input_pb2.OperatorInput(seq=5, head=pose(0.3))) is None
+    assert check.last_seq == 5  # refused inputs do not advance the sequence
