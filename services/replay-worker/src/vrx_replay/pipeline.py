@@ -9,7 +9,7 @@ them. Every recorded state is predicted by one physics step from the recorded st
 controls (the step is warm-started by the chain of previous steps, as it was live): on the recording's MuJoCo
 build the prediction equals the recording bit for bit, and the body poses of both are compared within a
 tolerance. A state that was altered after recording (or a model that is not the one recorded) fails at the tick
-it was altered, naming the body that moved most, the error and the output frame that would show it.
+it was altered, naming the first body (parents first) that is off, its error and the output frame that would show it.
 """
 
 from __future__ import annotations
@@ -155,12 +155,18 @@ def _set_recorded(model: mujoco.MjModel, data: mujoco.MjData, traj: Trajectory, 
         data.mocap_quat[:] = traj.mocap_quat[row].reshape(model.nmocap, 4)
 
 
-def _pose_errors(model: mujoco.MjModel, a: mujoco.MjData, b: mujoco.MjData) -> tuple[int, float, float]:
-    """The body that differs most between two kinematic states: id, position error (m), rotation error (rad)."""
+def _first_diverged_body(
+    a: mujoco.MjData, b: mujoco.MjData, tolerance_m: float, tolerance_rad: float
+) -> tuple[int, float, float] | None:
+    """The first body, in tree order (parents first, so where a change starts), whose pose differs between two
+    kinematic states beyond the tolerances: id, position error (m), rotation error (rad)."""
     pos_err = np.linalg.norm(a.xpos - b.xpos, axis=1)
     dots = np.clip(np.abs(np.sum(a.xquat * b.xquat, axis=1)), 0.0, 1.0)
     rot_err = 2.0 * np.arccos(dots)
-    body = int(np.argmax(np.maximum(pos_err, rot_err)))
+    bad = ~((pos_err <= tolerance_m) & (rot_err <= tolerance_rad))  # NaN counts as diverged
+    if not bad.any():
+        return None
+    body = int(np.argmax(bad))
     return body, float(pos_err[body]), float(rot_err[body])
 
 
@@ -186,11 +192,11 @@ def verify(source: Source, tolerance_m: float = 1e-6, tolerance_rad: float = 1e-
         _set_recorded(model, rec, traj, row)
         rec.mocap_pos[:], rec.mocap_quat[:] = sim.mocap_pos, sim.mocap_quat  # compare bodies, not mocap inputs
         mujoco.mj_kinematics(model, rec)
-        body, err_m, err_rad = _pose_errors(model, sim, rec)
-        if err_m > tolerance_m or err_rad > tolerance_rad or not np.isfinite(traj.qpos[row]).all():
+        diverged = _first_diverged_body(sim, rec, tolerance_m, tolerance_rad)
+        if diverged is not None:
+            body, err_m, err_rad = diverged
             frame = int(np.searchsorted(source.rows, row))
-            tick = int(traj.tick[row])
-            raise ReplayDivergenceError(tick, frame, model.body(body).name, err_m, err_rad)
+            raise ReplayDivergenceError(int(traj.tick[row]), frame, model.body(body).name, err_m, err_rad)
 
 
 # --- rendering -----------------------------------------------------------------------------------------------
@@ -276,7 +282,11 @@ def _allocate(rig: CameraRig, n: int, modalities: tuple[str, ...]) -> _CameraBuf
 
 def replay_episode(path: Path, config: ReplayConfig, *, progress: Progress | None = None) -> EpisodeData:
     """Replay, verify and render one trajectory file at the config's rate and cameras."""
-    source = load(path, config.fps)
+    return replay_source(load(path, config.fps), config, progress=progress)
+
+
+def replay_source(source: Source, config: ReplayConfig, *, progress: Progress | None = None) -> EpisodeData:
+    """replay_episode on a loaded trajectory (its rows must be those of config.fps)."""
     if config.verify:
         verify(source, config.tolerance_m, config.tolerance_rad)
     scene = Scene(source.model, config)
