@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -137,6 +138,7 @@ def test_next_obs_is_obs_one_frame_later(tmp_path: Path) -> None:
 def test_same_episodes_give_the_same_bytes(tmp_path: Path) -> None:
     digests = []
     for run in ("a", "b"):
+        time.sleep(1.1 if run == "b" else 0.0)  # HDF5 object times have 1 s resolution: none may be stored
         files = export(tmp_path / run, episodes())
         digests.append(hashlib.sha256((tmp_path / run / files[0]).read_bytes()).hexdigest())
     assert digests[0] == digests[1]
@@ -193,3 +195,53 @@ def test_segmentation_is_written_when_the_spec_asks_for_it(tmp_path: Path) -> No
         assert seg.dtype == np.int32
         np.testing.assert_array_equal(seg[:][..., 0], episode.cameras["front"].segmentation)
         assert json.loads(f["data"].attrs["env_args"])["env_kwargs"]["camera_segmentations"] == "element"
+
+
+def record_trajectory(out_dir: Path, ticks: int = 120, seed: int = 0) -> Path:
+    """A short scripted episode of the real Panda scene, recorded as the sim-workers record it."""
+    from vrx_sim.collect import scripted_operator
+    from vrx_sim.session import SimSession
+    from vrx_sim.world import shared_world
+
+    session = SimSession(shared_world("panda", "place"), mode="controller", out_dir=out_dir)
+    session.start_episode(seed)
+    operator = scripted_operator(session, seed)
+    while session.active and session.tick_count < ticks:
+        msg = operator.act(session.tick_count / 100)
+        if msg is not None:
+            session.offer_input(msg)
+        session.tick()
+    if session.active:
+        session.end_episode("ended", "test over")
+    assert session.path is not None
+    return session.path
+
+
+def test_states_of_a_replayed_trajectory_restore_its_scene_from_model_file(tmp_path: Path) -> None:
+    """robomimic resets a MuJoCo env to ``states[k]`` of the ``model_file`` scene: doing so must put every loose
+    object, the task's target marker (a mocap body, in no state) and the arm where the observations say."""
+    from vrx_replay.pipeline import episode_data, load
+
+    # The replay's arrays without rendering (no camera): what is checked here is the state, not the images.
+    episode = episode_data(load(record_trajectory(tmp_path), fps=10.0), cameras={})
+    spec = DatasetSpec(name="place", robot=episode.robot, fps=10.0, cameras=())
+    files = export(tmp_path / "export", [(episode, "train")], spec)
+    with h5py.File(tmp_path / "export" / files[0], "r") as f:
+        demo = f["data/demo_0"]
+        model = mujoco.MjModel.from_xml_string(demo.attrs["model_file"])
+        data = mujoco.MjData(model)
+        states, obs = demo["states"][:], demo["obs"]
+        assert states.shape == (len(episode), 1 + model.nq + model.nv)
+        assert "cube_pos" in obs and "target_pos" in obs and "panda0_link1_pos" not in obs
+        arm_qpos = [model.jnt_qposadr[model.joint(name).id] for name in episode.state_names[:-1]]
+        cube, target = model.body("cube").id, model.body("target").id
+        target_pose = episode.body_pose[0, episode.body_names.index("target")]
+        assert np.abs(target_pose[:3] - mujoco.MjModel.from_xml_string(episode.model_xml).body_pos[target]).max() > 0
+        np.testing.assert_array_equal(model.body_pos[target], target_pose[:3])  # placed as in this episode
+        for k in range(len(episode)):
+            data.time, data.qpos[:], data.qvel[:] = states[k, 0], states[k, 1 : 1 + model.nq], states[k, 1 + model.nq :]
+            mujoco.mj_kinematics(model, data)
+            np.testing.assert_allclose(data.xpos[cube], obs["cube_pos"][k], atol=1e-9)
+            np.testing.assert_array_equal(data.xpos[target], obs["target_pos"][k])
+            np.testing.assert_array_equal(data.qpos[arm_qpos], obs["robot0_joint_pos"][k])
+        assert np.abs(obs["robot0_joint_pos"][-1] - obs["robot0_joint_pos"][0]).max() > 1e-3  # the arm moved

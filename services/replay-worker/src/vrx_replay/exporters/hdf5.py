@@ -4,7 +4,8 @@ needed to write or read it; h5py is). <dataset> is the dataset's name, or its la
 Layout (robomimic's names; what we add is marked "ours"):
     data                attrs total (frames of all demos), env_args (JSON: env_name, type, env_kwargs)
     data/demo_<i>       i from 0 in the order episodes were added
-        attrs           num_samples, model_file (the scene's MJCF), ours: episode_id, operator_id, success, ...
+        attrs           num_samples, model_file (the scene's MJCF, target markers placed: ``episode_model_file``),
+                        ours: episode_id, operator_id, success, ...
         states          (T, 1 + nq + nv) float64: time, qpos, qvel (robomimic's flattened MuJoCo state)
         actions         (T, A) the commanded joint targets + gripper opening (``EpisodeData.action``)
         rewards, dones  (T,) reward as replayed; done is 1 on the last frame only (the episode ends there)
@@ -48,18 +49,48 @@ def xyzw(quaternion: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
     return np.ascontiguousarray(quaternion[..., [1, 2, 3, 0]])
 
 
-def free_bodies(model_xml: str) -> set[str]:
-    """Names of the bodies with a free joint in an MJCF: the task's loose objects (cubes), not robot links."""
+def _parse(model_xml: str) -> ET.Element:
     try:
-        root = ET.fromstring(model_xml)
+        return ET.fromstring(model_xml)
     except ET.ParseError as err:
         raise ExportError(f"model_xml is not valid MJCF ({err}); the replay must carry MjSpec.to_xml") from None
+
+
+def free_bodies(model_xml: str) -> set[str]:
+    """Names of the bodies with a free joint in an MJCF: the task's loose objects (cubes), not robot links."""
     names = set()
-    for body in root.iter("body"):
+    for body in _parse(model_xml).iter("body"):
         joints = [j for j in body if j.tag == "freejoint" or (j.tag == "joint" and j.get("type") == "free")]
         if joints and body.get("name"):
             names.add(str(body.get("name")))
     return names
+
+
+def mocap_bodies(model_xml: str) -> set[str]:
+    """Names of the mocap bodies of an MJCF: the task's markers (targets), placed per episode."""
+    return {str(b.get("name")) for b in _parse(model_xml).iter("body") if b.get("mocap") == "true" and b.get("name")}
+
+
+def episode_model_file(episode: EpisodeData) -> str:
+    """The scene's MJCF with each mocap body at its pose of the episode's first frame.
+
+    robomimic restores a demo from ``model_file`` and ``states`` (qpos, qvel) alone; mocap poses are in neither,
+    and the tasks move their target markers per episode without recompiling, so they are written into the model
+    (as robosuite's per-episode model files hold their object placements). Unchanged without mocap bodies."""
+    mocap = mocap_bodies(episode.model_xml)
+    if not mocap:
+        return episode.model_xml
+    root = _parse(episode.model_xml)
+    for body in root.iter("body"):
+        name = body.get("name")
+        if name not in mocap or name not in episode.body_names:
+            continue
+        pose = episode.body_pose[0, episode.body_names.index(name)]
+        for alternative in ("euler", "axisangle", "xyaxes", "zaxis"):  # the orientation is given as quat only
+            body.attrib.pop(alternative, None)
+        body.set("pos", " ".join(repr(float(v)) for v in pose[:3]))
+        body.set("quat", " ".join(repr(float(v)) for v in pose[3:]))
+    return ET.tostring(root, encoding="unicode")
 
 
 def mujoco_states(episode: EpisodeData) -> np.ndarray[Any, np.dtype[np.float64]]:
@@ -73,7 +104,8 @@ def observations(episode: EpisodeData, spec: DatasetSpec) -> dict[str, np.ndarra
     robot0_joint_pos/vel: the arm joints (``state_names`` without the gripper) from the full joint state;
     robot0_gripper_qpos/qvel: the remaining robot joints (the fingers), as robosuite's; robot0_gripper_opening:
     the policy's gripper value in [0, 1] (ours); robot0_eef_pos/quat: the TCP site; <body>_pos/_quat for each
-    loose object and ``object`` (their poses concatenated, robosuite's object-state key); per camera
+    loose object (free joint) and marker (mocap body: the task's target) and ``object`` (their poses
+    concatenated, robosuite's object-state key); per camera
     <camera>_image (uint8 RGB), <camera>_depth (float32 m), <camera>_segmentation_element (int32 geom ids, -1
     background; robosuite's element level) and <camera>_cam_pos/_cam_quat (ours: camera-to-world pose in the
     optical convention of OpenCV, z forward, y down, to unproject depth with the intrinsics of env_args).
@@ -96,7 +128,7 @@ def observations(episode: EpisodeData, spec: DatasetSpec) -> dict[str, np.ndarra
         "robot0_eef_pos": episode.ee_pose[:, :3],
         "robot0_eef_quat": xyzw(episode.ee_pose[:, 3:]),
     }
-    loose = free_bodies(episode.model_xml)
+    loose = free_bodies(episode.model_xml) | mocap_bodies(episode.model_xml)
     objects = [i for i, name in enumerate(episode.body_names) if name in loose]
     for i in objects:
         obs[f"{episode.body_names[i]}_pos"] = episode.body_pose[:, i, :3]
@@ -121,7 +153,7 @@ def demo_attrs(episode: EpisodeData, split: str) -> dict[str, Any]:
     """Per-demo attributes: robomimic's (num_samples, model_file) and our episode metadata."""
     return {
         "num_samples": len(episode),
-        "model_file": episode.model_xml,
+        "model_file": episode_model_file(episode),
         "episode_id": episode.episode_id,
         "campaign_id": episode.campaign_id,
         "operator_id": episode.operator_id,
@@ -182,14 +214,29 @@ def _write_obs(demo: h5py.Group, obs: dict[str, np.ndarray[Any, Any]]) -> None:
         else:
             group.create_dataset(key, data=value)
     nxt = demo.create_group("next_obs", track_order=True)
-    for key, value in obs.items():
-        layout = h5py.VirtualLayout(shape=value.shape, dtype=value.dtype)
-        source = h5py.VirtualSource(".", group[key].name, shape=value.shape)
-        n = value.shape[0]
-        if n > 1:
-            layout[: n - 1] = source[1:]
-        layout[n - 1] = source[n - 1]
-        nxt.create_virtual_dataset(key, layout)
+    for key in obs:
+        _next_frames(nxt, key, group[key])
+
+
+def _next_frames(group: h5py.Group, key: str, source: h5py.Dataset) -> None:
+    """A virtual dataset ``key`` in ``group``: ``source`` one frame later, its last frame repeated.
+
+    Built with the low-level API because h5py's VirtualLayout leaves HDF5's object timestamps on, which would
+    make two exports of the same episodes differ."""
+    shape = source.shape
+    n, rest = shape[0], tuple(shape[1:])
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_obj_track_times(False)
+
+    def select(start: int, count: int) -> Any:
+        space = h5py.h5s.create_simple(shape)
+        space.select_hyperslab((start, *([0] * len(rest))), (count, *rest))
+        return space
+
+    if n > 1:
+        dcpl.set_virtual(select(0, n - 1), b".", source.name.encode(), select(1, n - 1))
+    dcpl.set_virtual(select(n - 1, 1), b".", source.name.encode(), select(n - 1, 1))
+    h5py.h5d.create(group.id, key.encode(), source.id.get_type(), h5py.h5s.create_simple(shape), dcpl=dcpl)
 
 
 class RobomimicExporter:
