@@ -1,0 +1,159 @@
+"""The gateway end to end on this machine: real embedded Zenoh router, real WebSocket connections, a real
+sim-worker runtime (in this process) behind it, and the gateway fake headset."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+import pytest
+import websockets
+from websockets.exceptions import ConnectionClosed
+
+from vrx.v1 import common_pb2, gateway_pb2, input_pb2
+from vrx_session import limits
+from vrx_session.client import GatewayClient, Refused
+from vrx_session.stack import wait_for
+
+WAIT_S = 30.0
+
+
+def rejected(service: Any, reason: str) -> float:
+    return service.app.service.metrics.value("vrx_session_rejected_messages_total", reason=reason)
+
+
+def good_input(seq: int) -> gateway_pb2.ClientMessage:
+    head = common_pb2.Pose(position=common_pb2.Vec3(z=1.2), orientation=common_pb2.Quat(w=1))
+    return gateway_pb2.ClientMessage(input=input_pb2.OperatorInput(seq=seq, stamp_ns=seq, head=head))
+
+
+def test_unknown_and_expired_tokens_get_a_clear_refusal_and_no_session(
+    service: Any, make_worker: Callable[..., Any]
+) -> None:
+    worker = make_worker(service.zenoh_endpoint, "gw-auth")
+    expired = service.tokens.add("op-old", expires_at=1.0)
+
+    async def scenario() -> None:
+        for token, reason in (("nope", "unknown token"), (expired, "expired")):
+            client = GatewayClient(service.url, token, timeout_s=WAIT_S)
+            with pytest.raises(Refused, match=reason) as refused:
+                await client.connect()
+            assert refused.value.code == 4401
+        # the raw protocol: the refusal is a fatal GatewayError, then the close code and reason
+        async with websockets.connect(service.url) as ws:
+            await ws.send(gateway_pb2.ClientMessage(hello=gateway_pb2.Hello(token="nope")).SerializeToString())
+            msg = gateway_pb2.ServerMessage.FromString(await ws.recv())  # type: ignore[arg-type]
+            assert msg.error.fatal and msg.error.code == 4401 and "unknown token" in msg.error.reason
+            with pytest.raises(ConnectionClosed) as closed:
+                await ws.recv()
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
+
+    asyncio.run(scenario())
+    assert not service.app.service.bindings and not worker.runtime.sessions
+    assert service.app.service.metrics.value("vrx_session_refusals_total", reason="token_expired") == 1
+
+
+def test_bad_inputs_are_rejected_and_counted_while_sessions_carry_on(
+    service: Any, make_worker: Callable[..., Any]
+) -> None:
+    worker = make_worker(service.zenoh_endpoint, "gw-bad")
+    wait_for("the worker to be live", lambda: service.app.service.directory.is_live("gw-bad"), WAIT_S)
+    token = service.tokens.add("op-1")
+    other_token = service.tokens.add("op-2")
+
+    async def scenario() -> None:
+        async with (
+            GatewayClient(service.url, token, timeout_s=WAIT_S) as a,
+            GatewayClient(service.url, other_token, timeout_s=WAIT_S) as b,
+        ):
+            assigned = await a.open_session("push")
+            assert assigned.worker_id == "gw-bad" and assigned.resume_token and not assigned.resumed
+            await b.open_session("push")
+            for c in (a, b):
+                assert (await c.start("push", seed=1)).ok
+            hosted = worker.runtime.sessions[assigned.session_id]
+            assert await a.send(good_input(1))
+            await a.send_raw(b"\xff\xff\xff")  # not a ClientMessage
+            await a.send_raw("text frame")  # the gateway speaks binary only
+            nan = good_input(2)
+            nan.input.head.position.x = math.nan
+            await a.send(nan)
+            await a.send(good_input(1))  # replayed
+            far = good_input(3)
+            far.input.head.position.y = 1e3
+            await a.send(far)
+            assert await a.send(good_input(4))
+            for _ in range(200):
+                st = await a.wait_state(1.0)
+                if st is not None and st.input_seq == 4:
+                    break
+            assert st is not None and st.input_seq == 4  # the session carries on
+            b_tick = (await b.wait_state(WAIT_S)).tick  # type: ignore[union-attr]
+            await asyncio.sleep(0.3)
+            assert (await b.wait_state(WAIT_S)).tick > b_tick + 10  # type: ignore[union-attr]
+            kinds = {n.detail.split(":")[0] for n in a.moves.notices}
+            assert {"malformed", "non_finite", "replayed", "out_of_range"} <= kinds
+            assert hosted.accepted == 2 and hosted.malformed == 0  # nothing bad reached the worker
+            # oversized: the connection is closed with 1009, the other client goes on
+            big = gateway_pb2.ClientMessage(input=input_pb2.OperatorInput(seq=5, stamp_ns=1))
+            big.input.head.position.x = 0.0
+            raw = big.SerializeToString() + b"\x00" * (70 * 1024)
+            ws = a.ws
+            assert ws is not None
+            await a.send_raw(raw)
+            await asyncio.wait_for(ws.wait_closed(), WAIT_S)
+            assert ws.close_code == 1009
+            b_tick = (await b.wait_state(WAIT_S)).tick  # type: ignore[union-attr]
+            await asyncio.sleep(0.3)
+            assert (await b.wait_state(WAIT_S)).tick > b_tick + 10  # type: ignore[union-attr]
+
+    asyncio.run(scenario())
+    for reason in (limits.MALFORMED, limits.NON_FINITE, limits.REPLAYED, limits.OUT_OF_RANGE, limits.OVERSIZED):
+        assert rejected(service, reason) >= 1, reason
+    assert rejected(service, limits.MALFORMED) == 2
+
+
+def test_input_floods_are_dropped_then_the_connection_is_closed(service: Any, make_worker: Callable[..., Any]) -> None:
+    make_worker(service.zenoh_endpoint, "gw-rate")
+    wait_for("the worker to be live", lambda: service.app.service.directory.is_live("gw-rate"), WAIT_S)
+    token = service.tokens.add("op-flood")
+
+    async def scenario() -> int:
+        async with GatewayClient(service.url, token, timeout_s=WAIT_S) as c:
+            await c.open_session("push")
+            ws = c.ws
+            assert ws is not None
+            with contextlib.suppress(ConnectionClosed):
+                for seq in range(1, 5000):
+                    await ws.send(good_input(seq).SerializeToString())
+            await asyncio.wait_for(ws.wait_closed(), WAIT_S)
+            assert ws.close_reason is not None and "messages/s" in ws.close_reason
+            return ws.close_code or 0
+
+    assert asyncio.run(scenario()) == 4429
+    assert rejected(service, limits.RATE) > 100
+    assert service.app.service.metrics.value("vrx_session_inputs_forwarded_total") <= 150  # about the burst
+
+
+def test_no_worker_is_a_clear_refusal_and_health_and_metrics_answer(service: Any) -> None:
+    token = service.tokens.add("op-alone")
+
+    async def scenario() -> None:
+        async with GatewayClient(service.url, token, timeout_s=WAIT_S) as c:
+            with pytest.raises(Refused, match="no sim-worker is running"):
+                await c.open_session("push")
+            with pytest.raises(Refused, match="unknown task"):
+                await c.open_session("juggle")
+
+    asyncio.run(scenario())
+    health = httpx.get(f"{service.http}/healthz", timeout=WAIT_S)
+    assert health.status_code == 200 and json.loads(health.text)["status"] == "ok"
+    metrics = httpx.get(f"{service.http}/metrics", timeout=WAIT_S).text
+    assert 'vrx_session_refusals_total{reason="no_worker"} 1.0' in metrics
+    assert "vrx_session_connections 0.0" in metrics
+    assert httpx.get(f"{service.http}/other", timeout=WAIT_S).status_code == 404
