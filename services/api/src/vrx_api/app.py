@@ -64,7 +64,7 @@ def create_app(settings: ApiSettings | None = None, *, sender: Sender | None = N
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         prepare(context)
         if dispatch:
-            send = sender or celery_sender(celery_app(settings.resolved_broker_url()))
+            send = sender if sender is not None else celery_sender(celery_app(settings.resolved_broker_url()))
             dispatcher = OutboxDispatcher(
                 context.sessions, send, wakeup=context.outbox_wakeup, interval_s=settings.dispatch_interval_s,
                 on_sent=metrics.outbox_sent.inc, on_failure=metrics.outbox_failures.inc,

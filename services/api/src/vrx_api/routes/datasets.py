@@ -59,7 +59,9 @@ def dataset_detail(session: Session, dataset: Dataset) -> DatasetDetail:
             sa.select(DatasetMember.split, sa.func.count())
             .where(DatasetMember.dataset_id == dataset.id)
             .group_by(DatasetMember.split)
-        ).tuples()
+        )
+        .tuples()
+        .all()
     )
     per_operator = dict(
         session.execute(
@@ -67,7 +69,9 @@ def dataset_detail(session: Session, dataset: Dataset) -> DatasetDetail:
             .join(DatasetMember, DatasetMember.trajectory_id == Trajectory.id)
             .where(DatasetMember.dataset_id == dataset.id)
             .group_by(Trajectory.operator_id)
-        ).tuples()
+        )
+        .tuples()
+        .all()
     )
     return DatasetDetail(
         **DatasetOut.model_validate(dataset).model_dump(),
