@@ -232,3 +232,5 @@ def test_refuses_what_it_cannot_write(tmp_path: Path) -> None:
     assert exporter.finish() == ["train/ep-a/ep-a.mcap", "train/ep-a/metadata.yaml", "bags.json"]
     with pytest.raises(ExportError, match="no episodes"):
         make_exporter("rosbag", tmp_path / "empty", SPEC).finish()
+    with pytest.raises(ExportError, match="empty folder"):  # a staging folder that was not cleared
+        make_exporter("rosbag", tmp_path, SPEC).add_episode(first, "train")

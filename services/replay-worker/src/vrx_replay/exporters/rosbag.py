@@ -34,7 +34,7 @@ from typing import Any, Final, Literal
 
 import numpy as np
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import Stores, get_typestore
 
@@ -219,13 +219,13 @@ def write_bag(path: Path, episode: EpisodeData, split: str, spec: DatasetSpec) -
     writer = Writer(path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
     # MCAP chunk compression (zstd), what ``ros2 bag record --storage-preset-profile`` does; readers decompress.
     writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-    meta = episode_metadata(episode, split, spec)
-    writer.set_custom_data("vrobotix.episode", json.dumps(meta, sort_keys=True, default=str))
+    meta = json.dumps(episode_metadata(episode, split, spec), sort_keys=True, default=str)
+    writer.set_custom_data("vrobotix.episode", meta)
     stamps = stamps_ns(episode)
     optical = {name: optical_from_mujoco(cam.quaternion) for name, cam in episode.cameras.items()}
     with writer:
         topics = _add_topics(writer, spec)
-        writer.write(topics.episode, int(stamps[0]), ser(_T[STRING](data=json.dumps(meta, sort_keys=True)), STRING))
+        writer.write(topics.episode, int(stamps[0]), ser(_T[STRING](data=meta), STRING))
         for k in range(len(episode)):
             t = int(stamps[k])
             js = joint_state(t, episode.joint_names, episode.joint_position[k], episode.joint_velocity[k])
@@ -273,7 +273,10 @@ class RosbagExporter:
         relative = f"{split}/{name}"
         path = self.out_dir / relative
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_bag(path, episode, split, self.spec)
+        try:
+            write_bag(path, episode, split, self.spec)
+        except WriterError as err:
+            raise ExportError(f"cannot write the bag of episode {name!r}: {err}; export into an empty folder") from err
         self._bags.append(
             {
                 "path": relative,
