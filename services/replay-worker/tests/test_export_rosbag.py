@@ -234,3 +234,12 @@ def test_refuses_what_it_cannot_write(tmp_path: Path) -> None:
         make_exporter("rosbag", tmp_path / "empty", SPEC).finish()
     with pytest.raises(ExportError, match="empty folder"):  # a staging folder that was not cleared
         make_exporter("rosbag", tmp_path, SPEC).add_episode(first, "train")
+
+
+def test_unnamed_bodies_get_a_frame_id_of_their_body_id(tmp_path: Path) -> None:
+    episode = synthetic_episode(n_frames=2, cameras=("front",), size=(8, 6), episode_id="ep-u")
+    episode = replace(episode, body_names=("link0", "", "hand", "cube"))
+    export(tmp_path, [(episode, "train")], replace(SPEC, cameras=("front",)))
+    (_, tf), _ = rosbags_messages(tmp_path / "train/ep-u")["/tf"]
+    children = [t.child_frame_id for t in tf.transforms]
+    assert children == ["link0", "body2", "hand", "cube", "front_optical_frame"]

@@ -8,7 +8,7 @@ One bag per episode because that is what a ROS recording is: ``ros2 bag play`` r
 its start, tf buffers never mix two episodes, and every bag's clock starts at the episode's own epoch (the
 header's ``start_time_ns`` if present, else 0: deterministic, never the wall clock).
 
-Topics of a bag (frame ids: ``world`` and the body names; cameras ``<camera>_optical_frame``):
+Topics of a bag (frame ids: ``world``, the body names (``body_frames``), cameras ``<camera>_optical_frame``):
     /joint_states                 sensor_msgs/msg/JointState   every robot joint: position, velocity
     /action                       sensor_msgs/msg/JointState   the commanded targets (``state_names``: arm joints
                                                                and the gripper opening in [0, 1])
@@ -114,9 +114,15 @@ def transform(stamp_ns: int, child: str, pose: Any) -> Msg:
     )
 
 
+def body_frames(body_names: tuple[str, ...]) -> list[str]:
+    """tf frame ids of the bodies: their names; ``body<id>`` (MuJoCo's body id) for an unnamed body."""
+    return [name or f"body{i + 1}" for i, name in enumerate(body_names)]
+
+
 def tf_message(episode: EpisodeData, k: int, stamp_ns: int, optical: dict[str, Any]) -> Msg:
     """Every body's world pose at frame k, then every camera's optical frame."""
-    transforms = [transform(stamp_ns, name, episode.body_pose[k, i]) for i, name in enumerate(episode.body_names)]
+    frames = body_frames(episode.body_names)
+    transforms = [transform(stamp_ns, frame, episode.body_pose[k, i]) for i, frame in enumerate(frames)]
     for name, cam in sorted(episode.cameras.items()):
         transforms.append(transform(stamp_ns, optical_frame(name), np.concatenate([cam.position[k], optical[name][k]])))
     return _T[TF_MESSAGE](transforms=transforms)
