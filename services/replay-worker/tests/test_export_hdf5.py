@@ -48,6 +48,11 @@ def export(out_dir: Path, items: list[tuple[EpisodeData, str]], spec: DatasetSpe
     return exporter.finish()
 
 
+def open_as_robomimic(path: Path) -> h5py.File:
+    """robomimic's SequenceDataset opens its file this way (single-writer-multiple-reader mode)."""
+    return h5py.File(path, "r", swmr=True, libver="latest")
+
+
 def sorted_demos(f: h5py.File) -> list[str]:
     """robomimic's order: demo names sorted by their integer suffix."""
     names = list(f["data"].keys())
@@ -62,7 +67,7 @@ def test_demos_read_back_as_robomimic_reads_them(tmp_path: Path) -> None:
     items = episodes()
     files = export(tmp_path, items)
     assert files == ["stack-demo.hdf5"]
-    with h5py.File(tmp_path / files[0], "r") as f:
+    with open_as_robomimic(tmp_path / files[0]) as f:
         demos = sorted_demos(f)
         assert demos == ["demo_0", "demo_1", "demo_2"]
         assert f["data"].attrs["total"] == sum(len(ep) for ep, _ in items)
@@ -92,7 +97,7 @@ def test_observations_hold_the_episode_values(tmp_path: Path) -> None:
     items = episodes()
     files = export(tmp_path, items)
     ep = items[1][0]
-    with h5py.File(tmp_path / files[0], "r") as f:
+    with open_as_robomimic(tmp_path / files[0]) as f:
         obs = f["data/demo_1/obs"]
         arm = [ep.joint_names.index(n) for n in ep.state_names[:-1]]
         np.testing.assert_array_equal(obs["robot0_joint_pos"][:], ep.joint_position[:, arm])
@@ -126,7 +131,7 @@ def test_observations_hold_the_episode_values(tmp_path: Path) -> None:
 
 def test_next_obs_is_obs_one_frame_later(tmp_path: Path) -> None:
     files = export(tmp_path, episodes()[:1])
-    with h5py.File(tmp_path / files[0], "r") as f:
+    with open_as_robomimic(tmp_path / files[0]) as f:
         demo = f["data/demo_0"]
         assert set(demo["next_obs"].keys()) == set(demo["obs"].keys())
         for key in demo["obs"]:

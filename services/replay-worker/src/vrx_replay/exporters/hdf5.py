@@ -250,7 +250,7 @@ class RobomimicExporter:
         self.path = Path(out_dir) / self.relative_path
         self._file: h5py.File | None = None
         self._layout: EpisodeLayout | None = None
-        self._episodes: list[EpisodeData] = []  # metadata only is read at finish; arrays were written already
+        self._episodes: list[EpisodeData] = []  # without images (written already): env_args is made at finish
         self._splits: list[str] = []
         self._files: list[str] | None = None
 
