@@ -44,7 +44,8 @@ from vrx_replay.exporters.hdf5_rosbag_checks import EpisodeLayout, check_episode
 
 FORMAT = "rosbag"
 ROS_DISTRO_TYPES = Stores.ROS2_JAZZY
-BAG_VERSION: Final[Literal[8]] = 8  # rosbag2 metadata version of ROS 2 Jazzy
+# rosbag2 metadata version: the lower of the two rosbags writes (they differ only in how QoS profiles are spelled).
+BAG_VERSION: Final[Literal[8]] = 8
 WORLD_FRAME = "world"
 INDEX_FILE = "bags.json"
 TYPESTORE = get_typestore(ROS_DISTRO_TYPES)
