@@ -231,3 +231,19 @@ def test_bad_inputs_fail_with_what_to_do(tmp_path: Path, recorded: Recorded) -> 
         config(modalities=("rgb", "thermal"))
     with pytest.raises(ReplayError, match="unknown render quality"):
         config(quality="ultra")
+
+
+def test_pixels_do_not_depend_on_the_number_of_render_threads(recorded: Recorded) -> None:
+    source = load(recorded.path, 20.0)
+    modalities = ("rgb", "depth", "segmentation")
+    one = replay_source(source, config(wrist_camera(*SIZE), modalities=modalities, render_threads=1, verify=False))
+    three = replay_source(source, config(wrist_camera(*SIZE), modalities=modalities, render_threads=3, verify=False))
+    for modality in modalities:
+        assert np.array_equal(getattr(one.cameras["wrist"], modality), getattr(three.cameras["wrist"], modality))
+    assert np.array_equal(one.cameras["wrist"].position, three.cameras["wrist"].position)
+
+
+def test_progress_counts_every_frame_once(recorded: Recorded) -> None:
+    seen: list[tuple[int, int]] = []
+    ep = replay_episode(recorded.path, config(fps=10.0, render_threads=2), progress=lambda d, t: seen.append((d, t)))
+    assert [d for d, _ in seen] == list(range(1, len(ep) + 1)) and {t for _, t in seen} == {len(ep)}

@@ -17,6 +17,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import os
+import queue
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,6 +63,7 @@ class ReplayConfig:
     verify: bool = True
     tolerance_m: float = 1e-6  # body position error beyond which a replayed pose has diverged
     tolerance_rad: float = 1e-6  # body orientation error, likewise
+    render_threads: int = 0  # 0: one per core (default_render_threads)
 
     def __post_init__(self) -> None:
         if not self.cameras:
@@ -202,9 +206,15 @@ def verify(source: Source, tolerance_m: float = 1e-6, tolerance_rad: float = 1e-
 # --- rendering -----------------------------------------------------------------------------------------------
 
 
+def default_render_threads() -> int:
+    """Kinematic replay makes frames independent, so they render in parallel: one thread per core (Mesa's
+    llvmpipe rasterises on many threads but processes vertices on one, and these scenes are vertex-bound)."""
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
 class Scene:
-    """The render side of one replay: a visual copy of the model, its data, one renderer per image size, and
-    each camera bound to the model (with its randomised jitter)."""
+    """The render side of one replay, shared by the render threads: a visual copy of the model (render preset,
+    randomisation) and each camera bound to it (with its randomised jitter)."""
 
     def __init__(self, model: mujoco.MjModel, config: ReplayConfig) -> None:
         width = max(c.width for c in config.cameras)
@@ -213,34 +223,41 @@ class Scene:
         self.model = render_model(model, self.quality, (width, height))
         if config.randomization is not None:
             randomize_model(self.model, config.randomization)
-        self.data = mujoco.MjData(self.model)
         self.rigs: list[CameraRig] = []
         for spec in config.cameras:
             jitter = camera_jitter(config.randomization, spec.name) if config.randomization else None
             self.rigs.append(resolve(spec, self.model, jitter))
-        self.renderers: dict[tuple[int, int], FrameRenderer] = {}
         self.modalities = config.modalities
+
+
+class SceneView:
+    """What one thread renders with: its own MjData and one renderer per image size (GL contexts are used by
+    the thread that made them)."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self.data = mujoco.MjData(scene.model)
+        self.renderers: dict[tuple[int, int], FrameRenderer] = {}
 
     def renderer(self, width: int, height: int) -> FrameRenderer:
         key = (width, height)
         if key not in self.renderers:
-            self.renderers[key] = FrameRenderer(self.model, width, height, self.quality)
+            self.renderers[key] = FrameRenderer(self.scene.model, width, height, self.scene.quality)
         return self.renderers[key]
 
     def set_state(self, traj: Trajectory, row: int) -> None:
-        _set_recorded(self.model, self.data, traj, row)
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_camlight(self.model, self.data)
+        _set_recorded(self.scene.model, self.data, traj, row)
+        mujoco.mj_kinematics(self.scene.model, self.data)
+        mujoco.mj_camlight(self.scene.model, self.data)
 
     def render(self, rig: CameraRig) -> tuple[Float64, Float64, Images]:
         """Camera position, rotation and images of the current state."""
         pos, mat = rig.pose(self.data)
         renderer = self.renderer(rig.spec.width, rig.spec.height)
         renderer.set_scene(self.data, pos, mat, rig.fovy)
+        modalities = self.scene.modalities
         images = renderer.render(
-            rgb="rgb" in self.modalities,
-            depth="depth" in self.modalities,
-            segmentation="segmentation" in self.modalities,
+            rgb="rgb" in modalities, depth="depth" in modalities, segmentation="segmentation" in modalities
         )
         return pos.copy(), mat.copy(), images
 
@@ -248,14 +265,6 @@ class Scene:
         for renderer in self.renderers.values():
             renderer.close()
         self.renderers.clear()
-
-
-@dataclass
-class _CameraBuffers:
-    rig: CameraRig
-    position: Float64
-    quaternion: Float64
-    arrays: dict[str, np.ndarray[Any, Any]]
 
 
 @dataclass(frozen=True)
@@ -268,16 +277,94 @@ class Frame:
 
 
 def iter_frames(source: Source, scene: Scene) -> Iterator[Frame]:
-    for k, row in enumerate(source.rows):
-        scene.set_state(source.traj, int(row))
-        yield Frame(k, int(row), {rig.spec.name: scene.render(rig) for rig in scene.rigs})
+    """The frames in order, rendered on the calling thread (replay_episode renders on several)."""
+    view = SceneView(scene)
+    try:
+        for k, row in enumerate(source.rows):
+            view.set_state(source.traj, int(row))
+            yield Frame(k, int(row), {rig.spec.name: view.render(rig) for rig in scene.rigs})
+    finally:
+        view.close()
 
 
-def _allocate(rig: CameraRig, n: int, modalities: tuple[str, ...]) -> _CameraBuffers:
-    h, w = rig.spec.height, rig.spec.width
-    shapes = {"rgb": ((n, h, w, 3), np.uint8), "depth": ((n, h, w), np.float32), "segmentation": ((n, h, w), np.int32)}
-    arrays = {m: np.empty(shapes[m][0], dtype=shapes[m][1]) for m in modalities}
-    return _CameraBuffers(rig, np.empty((n, 3)), np.empty((n, 4)), arrays)
+@dataclass
+class _CameraBuffers:
+    rig: CameraRig
+    position: Float64
+    quaternion: Float64
+    arrays: dict[str, np.ndarray[Any, Any]]
+
+    @classmethod
+    def allocate(cls, rig: CameraRig, n: int, modalities: tuple[str, ...]) -> _CameraBuffers:
+        h, w = rig.spec.height, rig.spec.width
+        shapes = {"rgb": (n, h, w, 3), "depth": (n, h, w), "segmentation": (n, h, w)}
+        dtypes = {"rgb": np.uint8, "depth": np.float32, "segmentation": np.int32}
+        arrays = {m: np.empty(shapes[m], dtype=dtypes[m]) for m in modalities}
+        return cls(rig, np.empty((n, 3)), np.empty((n, 4)), arrays)
+
+    def store(self, k: int, pos: Float64, mat: Float64, images: Images) -> None:
+        self.position[k] = pos
+        self.quaternion[k] = mat_to_quat(mat)
+        for modality, array in self.arrays.items():
+            array[k] = getattr(images, modality)
+
+
+def render_frames(
+    source: Source, scene: Scene, threads: int, progress: Progress | None = None
+) -> dict[str, _CameraBuffers]:
+    """Render every output frame into preallocated arrays, contiguous chunks of frames per thread. Each frame
+    depends only on its recorded state, so the pixels do not depend on the number of threads."""
+    n = len(source.rows)
+    buffers = {rig.spec.name: _CameraBuffers.allocate(rig, n, scene.modalities) for rig in scene.rigs}
+    threads = max(1, min(threads, n))
+    bounds = np.linspace(0, n, threads + 1).astype(int)
+    events: queue.SimpleQueue[int | BaseException | None] = queue.SimpleQueue()
+    stop = threading.Event()
+
+    def work(frames: range) -> None:
+        view = None
+        try:
+            view = SceneView(scene)
+            for k in frames:
+                if stop.is_set():
+                    return
+                view.set_state(source.traj, int(source.rows[k]))
+                for rig in scene.rigs:
+                    buffers[rig.spec.name].store(k, *view.render(rig))
+                events.put(k)
+        except BaseException as exc:  # handed to the calling thread, which raises it
+            events.put(exc)
+        finally:
+            if view is not None:
+                view.close()
+            events.put(None)
+
+    workers = [
+        threading.Thread(target=work, args=(range(bounds[i], bounds[i + 1]),), name=f"replay-render-{i}", daemon=True)
+        for i in range(threads)
+    ]
+    for worker in workers:
+        worker.start()
+    done, finished, error = 0, 0, None
+    try:
+        while finished < len(workers):
+            event = events.get()
+            if event is None:
+                finished += 1
+            elif isinstance(event, BaseException):
+                error = error or event
+                stop.set()
+            else:
+                done += 1
+                if progress is not None:
+                    progress(done, n)
+    finally:
+        stop.set()
+        for worker in workers:
+            worker.join()
+    if error is not None:
+        raise error
+    return buffers
 
 
 def replay_episode(path: Path, config: ReplayConfig, *, progress: Progress | None = None) -> EpisodeData:
@@ -290,20 +377,8 @@ def replay_source(source: Source, config: ReplayConfig, *, progress: Progress | 
     if config.verify:
         verify(source, config.tolerance_m, config.tolerance_rad)
     scene = Scene(source.model, config)
-    n = len(source.rows)
-    buffers = {rig.spec.name: _allocate(rig, n, config.modalities) for rig in scene.rigs}
-    try:
-        for frame in iter_frames(source, scene):
-            for name, (pos, mat, images) in frame.cameras.items():
-                buf = buffers[name]
-                buf.position[frame.index] = pos
-                buf.quaternion[frame.index] = mat_to_quat(mat)
-                for modality, array in buf.arrays.items():
-                    array[frame.index] = getattr(images, modality)
-            if progress is not None:
-                progress(frame.index + 1, n)
-    finally:
-        scene.close()
+    threads = config.render_threads or default_render_threads()
+    buffers = render_frames(source, scene, threads, progress)
     near, far = clip_planes(scene.model)
     cameras = {
         name: CameraFrames(
