@@ -105,3 +105,108 @@ def spawn_worker(env: dict[str, str], log_path: Path | None = None) -> subproces
 
 def spawn_service(env: dict[str, str], log_path: Path | None = None) -> subprocess.Popen[bytes]:
     return spawn([sys.executable, "-m", "vrx_session"], env, log_path)
+
+
+@dataclass
+class UpStack:
+    """`vrobotix up`: the session service (embedded router + gateway) and N sim-workers as processes on this
+    machine, sharing one object store folder (data_dir/objects); each worker has its own spool and registry
+    under data_dir/workers/<id> and a stable id, so a restarted worker recovers its predecessor's spool. A worker
+    that exits unexpectedly is restarted."""
+
+    data_dir: Path
+    workers: int = 2
+    host: str = "127.0.0.1"
+    port: int = 8765
+    zenoh_port: int = 7447
+    capacity: int = 20
+    preload: str = "panda/push,panda/place,panda/stack"
+
+    def __post_init__(self) -> None:
+        self.data_dir = self.data_dir.resolve()
+        self.service: subprocess.Popen[bytes] | None = None
+        self.worker_procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.restarts = 0
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    @property
+    def logs(self) -> Path:
+        return self.data_dir / "logs"
+
+    def service_env(self) -> dict[str, str]:
+        return {
+            **os.environ,
+            "VRX_SESSION_HOST": self.host,
+            "VRX_SESSION_PORT": str(self.port),
+            "VRX_SESSION_ZENOH_LISTEN": self.endpoint,
+            "VRX_SESSION_DATA_DIR": str(self.data_dir / "session"),
+        }
+
+    def worker_ids(self) -> list[str]:
+        return [f"up-{i}" for i in range(self.workers)]
+
+    def _spawn_worker(self, worker_id: str) -> subprocess.Popen[bytes]:
+        from vrx_sim.storage import default_store_url
+
+        env = worker_env(
+            self.endpoint,
+            worker_id,
+            self.data_dir / "workers" / worker_id,
+            self.capacity,
+            self.preload,
+            VRX_SIM_STORE_URL=default_store_url(self.data_dir),
+        )
+        return spawn_worker(env, self.logs / f"{worker_id}.log")
+
+    def start(self, timeout_s: float = 60.0) -> None:
+        self.service = spawn_service(self.service_env(), self.logs / "session.log")
+        service = self.service
+        wait_for(
+            f"the session service on port {self.port} (log: {self.logs / 'session.log'})",
+            lambda: service.poll() is not None or port_open(self.port, self.host),
+            timeout_s,
+        )
+        if service.poll() is not None:
+            raise RuntimeError(f"the session service exited ({service.returncode}): see {self.logs / 'session.log'}")
+        for wid in self.worker_ids():
+            self.worker_procs[wid] = self._spawn_worker(wid)
+
+    def supervise(self) -> list[str]:
+        """Restart workers that exited; the ids restarted. Raises if the service itself exited."""
+        if self.service is not None and self.service.poll() is not None:
+            raise RuntimeError(f"the session service exited ({self.service.returncode}): see {self.logs}")
+        restarted = []
+        for wid, proc in list(self.worker_procs.items()):
+            if proc.poll() is not None:
+                self.worker_procs[wid] = self._spawn_worker(wid)
+                self.restarts += 1
+                restarted.append(wid)
+        return restarted
+
+    def stop(self, timeout_s: float = 90.0) -> None:
+        """Workers first (they drain and upload), then the service."""
+        procs = list(self.worker_procs.values())
+        for proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in procs:
+            _wait_or_kill(proc, timeout_s)
+        if self.service is not None:
+            if self.service.poll() is None:
+                self.service.terminate()
+            _wait_or_kill(self.service, 30.0)
+
+
+def _wait_or_kill(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

@@ -1,0 +1,68 @@
+"""`vrobotix up` end to end, as a subprocess: a gateway fake headset completes an episode and its trajectory
+appears in the object store with its registry row; SIGTERM stops everything cleanly."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from vrx_session.client import GatewayClient
+from vrx_session.stack import free_port, wait_for
+from vrx_sim.storage import LocalRegistry
+
+WAIT_S = 60.0
+UP = "import typer; from vrobotix.up_cli import up; app = typer.Typer(); app.command()(up); app()"
+
+
+def test_up_serves_an_episode_into_the_object_store_and_registry(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    port, zport = free_port(), free_port()
+    argv = [sys.executable, "-c", UP, "--workers", "1", "--data-dir", str(data), "--port", str(port)]
+    proc = subprocess.Popen(
+        [*argv, "--zenoh-port", str(zport), "--capacity", "2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        info = json.loads(line)
+        assert info["gateway"] == f"ws://127.0.0.1:{port}" and info["workers"] == ["up-0"] and info["token"]
+
+        async def episode() -> object:
+            async with GatewayClient(info["gateway"], info["token"], timeout_s=WAIT_S) as client:
+                for _ in range(int(WAIT_S)):  # the worker joins the router and compiles its scenes
+                    try:
+                        await client.open_session("push")
+                        break
+                    except Exception:
+                        await asyncio.sleep(1.0)
+                return await client.run_episode("push", seed=3, max_wall_s=45.0)
+
+        report = asyncio.run(episode())
+        registry = data / "workers" / "up-0" / "registry.sqlite"
+        wait_for(
+            "the trajectory's registry row",
+            lambda: (
+                registry.exists() and any(r.episode_id == report.episode_id for r in LocalRegistry(registry).records())
+            ),  # type: ignore[attr-defined]
+            WAIT_S,
+        )
+        (record,) = LocalRegistry(registry).records()
+        assert record.status == report.status and record.operator_id == "dev" and record.task == "push"  # type: ignore[attr-defined]
+        stored = data / "objects" / record.object_key
+        assert stored.is_file() and hashlib.sha256(stored.read_bytes()).hexdigest() == record.sha256
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err
+        assert "stopped" in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
