@@ -58,9 +58,9 @@ def test_unreachable_api_is_unavailable(api: tuple[str, str]) -> None:
         silent.bind(("127.0.0.1", 0))
         silent.listen(8)
         port = silent.getsockname()[1]
-        with HttpRegistry(f"http://127.0.0.1:{port}", SERVICE_SECRET, timeout_s=0.5) as registry:
-            with pytest.raises(UnavailableError, match="Timeout"):
-                registry.register(_record("ep-1"))
+        slow = HttpRegistry(f"http://127.0.0.1:{port}", SERVICE_SECRET, timeout_s=0.5)
+        with slow, pytest.raises(UnavailableError, match="Timeout"):
+            slow.register(_record("ep-1"))
 
     base_url, database = api  # the API is up, its database is gone: 503
     admin = sa.create_engine(PG_ADMIN, isolation_level="AUTOCOMMIT", poolclass=sa.pool.NullPool)
