@@ -1,3 +1,7 @@
-"""Replay worker: kinematic replay of trajectories into RGB-D datasets and exporters.
+"""Replay worker: kinematic replay of trajectories into RGB, depth and segmentation from any cameras, written by
+one exporter per dataset format (LeRobot v3, RLDS, robomimic HDF5, ROS 2 bag), queued with Celery."""
 
-Not built yet: see the open issue for this service and docs/architecture.md."""
+import os
+
+# Renders headless by default (EGL: Mesa on the CPU, the driver on a GPU); MuJoCo reads this at its first import.
+os.environ.setdefault("MUJOCO_GL", "egl")
