@@ -22,7 +22,7 @@ import numpy as np
 from vrx_replay.cameras import camera_spec, resolve
 from vrx_replay.episode import EpisodeData
 from vrx_replay.exporters import DatasetSpec, make_exporter
-from vrx_replay.pipeline import ReplayConfig, Source, load, replay_source, verify
+from vrx_replay.pipeline import ReplayConfig, Source, default_render_threads, load, replay_source, verify
 from vrx_replay.render import preset, render_model
 from vrx_sim.collect import collect
 
@@ -47,6 +47,7 @@ class ReplayBenchResult:
     replay_s: float  # read, verify, replay and render
     export_s: float  # the exporter's add_episode + finish
     verify_s: float  # of replay_s: the physics check of every recorded state
+    render_threads: int  # the pipeline's (one per core); the baseline is one bare renderer
 
     def to_json(self) -> dict[str, object]:
         return {k: round(v, 3) if isinstance(v, float) else v for k, v in asdict(self).items()}
@@ -183,4 +184,5 @@ def run_replay_bench(
         replay_s=replayed - start,
         export_s=done - replayed,
         verify_s=verify_s,
+        render_threads=config.render_threads or default_render_threads(),
     )
