@@ -72,12 +72,12 @@ def test_intrinsics_follow_the_vertical_field_of_view() -> None:
 
 
 def test_look_at_points_the_cameras_minus_z_at_the_target() -> None:
-    eye, target = np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, 0.5])
+    eye, target = (1.0, 2.0, 3.0), (0.0, 0.0, 0.5)
     quat = look_at(eye, target)
-    mat = np.empty(9)
-    mujoco.mju_quat2Mat(mat, np.array(quat))
-    mat = mat.reshape(3, 3)
-    forward = target - eye
+    flat = np.empty(9)
+    mujoco.mju_quat2Mat(flat, np.array(quat))
+    mat = flat.reshape(3, 3)
+    forward = np.subtract(target, eye)
     np.testing.assert_allclose(-mat[:, 2], forward / np.linalg.norm(forward), atol=1e-12)
     assert mat[2, 1] > 0  # the image's up points up in the world
     with pytest.raises(CameraError, match="parallel"):
