@@ -21,7 +21,7 @@ import numpy as np
 
 from vrx_replay.cameras import camera_spec, resolve
 from vrx_replay.episode import EpisodeData
-from vrx_replay.exporters import DatasetSpec, make_exporter
+from vrx_replay.exporters import DatasetSpec, ExportError, exporter_formats, make_exporter
 from vrx_replay.pipeline import ReplayConfig, Source, default_render_threads, load, replay_source, verify
 from vrx_replay.render import preset, render_model
 from vrx_sim.collect import collect
@@ -131,12 +131,20 @@ def run_replay_bench(
     seed: int = 0,
     work_dir: Path | None = None,
     status: Callable[[str], None] | None = None,
+    trajectory: Path | None = None,
 ) -> ReplayBenchResult:
+    """The benchmark on one scripted episode of ``task`` (or on ``trajectory`` where given)."""
     say = status or (lambda _msg: None)
+    if exporter != NULL_EXPORTER and exporter not in exporter_formats():
+        known = ", ".join((*exporter_formats(), NULL_EXPORTER))
+        raise ExportError(f"unknown export format {exporter!r}; known formats: {known}")
     with tempfile.TemporaryDirectory(dir=work_dir) as tmp:
         root = Path(tmp)
-        say(f"recording one scripted {task} episode")
-        path = bench_trajectory(root / "trajectories", task, seed)
+        if trajectory is None:
+            say(f"recording one scripted {task} episode")
+            path = bench_trajectory(root / "trajectories", task, seed)
+        else:
+            path = trajectory
         config = ReplayConfig(cameras=(camera_spec(camera, width, height),), fps=fps, quality=quality)
         source = load(path, fps)
         say("bare renderer baseline")
@@ -168,7 +176,7 @@ def run_replay_bench(
     raw = 0.5 * (raw_before + raw_after)
     pipeline = frames / wall
     return ReplayBenchResult(
-        task=task,
+        task=episode.task,
         camera=camera,
         width=width,
         height=height,
