@@ -1,0 +1,368 @@
+"""LeRobot dataset v3.0 exporter, written with the lerobot library (LeRobotDataset.create / add_frame /
+save_episode / finalize), loadable with ``LeRobotDataset(repo_id, root=out_dir)`` and trainable with lerobot-train.
+
+Features (``<camera>`` for each camera of the spec, in the spec's order):
+- ``observation.state`` float32 (n,), names = the episode's state_names; ``action`` float32 (n,), same names.
+- ``observation.images.<camera>``: RGB as MP4 video, encoded while frames are added (in lerobot's streaming-encoder
+  slot, no PNG round trip, see _lerobot_video), h264 (x264 ultrafast, crf 23) by default: the cheapest CPU codec
+  at 256x256 (about 1 ms a frame against 2.4 ms for SVT-AV1 preset 12), lossy (the tests bound the PSNR).
+- ``observation.depth.<camera>``: depth as a lossless 16-bit PNG image feature, uint16 millimetres (0 = nothing
+  hit, beyond the far plane; values clip at 65.535 m). Not a video: lerobot 0.4.4 decodes every video to 8-bit
+  RGB (torchcodec / pyav, divided by 255), so no video codec, lossless or not, round-trips 16-bit depth through
+  its reader; a 16-bit PNG in the parquet does, to the millimetre. The reader (torchvision's ToTensor) returns it
+  as an int16 (1, H, W) tensor, exact below 32.768 m (far beyond a tabletop camera's far plane).
+- ``observation.segmentation.<camera>`` (when the spec asks for it): geom id + 1 as a 16-bit PNG, 0 = background.
+- The task string is the episode's natural-language instruction.
+
+Depth and segmentation features carry ``info`` {"is_depth_map"/"is_segmentation", unit} in meta/info.json, and
+their statistics in meta/stats.json are replaced by true values in their unit (lerobot computes image statistics
+from an 8-bit RGB conversion). Policies whose backbones take 3-channel images (ACT, diffusion) are trained on the
+RGB cameras by naming their input features (``policy.input_features``); see ``policy_input_features``.
+
+Episode metadata (episode_id, operator_id, campaign_id, success, seed, split, interrupted, robot, task) are columns
+of meta/episodes; meta/info.json "splits" holds the episode ranges of each split ("train": "0:8"), several ranges
+joined by "," when the splits were interleaved in the order episodes were added.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import PIL.Image
+import pyarrow as pa  # type: ignore[import-untyped]
+import pyarrow.parquet as pq  # type: ignore[import-untyped]
+
+from vrx_replay.episode import EpisodeData
+from vrx_replay.exporters._lerobot_video import EpisodeVideoEncoder, VideoSettings
+from vrx_replay.exporters.base import DatasetSpec, ExportError, register_exporter
+from vrx_replay.exporters.hdf5_rosbag_checks import EpisodeLayout, check_episode
+
+FORMAT = "lerobot"
+MM_PER_M = 1000.0
+UINT16_MAX = 65535
+IMAGE_WRITER_THREADS = 1  # depth/segmentation PNGs compress in a thread, beside the main loop and the video encoder
+METADATA_COLUMNS = (
+    "episode_id",
+    "operator_id",
+    "campaign_id",
+    "success",
+    "seed",
+    "split",
+    "interrupted",
+    "robot",
+    "task",
+)
+
+
+def image_key(camera: str) -> str:
+    return f"observation.images.{camera}"
+
+
+def depth_key(camera: str) -> str:
+    return f"observation.depth.{camera}"
+
+
+def segmentation_key(camera: str) -> str:
+    return f"observation.segmentation.{camera}"
+
+
+def depth_to_mm(depth_m: np.ndarray[Any, Any]) -> np.ndarray[Any, np.dtype[np.uint16]]:
+    """Metric depth (float metres, 0 = nothing hit) as uint16 millimetres, rounded, clipped at 65.535 m."""
+    return np.clip(np.rint(depth_m * MM_PER_M), 0, UINT16_MAX).astype(np.uint16)
+
+
+def segmentation_to_uint16(seg: np.ndarray[Any, Any]) -> np.ndarray[Any, np.dtype[np.uint16]]:
+    """MuJoCo geom ids (-1 background) as uint16 id + 1 (0 background)."""
+    if seg.size and (int(seg.min()) < -1 or int(seg.max()) >= UINT16_MAX):
+        raise ExportError(f"segmentation ids span {int(seg.min())}..{int(seg.max())}; uint16 holds -1..65533")
+    return (seg.astype(np.int64) + 1).astype(np.uint16)
+
+
+def gray16(plane: np.ndarray[Any, np.dtype[np.uint16]]) -> PIL.Image.Image:
+    """A 16-bit grayscale image (mode I;16), which lerobot's image writer saves as a lossless 16-bit PNG."""
+    return PIL.Image.fromarray(np.ascontiguousarray(plane))
+
+
+def features_for(spec: DatasetSpec, episode: EpisodeData) -> dict[str, dict[str, Any]]:
+    """The lerobot feature dictionary of the export, from the spec and the first episode's layout."""
+    names = list(episode.state_names)
+    features: dict[str, dict[str, Any]] = {
+        "observation.state": {"dtype": "float32", "shape": (len(names),), "names": names},
+        "action": {"dtype": "float32", "shape": (int(episode.action.shape[1]),), "names": names},
+    }
+    for camera in spec.cameras:
+        intr = episode.cameras[camera].intrinsics
+        hw = (intr.height, intr.width)
+        if "rgb" in spec.modalities:
+            features[image_key(camera)] = {
+                "dtype": "video",
+                "shape": (*hw, 3),
+                "names": ["height", "width", "channels"],
+            }
+        if "depth" in spec.modalities:
+            features[depth_key(camera)] = {
+                "dtype": "image",
+                "shape": (*hw, 1),
+                "names": ["height", "width", "channels"],
+                "info": {"is_depth_map": True, "depth_unit": "mm", "encoding": "png-uint16"},
+            }
+        if "segmentation" in spec.modalities:
+            features[segmentation_key(camera)] = {
+                "dtype": "image",
+                "shape": (*hw, 1),
+                "names": ["height", "width", "channels"],
+                "info": {"is_segmentation": True, "ids": "mujoco geom id + 1, 0 = background"},
+            }
+    return features
+
+
+def policy_input_features(root: Path) -> dict[str, dict[str, Any]]:
+    """The ``policy.input_features`` that train an RGB policy (ACT, diffusion...) on an export: the state and the
+    RGB cameras, channel-first, leaving the 1-channel depth and segmentation images out of the image backbone."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    out: dict[str, dict[str, Any]] = {}
+    for key, ft in info["features"].items():
+        if key == "observation.state":
+            out[key] = {"type": "STATE", "shape": list(ft["shape"])}
+        elif key.startswith("observation.images."):
+            h, w, c = ft["shape"]
+            out[key] = {"type": "VISUAL", "shape": [c, h, w]}
+    return out
+
+
+@dataclass
+class _PlaneStats:
+    """Running statistics of a 16-bit plane in its own unit (mm, ids), for meta/stats.json."""
+
+    count: int = 0
+    total: float = 0.0
+    total_sq: float = 0.0
+    low: int = UINT16_MAX
+    high: int = 0
+    histogram: np.ndarray[Any, np.dtype[np.int64]] = field(
+        default_factory=lambda: np.zeros(UINT16_MAX + 1, dtype=np.int64)
+    )
+
+    def update(self, planes: np.ndarray[Any, np.dtype[np.uint16]]) -> None:
+        flat = planes.reshape(-1)
+        if flat.size == 0:
+            return
+        self.count += int(flat.size)
+        self.total += float(flat.sum(dtype=np.float64))
+        self.total_sq += float(np.square(flat, dtype=np.float64).sum())
+        self.low = min(self.low, int(flat.min()))
+        self.high = max(self.high, int(flat.max()))
+        self.histogram += np.bincount(flat, minlength=UINT16_MAX + 1)
+
+    def as_stats(self, frames: int) -> dict[str, Any]:
+        mean = self.total / max(self.count, 1)
+        std = math.sqrt(max(self.total_sq / max(self.count, 1) - mean * mean, 0.0))
+        cdf = np.cumsum(self.histogram)
+
+        def quantile(q: float) -> list[list[list[float]]]:
+            return [[[float(np.searchsorted(cdf, q * self.count))]]]
+
+        return {
+            "min": [[[float(self.low)]]],
+            "max": [[[float(self.high)]]],
+            "mean": [[[mean]]],
+            "std": [[[std]]],
+            "count": [frames],
+            **{f"q{round(q * 100):02d}": quantile(q) for q in (0.01, 0.10, 0.50, 0.90, 0.99)},
+        }
+
+
+class LeRobotExporter:
+    """Writes episodes into one LeRobot v3.0 dataset under ``out_dir`` (the dataset root)."""
+
+    format = FORMAT
+
+    def __init__(self, out_dir: Path, spec: DatasetSpec, video: VideoSettings | None = None) -> None:
+        if not math.isclose(spec.fps, round(spec.fps), abs_tol=1e-9) or spec.fps <= 0:
+            raise ExportError(f"LeRobot datasets have an integer frame rate; dataset {spec.name!r} is at {spec.fps:g}")
+        if "rgb" not in spec.modalities:
+            raise ExportError(f"dataset {spec.name!r}: a LeRobot export needs the rgb modality (policies see images)")
+        self.out_dir = Path(out_dir)
+        self.spec = spec
+        self.video = video or VideoSettings()
+        self._dataset: Any = None
+        self._layout: EpisodeLayout | None = None
+        self._features: dict[str, dict[str, Any]] = {}
+        self._metadata: list[dict[str, Any]] = []
+        self._plane_stats: dict[str, _PlaneStats] = {}
+        self._frames = 0
+        self._finished = False
+
+    def _create(self, episode: EpisodeData) -> Any:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        if self.out_dir.exists() and any(self.out_dir.iterdir()):
+            raise ExportError(f"LeRobot export folder {self.out_dir} is not empty; export into a fresh staging folder")
+        if self.out_dir.exists():
+            self.out_dir.rmdir()  # lerobot creates the root itself and refuses an existing one
+        self._features = features_for(self.spec, episode)
+        dataset = LeRobotDataset.create(
+            repo_id=self.spec.name,
+            fps=round(self.spec.fps),
+            features=self._features,
+            root=self.out_dir,
+            robot_type=self.spec.robot,
+            use_videos=True,
+            vcodec=self.video.vcodec,
+            image_writer_threads=IMAGE_WRITER_THREADS,
+        )
+        # RGB is encoded while frames are added, by our encoder in lerobot's streaming slot (see _lerobot_video)
+        dataset._streaming_encoder = EpisodeVideoEncoder(round(self.spec.fps), self.video)
+        return dataset
+
+    def add_episode(self, episode: EpisodeData, split: str) -> None:
+        if self._finished:
+            raise ExportError("the LeRobot export is finished; start a new exporter for more episodes")
+        self._layout = check_episode(self.spec, episode, split, self._layout)
+        expected = np.arange(len(episode)) / round(self.spec.fps)
+        if not np.allclose(episode.timestamps, expected, atol=1e-4):
+            raise ExportError(
+                f"episode {episode.episode_id!r}: timestamps are not k/fps (LeRobot frames are evenly spaced);"
+                " replay it resampled to the dataset's rate"
+            )
+        if self._dataset is None:
+            self._dataset = self._create(episode)
+        for frame in self._frames_of(episode):
+            self._dataset.add_frame(frame)
+        self._dataset.save_episode()
+        self._check_video_lengths(episode)
+        self._metadata.append(
+            {
+                "episode_id": episode.episode_id,
+                "operator_id": episode.operator_id,
+                "campaign_id": episode.campaign_id,
+                "success": bool(episode.success),
+                "seed": int(episode.seed),
+                "split": split,
+                "interrupted": bool(episode.interrupted),
+                "robot": episode.robot,
+                "task": episode.task,
+            }
+        )
+        self._frames += len(episode)
+
+    def _frames_of(self, episode: EpisodeData) -> Iterator[dict[str, Any]]:
+        planes: dict[str, np.ndarray[Any, np.dtype[np.uint16]]] = {}
+        for camera in self.spec.cameras:
+            cam = episode.cameras[camera]
+            if "depth" in self.spec.modalities and cam.depth is not None:
+                planes[depth_key(camera)] = depth_to_mm(cam.depth)
+            if "segmentation" in self.spec.modalities and cam.segmentation is not None:
+                planes[segmentation_key(camera)] = segmentation_to_uint16(cam.segmentation)
+        for key, plane in planes.items():
+            self._plane_stats.setdefault(key, _PlaneStats()).update(plane)
+        for k in range(len(episode)):
+            frame: dict[str, Any] = {
+                "observation.state": episode.state[k],
+                "action": episode.action[k],
+                "task": episode.instruction,
+            }
+            for camera in self.spec.cameras:
+                rgb = episode.cameras[camera].rgb
+                if rgb is not None:
+                    frame[image_key(camera)] = rgb[k]
+            for key, plane in planes.items():
+                frame[key] = gray16(plane[k])
+            yield frame
+
+    def _check_video_lengths(self, episode: EpisodeData) -> None:
+        """The encoded video of every camera spans the episode (the streaming encoder may not drop frames)."""
+        latest = self._dataset.meta.latest_episode
+        for camera in self.spec.cameras:
+            key = image_key(camera)
+            span = latest[f"videos/{key}/to_timestamp"][0] - latest[f"videos/{key}/from_timestamp"][0]
+            want = len(episode) / round(self.spec.fps)
+            if abs(span - want) > 0.5 / self.spec.fps:
+                raise ExportError(
+                    f"episode {episode.episode_id!r}: the {camera!r} video lasts {span:.3f} s, the episode {want:.3f} s"
+                    " (the encoder dropped frames); export again on a less loaded machine"
+                )
+
+    def finish(self) -> list[str]:
+        if self._finished:
+            return _files(self.out_dir)
+        if self._dataset is None:
+            raise ExportError(f"dataset {self.spec.name!r} has no episodes: nothing to export to LeRobot")
+        self._dataset.finalize()
+        self._finished = True
+        for path in sorted((self.out_dir / "data").rglob("*.parquet")):
+            _drop_random_fingerprint(path)
+        self._write_episode_metadata()
+        self._write_info()
+        self._write_plane_stats()
+        for leftover in self.out_dir.glob("tmp*"):  # lerobot's per-episode encoding folders, normally removed
+            if leftover.is_dir():
+                shutil.rmtree(leftover)
+        return _files(self.out_dir)
+
+    def _write_episode_metadata(self) -> None:
+        for path in sorted((self.out_dir / "meta" / "episodes").rglob("*.parquet")):
+            table = pq.read_table(path)
+            rows = [self._metadata[int(i)] for i in table.column("episode_index").to_pylist()]
+            for column in METADATA_COLUMNS:
+                table = table.append_column(column, pa.array([row[column] for row in rows]))
+            pq.write_table(table, path, compression="snappy")
+
+    def _write_info(self) -> None:
+        path = self.out_dir / "meta" / "info.json"
+        info = json.loads(path.read_text())
+        info["splits"] = split_ranges([row["split"] for row in self._metadata])
+        path.write_text(json.dumps(info, indent=4) + "\n")
+
+    def _write_plane_stats(self) -> None:
+        path = self.out_dir / "meta" / "stats.json"
+        stats = json.loads(path.read_text())
+        for key, plane in self._plane_stats.items():
+            stats[key] = plane.as_stats(self._frames)
+        path.write_text(json.dumps(stats, indent=4) + "\n")
+
+
+def split_ranges(splits: list[str]) -> dict[str, str]:
+    """Episode-index ranges of each split in lerobot's notation ("train": "0:8"); an interleaved split gets its
+    ranges joined by "," ("0:3,5:8")."""
+    ranges: dict[str, list[list[int]]] = {}
+    for index, split in enumerate(splits):
+        spans = ranges.setdefault(split, [])
+        if spans and spans[-1][1] == index:
+            spans[-1][1] = index + 1
+        else:
+            spans.append([index, index + 1])
+    return {split: ",".join(f"{a}:{b}" for a, b in spans) for split, spans in ranges.items()}
+
+
+def _drop_random_fingerprint(path: Path) -> None:
+    """Rewrite a data file without the random fingerprint that Hugging Face datasets stamps into its schema
+    metadata (a cache key, never read back), so that the same episodes give the same bytes; row groups (one per
+    episode) are kept."""
+    source = pq.ParquetFile(path)
+    metadata = dict(source.schema_arrow.metadata or {})
+    hf = json.loads(metadata.get(b"huggingface", b"{}"))
+    if "fingerprint" not in hf:
+        return
+    del hf["fingerprint"]
+    metadata[b"huggingface"] = json.dumps(hf).encode()
+    schema = source.schema_arrow.with_metadata(metadata)
+    tables = [source.read_row_group(i).replace_schema_metadata(metadata) for i in range(source.num_row_groups)]
+    source.close()
+    with pq.ParquetWriter(path, schema=schema, compression="snappy", use_dictionary=True) as writer:
+        for table in tables:
+            writer.write_table(table)
+
+
+def _files(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+
+
+register_exporter(FORMAT, LeRobotExporter)
