@@ -6,6 +6,7 @@ from typing import Annotated
 
 import typer
 
+from vrobotix import replay_cli
 from vrobotix.output import console, print_json_line
 
 bench = typer.Typer(help="Benchmarks; each prints one JSON object as its last line.", no_args_is_help=True)
@@ -50,3 +51,6 @@ def load(
         f" p99 {result.input_to_state_ms_p99:.1f} ms (bare Zenoh round trip {result.zenoh_rtt_us_p50:.0f} us)"
     )
     print_json_line(result.to_json())
+
+
+bench.command("replay")(replay_cli.bench_replay)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from vrobotix import bench_cli, export_cli, sim_cli
+from vrobotix import bench_cli, export_cli, replay_cli, sim_cli, up_cli
 
 app = typer.Typer(
     name="vrobotix",
@@ -16,5 +16,7 @@ app = typer.Typer(
 app.command("collect")(sim_cli.collect)
 app.command("report")(sim_cli.report)
 app.command("demo")(sim_cli.demo)
+app.command("replay")(replay_cli.replay)
 app.command("export")(export_cli.export)
+app.command("up")(up_cli.up)
 app.add_typer(bench_cli.bench, name="bench")

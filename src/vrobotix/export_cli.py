@@ -53,9 +53,9 @@ def export(
     name: Annotated[str | None, typer.Option(help="Dataset name; default the folder name.")] = None,
 ) -> None:
     """Replay trajectories into RGB-D and write them as LeRobot, RLDS, robomimic HDF5 and/or ROS 2 bag datasets."""
-    from vrx_replay.cameras import camera_specs
+    from vrx_replay.cameras import CameraError
     from vrx_replay.errors import ReplayError
-    from vrx_replay.export import ExportProgress, ExportRequest, Member, run_export
+    from vrx_replay.export import ExportProgress, ExportRequest, Member, export_cameras, run_export
     from vrx_replay.exporters import ExportError
     from vrx_replay.pipeline import ReplayConfig
     from vrx_schemas.tasks import assign_split
@@ -89,7 +89,7 @@ def export(
             name=dataset_name,
             formats=tuple(f.strip() for f in formats.split(",") if f.strip()),
             replay=ReplayConfig(
-                cameras=camera_specs([c.strip() for c in cameras.split(",") if c.strip()], width, height), fps=fps
+                cameras=export_cameras([c.strip() for c in cameras.split(",") if c.strip()], width, height), fps=fps
             ),
             export_prefix="",
         )
@@ -108,6 +108,9 @@ def export(
                 bar.update(task, completed=p.members_done, status=status)
 
             manifests = run_export(request, members, open_store(out_dir.as_uri()), work_dir, progress=report)
+    except CameraError as exc:  # a camera the scene does not have: the command line's mistake
+        console.print(f"[red]{exc}[/]")
+        raise typer.Exit(2) from None
     except (ExportError, ReplayError) as exc:
         console.print(f"[red]export failed: {exc}[/]")
         raise typer.Exit(1) from None

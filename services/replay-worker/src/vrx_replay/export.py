@@ -22,6 +22,7 @@ from typing import Any
 
 from obstore.store import ObjectStore
 
+from vrx_replay.cameras import CameraSpec, camera_specs, default_cameras
 from vrx_replay.episode import EpisodeData
 from vrx_replay.exporters import DatasetSpec, Exporter, ExportError, exporter_formats, make_exporter
 from vrx_replay.exporters.base import SPLITS
@@ -73,6 +74,11 @@ class ExportProgress:
 
 
 ProgressFn = Callable[[ExportProgress], None]
+
+
+def export_cameras(names: Sequence[str], width: int, height: int) -> tuple[CameraSpec, ...]:
+    """The cameras of an export by name at one size; none named: the defaults (front + wrist)."""
+    return camera_specs(names, width, height) if names else default_cameras(width, height)
 
 
 def _safe_name(prefix: str) -> str:

@@ -19,9 +19,8 @@ from celery import Task
 from obstore.exceptions import BaseError, NotFoundError
 from obstore.store import ObjectStore
 
-from vrx_replay.cameras import camera_specs
 from vrx_replay.errors import ReplayError
-from vrx_replay.export import ExportProgress, ExportRequest, Member, run_export
+from vrx_replay.export import ExportProgress, ExportRequest, Member, export_cameras, run_export
 from vrx_replay.exporters import ExportError
 from vrx_replay.pipeline import ReplayConfig
 from vrx_replay.queue import app
@@ -84,7 +83,7 @@ def export_job(job: ExportDataset, settings: ReplaySettings, reporter: Reporter)
             name=job.dataset_id,
             formats=tuple(job.formats),
             replay=ReplayConfig(
-                cameras=camera_specs(job.cameras, job.width, job.height),
+                cameras=export_cameras(job.cameras, job.width, job.height),
                 fps=job.fps,
                 quality=settings.render_quality,
             ),

@@ -55,6 +55,10 @@ def verify_file(path: Path, *, resim: bool = True) -> VerifyReport:
         traj = read_trajectory(Path(path))
     except (TrajectoryError, OSError) as exc:
         return VerifyReport(False, [{"check": "readable", "detail": str(exc)}])
+    return verify_trajectory(traj, resim=resim)
+
+
+def verify_trajectory(traj: Trajectory, *, resim: bool = True) -> VerifyReport:
     ticks = len(traj)
     problems: list[dict[str, Any]] = []
     if not traj.model_mjb:
