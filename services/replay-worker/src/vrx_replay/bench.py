@@ -6,10 +6,13 @@ camera as RGB and then depth, the way that class offers them (two passes). Pipel
 job a worker runs, from the file: read, verify, kinematic replay, render, then the exporter's encode and write.
 The baseline is measured before and after the pipeline and averaged, so a machine whose load changes during the
 run (shared CPUs) biases neither side. ``realtime_factor``: episode seconds (frames / fps) exported per second.
+A short untimed export runs first (``warmup_s``): a worker process pays the exporter's imports (lerobot pulls
+torch), GL context and encoder start-up once, not per episode, so the steady state is what is measured.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 import time
 from collections.abc import Callable
@@ -48,6 +51,7 @@ class ReplayBenchResult:
     export_s: float  # the exporter's add_episode + finish
     verify_s: float  # of replay_s: the physics check of every recorded state
     render_threads: int  # the pipeline's (one per core); the baseline is one bare renderer
+    warmup_s: float  # the untimed first short export: imports, GL contexts, encoders (a worker's start-up)
 
     def to_json(self) -> dict[str, object]:
         return {k: round(v, 3) if isinstance(v, float) else v for k, v in asdict(self).items()}
@@ -120,6 +124,26 @@ def raw_render_fps(source: Source, camera: str, width: int, height: int, quality
     return repeats * len(states) / elapsed
 
 
+WARMUP_FPS = 1.0
+
+
+def _export(
+    exporter: str, out: Path, spec: DatasetSpec, path: Path, config: ReplayConfig, fps: float
+) -> tuple[EpisodeData, float]:
+    """The measured job: replay the file, hand the episode to the exporter, finish. Returns the episode and the
+    time the replay ended (perf_counter)."""
+    episode = replay_source(load(path, fps), dataclasses.replace(config, fps=fps))
+    replayed = time.perf_counter()
+    sink = (
+        NullExporter()
+        if exporter == NULL_EXPORTER
+        else make_exporter(exporter, out, dataclasses.replace(spec, robot=episode.robot))
+    )
+    sink.add_episode(episode, "train")
+    sink.finish()
+    return episode, replayed
+
+
 def run_replay_bench(
     task: str = "push",
     width: int = 256,
@@ -145,26 +169,18 @@ def run_replay_bench(
             path = bench_trajectory(root / "trajectories", task, seed)
         else:
             path = trajectory
+        spec = DatasetSpec(name="bench", robot="", fps=fps, cameras=(camera,), modalities=("rgb", "depth"))
         config = ReplayConfig(cameras=(camera_spec(camera, width, height),), fps=fps, quality=quality)
+        say("warm-up: one short export (imports, GL contexts, encoders), as a running worker has them")
+        warm_start = time.perf_counter()
+        _export(exporter, root / "warmup", dataclasses.replace(spec, fps=WARMUP_FPS), path, config, WARMUP_FPS)
+        warmup_s = time.perf_counter() - warm_start
         source = load(path, fps)
         say("bare renderer baseline")
         raw_before = raw_render_fps(source, camera, width, height, quality)
         say("pipeline: replay, render, export")
         start = time.perf_counter()
-        source = load(path, fps)
-        episode = replay_source(source, config)
-        replayed = time.perf_counter()
-        sink = (
-            NullExporter()
-            if exporter == NULL_EXPORTER
-            else make_exporter(
-                exporter,
-                root / "export",
-                DatasetSpec(name="bench", robot=episode.robot, fps=fps, cameras=(camera,), modalities=("rgb", "depth")),
-            )
-        )
-        sink.add_episode(episode, "train")
-        sink.finish()
+        episode, replayed = _export(exporter, root / "export", spec, path, config, fps)
         done = time.perf_counter()
         say("bare renderer baseline, again")
         raw_after = raw_render_fps(source, camera, width, height, quality)
@@ -193,4 +209,5 @@ def run_replay_bench(
         export_s=done - replayed,
         verify_s=verify_s,
         render_threads=config.render_threads or default_render_threads(),
+        warmup_s=warmup_s,
     )
