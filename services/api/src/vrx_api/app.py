@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, Request, Response
+from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DataError, IntegrityError, OperationalError
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from vrx_api import auth
 from vrx_api.context import ApiContext
@@ -107,29 +108,45 @@ def create_app(settings: ApiSettings | None = None, *, sender: Sender | None = N
     app.state.metrics = metrics
     for module in (system, operators, campaigns, sessions, trajectories, datasets, jobs, stats):
         app.include_router(module.router)
-    _install_middleware(app, metrics)
+    app.add_middleware(ObserveMiddleware, metrics=metrics)
     _install_error_handlers(app)
     return app
 
 
-def _install_middleware(app: FastAPI, metrics: ApiMetrics) -> None:
-    @app.middleware("http")
-    async def observe(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+class ObserveMiddleware:
+    """One JSON log line and the Prometheus counters per request (route template, method, status, ms); a pure
+    ASGI middleware, so it adds no task or stream per request."""
+
+    def __init__(self, app: ASGIApp, metrics: ApiMetrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
         start = time.perf_counter()
         status = 500
+
+        async def observed_send(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
         try:
-            response = await call_next(request)
-            status = response.status_code
-            return response
+            await self.app(scope, receive, observed_send)
         finally:
             elapsed = time.perf_counter() - start
-            route = getattr(request.scope.get("route"), "path", "unmatched")
-            metrics.requests.labels(route, request.method, str(status)).inc()
-            metrics.latency.labels(route).observe(elapsed)
-            log.info(
-                "request", extra={"method": request.method, "route": route, "status": status,
-                                  "ms": round(elapsed * 1000, 2)},
-            )  # fmt: skip
+            route = getattr(scope.get("route"), "path", "unmatched")
+            method = scope.get("method", "")
+            self.metrics.requests.labels(route, method, str(status)).inc()
+            self.metrics.latency.labels(route).observe(elapsed)
+            if log.isEnabledFor(logging.INFO):
+                log.info(
+                    "request", extra={"method": method, "route": route, "status": status,
+                                      "ms": round(elapsed * 1000, 2)},
+                )  # fmt: skip
 
 
 def _install_error_handlers(app: FastAPI) -> None:

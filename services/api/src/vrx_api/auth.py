@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+import threading
+import time
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
@@ -71,3 +73,38 @@ def ensure_bootstrap(session: Session, operator_id: str, name: str, role: str, s
     digest = hash_secret(secret)
     if session.scalar(sa.select(Token.id).where(Token.token_hash == digest)) is None:
         session.add(Token(id=new_id("tok"), operator_id=operator_id, token_hash=digest))
+
+
+class PrincipalCache:
+    """Resolved bearer tokens, kept `ttl_s` seconds so a busy client (a sim-worker registering trajectories)
+    costs no token query per request. Revocation through this process clears it at once; a token revoked or an
+    operator disabled elsewhere stops working within `ttl_s`. ``POST /auth/verify`` never uses it."""
+
+    def __init__(self, ttl_s: float = 2.0, max_entries: int = 10_000) -> None:
+        self.ttl_s = ttl_s
+        self.max_entries = max_entries
+        self._entries: dict[str, tuple[float, Principal]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, session: Session, secret: str) -> Principal | None:
+        key = hash_secret(secret)
+        now = time.monotonic()
+        with self._lock:
+            hit = self._entries.get(key)
+        if hit is not None and now - hit[0] < self.ttl_s:
+            cached = hit[1]
+            if cached.expires_at is None or cached.expires_at > utcnow():
+                return cached
+        principal = resolve(session, secret)
+        with self._lock:
+            if principal is None:
+                self._entries.pop(key, None)
+            else:
+                if len(self._entries) >= self.max_entries:
+                    self._entries.clear()
+                self._entries[key] = (now, principal)
+        return principal
+
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()

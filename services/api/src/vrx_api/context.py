@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import sqlalchemy as sa
 from sqlalchemy.orm import Session, sessionmaker
 
+from vrx_api.auth import PrincipalCache
 from vrx_api.settings import ApiSettings
 from vrx_sim.storage.store import TrajectoryStore
 
@@ -19,6 +20,7 @@ class ApiContext:
     sessions: sessionmaker[Session]
     store: TrajectoryStore
     outbox_wakeup: threading.Event = field(default_factory=threading.Event)
+    principals: PrincipalCache = field(default_factory=PrincipalCache)
 
     def outbox_written(self) -> None:
         """Wakes the dispatcher after a commit that wrote outbox rows (it polls anyway)."""

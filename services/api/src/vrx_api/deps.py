@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from typing import Annotated
 
 from fastapi import Depends, Path, Request
@@ -18,7 +18,7 @@ ID_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,127}$"
 _bearer = HTTPBearer(auto_error=False, description="A token secret: `Authorization: Bearer <secret>`.")
 
 
-def get_context(request: Request) -> ApiContext:
+async def get_context(request: Request) -> ApiContext:
     context: ApiContext = request.app.state.context
     return context
 
@@ -35,11 +35,13 @@ SessionDep = Annotated[Session, Depends(get_session)]
 
 
 def get_principal(
-    session: SessionDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+    session: SessionDep,
+    context: ContextDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> auth.Principal:
     if credentials is None or not credentials.credentials:
         raise unauthorized("missing bearer token: send `Authorization: Bearer <token>`")
-    principal = auth.resolve(session, credentials.credentials)
+    principal = context.principals.get(session, credentials.credentials)
     if principal is None:
         raise unauthorized("the token is unknown, expired or revoked (or its operator is disabled): ask for a new one")
     return principal
@@ -48,10 +50,10 @@ def get_principal(
 PrincipalDep = Annotated[auth.Principal, Depends(get_principal)]
 
 
-def require(*roles: str) -> Callable[..., auth.Principal]:
+def require(*roles: str) -> Callable[..., Awaitable[auth.Principal]]:
     """A dependency admitting only `roles` (403 otherwise, naming them)."""
 
-    def check(principal: PrincipalDep) -> auth.Principal:
+    async def check(principal: PrincipalDep) -> auth.Principal:
         if principal.role not in roles:
             raise forbidden(roles, principal.role)
         return principal

@@ -68,6 +68,7 @@ class OutboxDispatcher:
         wakeup: threading.Event | None = None,
         interval_s: float = 1.0,
         batch: int = 100,
+        coalesce_s: float = 0.05,
         on_sent: Callable[[], None] | None = None,
         on_failure: Callable[[], None] | None = None,
     ) -> None:
@@ -76,6 +77,7 @@ class OutboxDispatcher:
         self.wakeup = wakeup or threading.Event()
         self.interval_s = interval_s
         self.batch = batch
+        self.coalesce_s = coalesce_s
         self.on_sent = on_sent or (lambda: None)
         self.on_failure = on_failure or (lambda: None)
         self._stop = threading.Event()
@@ -127,7 +129,8 @@ class OutboxDispatcher:
                 sent = 0
             if sent >= self.batch:
                 continue  # more are due
-            self.wakeup.wait(self.interval_s)
+            if self.wakeup.wait(self.interval_s):
+                self._stop.wait(self.coalesce_s)  # let a burst of writes land: one batch, not one per row
             self.wakeup.clear()
 
     def start(self) -> None:

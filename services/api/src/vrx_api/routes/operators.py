@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from vrx_api import auth
 from vrx_api.db import new_id
-from vrx_api.deps import Admin, AnyRole, IdPath, PrincipalDep, Service, SessionDep
+from vrx_api.deps import Admin, AnyRole, ContextDep, IdPath, PrincipalDep, Service, SessionDep
 from vrx_api.errors import FORBIDDEN, Responses, forbidden, not_found, unauthorized
 from vrx_api.pagination import before, encode
 from vrx_api.schemas import (
@@ -150,10 +150,11 @@ def issue(operator_id: IdPath, body: TokenIn, session: SessionDep, _: Admin) -> 
     summary="Revoke a token (at once, for every service that verifies it)",
     responses=FORBIDDEN | {404: {"description": "No such token."}},
 )
-def revoke(token_id: IdPath, session: SessionDep, _: Admin) -> None:
+def revoke(token_id: IdPath, session: SessionDep, context: ContextDep, _: Admin) -> None:
     token = session.get(Token, token_id)
     if token is None:
         raise not_found("token", token_id)
     if token.revoked_at is None:
         token.revoked_at = utcnow()
     session.commit()
+    context.principals.clear()

@@ -7,9 +7,10 @@ from datetime import timedelta
 from typing import Annotated
 
 import sqlalchemy as sa
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Response
 
 from vrx_api.deps import Admin, ContextDep, SessionDep
+from vrx_api.responses import json_response
 from vrx_api.routes.campaigns import progress_of
 from vrx_api.schemas import CampaignProgress, GroupStats, StatsOut
 from vrx_schemas.db import utcnow
@@ -29,7 +30,7 @@ def stats(
     context: ContextDep,
     _: Admin,
     campaign_id: Annotated[str | None, Query(max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")] = None,
-) -> StatsOut:
+) -> Response:
     successes = sa.func.sum(sa.case((Trajectory.success, 1), else_=0))
     mean_completion = sa.func.avg(sa.case((Trajectory.success, Trajectory.duration_s)))
     query = sa.select(
@@ -75,11 +76,13 @@ def stats(
     )
     horizon = utcnow() - timedelta(seconds=context.settings.worker_live_s)
     live_workers = session.scalar(sa.select(sa.func.count()).select_from(Worker).where(Worker.last_seen_at >= horizon))
-    return StatsOut(
-        trajectories=sum(g.trajectories for g in groups),
-        successes=sum(g.successes for g in groups),
-        groups=groups,
-        campaigns=campaigns,
-        live_sessions=live_sessions or 0,
-        live_workers=live_workers or 0,
+    return json_response(
+        StatsOut(
+            trajectories=sum(g.trajectories for g in groups),
+            successes=sum(g.successes for g in groups),
+            groups=groups,
+            campaigns=campaigns,
+            live_sessions=live_sessions or 0,
+            live_workers=live_workers or 0,
+        )
     )

@@ -4,17 +4,18 @@ same transaction), filtered keyset listing, replay results, human QA labels, and
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, cast
 
 import sqlalchemy as sa
-from fastapi import APIRouter, Query, Request, Response
-from sqlalchemy.exc import IntegrityError
+from fastapi import APIRouter, HTTPException, Query, Request, Response
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from vrx_api import qa
 from vrx_api.deps import Admin, ContextDep, IdPath, Service, SessionDep, TrajectoryReader
 from vrx_api.errors import FORBIDDEN, Responses, conflict, forbidden, not_found
 from vrx_api.pagination import before, encode
+from vrx_api.responses import json_response
 from vrx_api.schemas import (
     Page,
     QaLabelIn,
@@ -31,6 +32,8 @@ from vrx_schemas.tasks import VERIFY_TRAJECTORY, VerifyTrajectory
 
 router = APIRouter(prefix="/api/v1", tags=["trajectories"])
 NOT_FOUND: Responses = {404: {"description": "No such trajectory (operators see their own only)."}}
+TRAJECTORIES = cast(sa.Table, Trajectory.__table__)
+OUTBOX = cast(sa.Table, OutboxTask.__table__)
 IdQuery = Annotated[str | None, Query(max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")]
 
 
@@ -61,45 +64,53 @@ def _existing(session: Session, body: TrajectoryRecordIn) -> Trajectory | None:
     },
 )
 def register(
-    body: TrajectoryRecordIn, session: SessionDep, context: ContextDep, request: Request, response: Response,
-    _: Service,
-) -> TrajectoryOut:  # fmt: skip
+    body: TrajectoryRecordIn, session: SessionDep, context: ContextDep, request: Request, _: Service
+) -> Response:
     metrics = request.app.state.metrics
-    try:
-        existing = _existing(session, body)
-    except Exception:
-        metrics.registrations.labels("conflict").inc()
-        raise
-    if existing is not None:
-        metrics.registrations.labels("duplicate").inc()
-        response.status_code = 200
-        return TrajectoryOut.model_validate(existing)
     record = body.model_dump()
     problems = qa.record_problems(record)
     record["id"] = record.pop("episode_id")
     if not math.isfinite(record["duration_s"]):
         record["duration_s"] = 0.0
-    row = Trajectory(
-        **record, qa_auto=qa.verdict(problems), qa_problems=problems, replay_state="pending", registered_at=utcnow()
-    )
-    task = VerifyTrajectory(
-        trajectory_id=row.id, object_key=row.object_key, sha256=row.sha256, campaign_id=row.campaign_id
-    )
-    session.add(row)
-    session.add(OutboxTask(task_name=VERIFY_TRAJECTORY, payload=task.model_dump(mode="json")))
-    try:
+    now = utcnow()
+    row: dict[str, Any] = record | {
+        "registered_at": now, "metrics": None, "qa_auto": qa.verdict(problems), "qa_problems": problems,
+        "qa_file_checked_at": None, "qa_label": None, "qa_reason": None, "replay_state": "pending",
+        "replay_detail": None,
+    }  # fmt: skip
+    # The common case in one statement per table: insert unless the id or the content is there already.
+    if session.execute(_insert_new(session, row)).first() is not None:
+        task = VerifyTrajectory(
+            trajectory_id=row["id"], object_key=row["object_key"], sha256=row["sha256"], campaign_id=row["campaign_id"]
+        )
+        session.execute(
+            sa.insert(OUTBOX).values(
+                task_name=VERIFY_TRAJECTORY, payload=task.model_dump(mode="json"), created_at=now, attempts=0,
+                next_attempt_at=now,
+            )
+        )  # fmt: skip
         session.commit()
-    except IntegrityError:  # registered concurrently: answer as if it had been first
-        session.rollback()
+        context.outbox_written()
+        metrics.registrations.labels("new").inc()
+        return json_response(TrajectoryOut.model_validate(row), 201)
+    session.rollback()
+    try:
         existing = _existing(session, body)
-        if existing is None:
-            raise
-        response.status_code = 200
-        metrics.registrations.labels("duplicate").inc()
-        return TrajectoryOut.model_validate(existing)
-    context.outbox_written()
-    metrics.registrations.labels("new").inc()
-    return TrajectoryOut.model_validate(row)
+    except HTTPException:
+        metrics.registrations.labels("conflict").inc()
+        raise
+    if existing is None:  # it was there a moment ago: deleted since (no route deletes): let the worker retry
+        raise HTTPException(503, f"episode {body.episode_id} could not be registered: try again")
+    metrics.registrations.labels("duplicate").inc()
+    return json_response(TrajectoryOut.model_validate(existing), 200)
+
+
+def _insert_new(session: Session, row: dict[str, Any]) -> Any:
+    dialect = session.get_bind().dialect.name
+    insert: Any = {"postgresql": postgresql.insert, "sqlite": sqlite.insert}.get(dialect)
+    if insert is None:
+        raise RuntimeError(f"registration supports PostgreSQL and SQLite, not {dialect}")
+    return insert(TRAJECTORIES).values(row).on_conflict_do_nothing().returning(TRAJECTORIES.c.id)
 
 
 @router.get(
@@ -121,7 +132,7 @@ def list_trajectories(
     registered_before: Annotated[UTCTime | None, Query()] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     cursor: Annotated[str | None, Query(max_length=512)] = None,
-) -> Page[TrajectoryOut]:
+) -> Response:
     if principal.role == "operator":
         if operator_id not in (None, principal.operator_id):
             raise forbidden(("admin", "consumer"), "operator (who sees only their own trajectories)")
@@ -147,10 +158,11 @@ def list_trajectories(
     rows = list(session.scalars(query.limit(limit + 1)))
     more = len(rows) > limit
     rows = rows[:limit]
-    return Page[TrajectoryOut](
+    page = Page[TrajectoryOut](
         items=[TrajectoryOut.model_validate(r) for r in rows],
         next_cursor=encode(rows[-1].registered_at, rows[-1].id) if more else None,
     )
+    return json_response(page)
 
 
 def _visible(session: Session, trajectory_id: str, operator_id: str | None) -> Trajectory:
