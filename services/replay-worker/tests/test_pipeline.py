@@ -247,3 +247,28 @@ def test_progress_counts_every_frame_once(recorded: Recorded) -> None:
     seen: list[tuple[int, int]] = []
     ep = replay_episode(recorded.path, config(fps=10.0, render_threads=2), progress=lambda d, t: seen.append((d, t)))
     assert [d for d, _ in seen] == list(range(1, len(ep) + 1)) and {t for _, t in seen} == {len(ep)}
+
+
+def test_the_high_preset_smooths_edges_and_keeps_segmentation_exact(recorded: Recorded) -> None:
+    source = load(recorded.path, 5.0)
+    modalities = ("rgb", "depth", "segmentation")
+    fast = replay_source(source, config(modalities=modalities, quality="fast", verify=False))
+    high = replay_source(source, config(modalities=modalities, quality="high", verify=False))
+    a, b = fast.cameras["front"], high.cameras["front"]
+    assert a.rgb is not None and b.rgb is not None
+    assert not np.array_equal(a.rgb, b.rgb)  # multisampled edges
+    assert np.array_equal(a.segmentation, b.segmentation)  # ids are never blended
+    assert a.depth is not None and b.depth is not None
+    flat = (a.segmentation == b.segmentation) & (a.segmentation >= 0)
+    np.testing.assert_allclose(a.depth, b.depth, atol=1e-6)  # depth is never resolved from the multisampled buffer
+    assert flat.any()
+
+
+def test_a_truncated_recording_replays_as_an_interrupted_episode(recorded: Recorded, tmp_path: Path) -> None:
+    data = recorded.path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) - 12_000])  # the last chunk of ticks and the outcome are lost
+    source = load(cut, 30.0)
+    assert source.traj.truncated and 0 < len(source.traj) < TICKS + 1
+    ep = replay_source(source, config(modalities=("rgb",)))
+    assert ep.interrupted and not ep.success and 0 < len(ep) < int(TICKS / 100 * 30) + 1

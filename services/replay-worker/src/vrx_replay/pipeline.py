@@ -14,6 +14,7 @@ it was altered, naming the first body (parents first) that is off, its error and
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import math
@@ -228,6 +229,12 @@ class Scene:
             jitter = camera_jitter(config.randomization, spec.name) if config.randomization else None
             self.rigs.append(resolve(spec, self.model, jitter))
         self.modalities = config.modalities
+        # A multisampled buffer resolves colour but not depth, and would blend geom ids (drawn as colours) along
+        # edges: a multisampled preset reads depth and segmentation from a copy without multisampling.
+        self.plain_model = self.model
+        if self.quality.offsamples and {"depth", "segmentation"} & set(self.modalities):
+            self.plain_model = copy.copy(self.model)
+            self.plain_model.vis.quality.offsamples = 0
 
 
 class SceneView:
@@ -237,12 +244,13 @@ class SceneView:
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
         self.data = mujoco.MjData(scene.model)
-        self.renderers: dict[tuple[int, int], FrameRenderer] = {}
+        self.renderers: dict[tuple[int, int, bool], FrameRenderer] = {}
 
-    def renderer(self, width: int, height: int) -> FrameRenderer:
-        key = (width, height)
+    def renderer(self, width: int, height: int, plain: bool = False) -> FrameRenderer:
+        model = self.scene.plain_model if plain else self.scene.model
+        key = (width, height, model is not self.scene.model)
         if key not in self.renderers:
-            self.renderers[key] = FrameRenderer(self.scene.model, width, height, self.scene.quality)
+            self.renderers[key] = FrameRenderer(model, width, height, self.scene.quality)
         return self.renderers[key]
 
     def set_state(self, traj: Trajectory, row: int) -> None:
@@ -253,12 +261,18 @@ class SceneView:
     def render(self, rig: CameraRig) -> tuple[Float64, Float64, Images]:
         """Camera position, rotation and images of the current state."""
         pos, mat = rig.pose(self.data)
-        renderer = self.renderer(rig.spec.width, rig.spec.height)
+        width, height = rig.spec.width, rig.spec.height
+        renderer = self.renderer(width, height)
         renderer.set_scene(self.data, pos, mat, rig.fovy)
-        modalities = self.scene.modalities
-        images = renderer.render(
-            rgb="rgb" in modalities, depth="depth" in modalities, segmentation="segmentation" in modalities
-        )
+        rgb, depth, seg = (m in self.scene.modalities for m in ("rgb", "depth", "segmentation"))
+        if self.scene.plain_model is self.scene.model:
+            images = renderer.render(rgb=rgb, depth=depth, segmentation=seg)
+        else:
+            images = renderer.render(rgb=rgb, depth=False, segmentation=False) if rgb else Images()
+            plain = self.renderer(width, height, plain=True)
+            plain.set_scene(self.data, pos, mat, rig.fovy)
+            exact = plain.render(rgb=False, depth=depth, segmentation=seg)
+            images.depth, images.segmentation = exact.depth, exact.segmentation
         return pos.copy(), mat.copy(), images
 
     def close(self) -> None:

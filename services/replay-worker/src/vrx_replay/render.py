@@ -4,6 +4,8 @@ segmentation of any camera pose.
 Why not ``mujoco.Renderer.render`` three times: one ``mjr_render`` pass fills both the colour and the depth
 buffer, so RGB and depth are read back together (``mjr_readPixels`` on the renderer's context), half the cost of
 a colour pass plus a depth pass. Segmentation needs its own pass (geom ids drawn as colours), only when asked.
+A multisampled buffer (the "high" preset) resolves colour well but not depth, and would blend geom ids along
+edges: the pipeline then reads depth and segmentation from a second renderer without multisampling.
 
 Camera convention: ``update_scene`` is called with the free camera (so the scene's geoms and lights are updated
 as usual), then both eyes of the scene's GL camera are overwritten with the pose to render (position, forward
@@ -143,13 +145,13 @@ class FrameRenderer:
                 light.dir[:] = forward
 
     def render(self, rgb: bool = True, depth: bool = True, segmentation: bool = False) -> Images:
-        """Render the scene set by set_scene; images are top row first (flipped from GL's bottom-up)."""
+        """Render the scene set by set_scene; images are top row first (flipped from GL's bottom-up). Depth is
+        read from the colour pass (so transparent geoms, which write no depth there, do not occlude)."""
         out = Images()
         ctx = self.context
-        scene = self._renderer.scene
         self._make_current()
         if rgb or depth:
-            mujoco.mjr_render(self._rect, scene, ctx)
+            mujoco.mjr_render(self._rect, self._renderer.scene, ctx)
             mujoco.mjr_readPixels(self._rgb if rgb else None, self._zbuf if depth else None, self._rect, ctx)
             if rgb:
                 out.rgb = np.flipud(self._rgb).copy()
