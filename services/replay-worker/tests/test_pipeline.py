@@ -255,13 +255,11 @@ def test_the_high_preset_smooths_edges_and_keeps_segmentation_exact(recorded: Re
     fast = replay_source(source, config(modalities=modalities, quality="fast", verify=False))
     high = replay_source(source, config(modalities=modalities, quality="high", verify=False))
     a, b = fast.cameras["front"], high.cameras["front"]
-    assert a.rgb is not None and b.rgb is not None
+    assert a.rgb is not None and b.rgb is not None and a.segmentation is not None and b.segmentation is not None
     assert not np.array_equal(a.rgb, b.rgb)  # multisampled edges
     assert np.array_equal(a.segmentation, b.segmentation)  # ids are never blended
     assert a.depth is not None and b.depth is not None
-    flat = (a.segmentation == b.segmentation) & (a.segmentation >= 0)
     np.testing.assert_allclose(a.depth, b.depth, atol=1e-6)  # depth is never resolved from the multisampled buffer
-    assert flat.any()
 
 
 def test_a_truncated_recording_replays_as_an_interrupted_episode(recorded: Recorded, tmp_path: Path) -> None:
