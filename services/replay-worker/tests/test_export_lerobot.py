@@ -17,9 +17,9 @@ import pytest
 
 from vrx_replay.episode import EpisodeData
 from vrx_replay.exporters import DatasetSpec, ExportError, make_exporter
+from vrx_replay.exporters._lerobot_rlds_planes import depth_to_mm
 from vrx_replay.exporters.lerobot import (
     depth_key,
-    depth_to_mm,
     image_key,
     policy_input_features,
     segmentation_key,

@@ -40,13 +40,12 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from vrx_replay.episode import EpisodeData
+from vrx_replay.exporters._lerobot_rlds_planes import UINT16_MAX, depth_to_mm, segmentation_to_uint16
 from vrx_replay.exporters._lerobot_video import EpisodeVideoEncoder, VideoSettings
 from vrx_replay.exporters.base import DatasetSpec, ExportError, register_exporter
 from vrx_replay.exporters.hdf5_rosbag_checks import EpisodeLayout, check_episode
 
 FORMAT = "lerobot"
-MM_PER_M = 1000.0
-UINT16_MAX = 65535
 IMAGE_WRITER_THREADS = 1  # depth/segmentation PNGs compress in a thread, beside the main loop and the video encoder
 METADATA_COLUMNS = (
     "episode_id",
@@ -71,18 +70,6 @@ def depth_key(camera: str) -> str:
 
 def segmentation_key(camera: str) -> str:
     return f"observation.segmentation.{camera}"
-
-
-def depth_to_mm(depth_m: np.ndarray[Any, Any]) -> np.ndarray[Any, np.dtype[np.uint16]]:
-    """Metric depth (float metres, 0 = nothing hit) as uint16 millimetres, rounded, clipped at 65.535 m."""
-    return np.clip(np.rint(depth_m * MM_PER_M), 0, UINT16_MAX).astype(np.uint16)
-
-
-def segmentation_to_uint16(seg: np.ndarray[Any, Any]) -> np.ndarray[Any, np.dtype[np.uint16]]:
-    """MuJoCo geom ids (-1 background) as uint16 id + 1 (0 background)."""
-    if seg.size and (int(seg.min()) < -1 or int(seg.max()) >= UINT16_MAX):
-        raise ExportError(f"segmentation ids span {int(seg.min())}..{int(seg.max())}; uint16 holds -1..65533")
-    return (seg.astype(np.int64) + 1).astype(np.uint16)
 
 
 def gray16(plane: np.ndarray[Any, np.dtype[np.uint16]]) -> PIL.Image.Image:
