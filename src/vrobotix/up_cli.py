@@ -69,3 +69,35 @@ def up(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     console.print("stopped")
+
+
+def bench_load(
+    operators: Annotated[int, typer.Option(min=1, help="Fake headsets (scripted operators).")] = 8,
+    seconds: Annotated[float, typer.Option(min=1.0, help="How long the operators play episodes.")] = 20.0,
+    workers: Annotated[int, typer.Option(min=1, help="Sim-worker processes started on this machine.")] = 2,
+    task: Annotated[str, typer.Option(help="Task the operators play.")] = "push",
+    via: Annotated[
+        str, typer.Option(help="zenoh: headsets on Zenoh directly; gateway: through the WebSocket gateway.")
+    ] = ("zenoh"),
+    inputs: Annotated[
+        str, typer.Option(help="scripted: closed-loop operator per headset; recorded: its inputs played back (cheap).")
+    ] = "scripted",
+) -> None:
+    """Worker processes and N fake headsets (over Zenoh, or through the gateway): tick rate, late ticks, latency."""
+    if via not in ("zenoh", "gateway"):
+        raise typer.BadParameter(f"--via must be zenoh or gateway, not {via!r}")
+    if inputs not in ("scripted", "recorded"):
+        raise typer.BadParameter(f"--inputs must be scripted or recorded, not {inputs!r}")
+    if via == "gateway":
+        from vrx_session.loadbench import run_gateway_load_bench as run
+    else:
+        from vrx_sim.worker.loadbench import run_load_bench as run
+    with console.status(f"{operators} operators ({inputs}, via {via}) on {workers} workers for {seconds:.0f} s"):
+        result = run(operators=operators, seconds=seconds, workers=workers, task=task, inputs=inputs)
+    console.print(
+        f"{result.episodes} episodes ({result.episodes_succeeded} succeeded),"
+        f" tick rate {result.tick_rate_p50_hz:.1f} Hz,"
+        f" late {result.late_ticks_pct:.2f} %, input->state p50 {result.input_to_state_ms_p50:.1f} ms"
+        f" p99 {result.input_to_state_ms_p99:.1f} ms (bare Zenoh round trip {result.zenoh_rtt_us_p50:.0f} us)"
+    )
+    print_json_line({**result.to_json(), "via": via, "inputs": inputs})

@@ -66,3 +66,32 @@ def test_up_serves_an_episode_into_the_object_store_and_registry(tmp_path: Path)
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_bench_load_via_gateway_prints_the_load_fields() -> None:
+    import typer
+    from typer.testing import CliRunner
+
+    from vrobotix.up_cli import bench_load
+
+    app = typer.Typer()
+    app.command()(bench_load)
+    argv = ["--operators", "2", "--seconds", "4", "--workers", "1", "--via", "gateway", "--inputs", "recorded"]
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code == 0, result.output
+    line = json.loads(result.stdout.strip().splitlines()[-1])
+    for key in (
+        "operators",
+        "workers",
+        "tick_rate_p50_hz",
+        "late_ticks_pct",
+        "input_to_state_ms_p50",
+        "input_to_state_ms_p99",
+        "zenoh_rtt_us_p50",
+        "dropped_frames",
+        "trajectories_uploaded",
+    ):
+        assert key in line, key
+    assert line["via"] == "gateway" and line["operators"] == 2 and line["client_errors"] == 0
+    assert line["episodes"] >= 2 and line["trajectories_uploaded"] == line["episodes"]
+    assert 0 < line["input_to_state_ms_p50"] < 1000 and line["tick_rate_p50_hz"] > 10

@@ -108,10 +108,13 @@ class WorkerDirectory:
             return self._joined.wait_for(lambda: worker_id in self._live, timeout_s)
 
     def loads(self) -> list[worker_pb2.WorkerLoad]:
-        """The load of every live worker (one get on all load queryables)."""
+        """The load of every live worker (one get on all load queryables; not consolidated, since workers answer
+        on the query's own key and consolidation would keep one of them)."""
         live = self.live()
         out = []
-        for reply in self.zenoh.get(keys.ALL_WORKER_LOADS, timeout=min(self.timeout_s, 2.0)):
+        for reply in self.zenoh.get(
+            keys.ALL_WORKER_LOADS, timeout=min(self.timeout_s, 2.0), consolidation=zenoh.ConsolidationMode.NONE
+        ):
             if reply.ok is None:
                 continue
             try:

@@ -28,11 +28,11 @@ import websockets
 from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
-from vrx.v1 import episode_pb2, gateway_pb2, state_pb2
+from vrx.v1 import episode_pb2, gateway_pb2, input_pb2, state_pb2
 from vrx_sim.collect import OPERATOR_SEED_OFFSET
 from vrx_sim.operators import ScriptedOperator
 from vrx_sim.worker import protocol
-from vrx_sim.worker.client import FRAME_HZ, ClientError, EpisodeReport, RemoteScene
+from vrx_sim.worker.client import FRAME_HZ, ClientError, EpisodeReport, RecordedInputs, RemoteScene, played_input
 from vrx_sim.world import shared_world
 
 log = logging.getLogger("vrx_session.client")
@@ -304,12 +304,14 @@ class GatewayClient:
         mode: str = "controller",
         max_wall_s: float = 60.0,
         campaign_id: str = "",
+        recorded: RecordedInputs | None = None,
     ) -> EpisodeReport:
         """Start an episode on the current session and drive it with the scripted operator until its outcome
-        (or a WORKER_LOST notice: status 'interrupted'; or max_wall_s: then it is ended by a control request)."""
+        (or a WORKER_LOST notice: status 'interrupted'; or max_wall_s: then it is ended by a control request).
+        With recorded inputs (of the same task and seed), play them back open loop instead (cheap operators)."""
         assert self.assigned is not None, "open a session first"
         session_id = self.assigned.session_id
-        scene = RemoteScene(shared_world(robot, task), seed)
+        scene = RemoteScene(shared_world(robot, task), seed) if recorded is None else None
         self._latest = None
         self._sent_stamps.clear()
         self._measured_seq = self.seq
@@ -325,8 +327,11 @@ class GatewayClient:
         first = self._latest or await self.wait_state(10.0)
         if first is None:
             raise ClientError(f"no state of session {session_id} within 10 s of the start")
-        scene.update(first)
-        operator = ScriptedOperator(task, mode, scene.view(), seed + OPERATOR_SEED_OFFSET, first_seq=self.seq + 1)
+        operator = None
+        if scene is not None:
+            scene.update(first)
+            operator = ScriptedOperator(task, mode, scene.view(), seed + OPERATOR_SEED_OFFSET, first_seq=self.seq + 1)
+        first_seq = self.seq + 1
         t_start = time.perf_counter()
         period = 1.0 / self.frame_hz
         outcome: episode_pb2.EpisodeEvent | None = None
@@ -349,10 +354,14 @@ class GatewayClient:
                         await self.end("client: time budget of the episode spent")
                     outcome = await self.wait_outcome(10.0)
                     break
-                state = self._latest
-                if state is not None:
-                    scene.update(state)
-                msg = operator.act(k * period)
+                if operator is None:
+                    assert recorded is not None
+                    msg: input_pb2.OperatorInput | None = played_input(recorded, k, first_seq + k)
+                else:
+                    assert scene is not None
+                    if (state := self._latest) is not None:
+                        scene.update(state)
+                    msg = operator.act(k * period)
                 if msg is not None:
                     stamp = time.time_ns()
                     msg.stamp_ns = stamp

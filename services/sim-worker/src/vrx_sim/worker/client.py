@@ -38,10 +38,11 @@ import mujoco
 import numpy as np
 import zenoh
 
-from vrx.v1 import episode_pb2, state_pb2
+from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import keys
-from vrx_sim.collect import OPERATOR_SEED_OFFSET
+from vrx_sim.collect import OPERATOR_SEED_OFFSET, scripted_operator
 from vrx_sim.operators import SceneView, ScriptedOperator
+from vrx_sim.session import SimSession
 from vrx_sim.worker import protocol
 from vrx_sim.worker.render import body_poses, site_position
 from vrx_sim.worker.scheduler import DeadlineScheduler, TickInfo
@@ -120,6 +121,54 @@ class RemoteScene:
 
     def view(self) -> SceneView:
         return SceneView(tcp=self.tcp, cube=self.cube, target=self.target, grasped=self.grasped)
+
+
+@dataclass(frozen=True)
+class RecordedInputs:
+    """The inputs the scripted operator of (task, seed, mode) sent, one per headset frame, from an offline run
+    of the same scene (vrx_sim.collect's loop, no file written). Played back open loop, they make a fake headset
+    that costs a serialization per frame instead of a scene mirror and an operator model: the load benchmark's
+    cheap operators. The worker simulates the same seeded scene, so the episode unfolds about as it did offline
+    (inputs land on slightly different ticks in real time; the outcome can differ)."""
+
+    task: str
+    seed: int
+    mode: str
+    robot: str
+    frames: tuple[input_pb2.OperatorInput, ...]
+
+    def frame(self, k: int) -> input_pb2.OperatorInput:
+        """Frame k (the last one held once the recording is over: the person keeps still)."""
+        return self.frames[min(k, len(self.frames) - 1)]
+
+
+def record_inputs(
+    task: str, seed: int, mode: str = "controller", robot: str = "panda", max_s: float = 60.0
+) -> RecordedInputs:
+    """Run the episode offline with its scripted operator and keep every input it sent."""
+    sim = SimSession(shared_world(robot, task), mode=mode)
+    sim.start_episode(seed)
+    operator = scripted_operator(sim, seed)
+    dt = 1.0 / sim.world.physics.tick_hz
+    frames: list[input_pb2.OperatorInput] = []
+    while sim.tick_count * dt < max_s:
+        msg = operator.act(sim.tick_count * dt)
+        if msg is not None:
+            sim.offer_input(msg)
+            frames.append(msg)
+        if sim.tick().done:
+            break
+    if not frames:
+        raise ClientError(f"the scripted operator of {task} seed {seed} sent no input")
+    return RecordedInputs(task, seed, mode, robot, tuple(frames))
+
+
+def played_input(recorded: RecordedInputs, k: int, seq: int) -> input_pb2.OperatorInput:
+    """Frame k of a recording as a fresh message with the session's sequence number."""
+    msg = input_pb2.OperatorInput()
+    msg.CopyFrom(recorded.frame(k))
+    msg.seq = seq
+    return msg
 
 
 class HeadsetClient:
@@ -278,11 +327,12 @@ class HeadsetClient:
         mode: str = "controller",
         max_wall_s: float = 60.0,
         campaign_id: str = "",
+        recorded: RecordedInputs | None = None,
     ) -> EpisodeReport:
         """Start an episode and drive it with the scripted operator until its outcome arrives (or max_wall_s:
-        then the episode is ended by a control request)."""
-        world = shared_world(robot, task)
-        scene = RemoteScene(world, seed)
+        then the episode is ended by a control request). With recorded inputs (of the same task and seed), play
+        them back open loop instead of running the operator."""
+        scene = RemoteScene(shared_world(robot, task), seed) if recorded is None else None
         with self._lock:
             self._latest = None
             self._sent_stamps.clear()
@@ -299,16 +349,24 @@ class HeadsetClient:
         first = self.wait_state(lambda _s: True, timeout_s=10.0)  # the initial state (tick 0) or a later one
         if first is None:
             raise ClientError(f"no state of session {self.session_id} within 10 s of the start")
-        scene.update(first)
-        operator = ScriptedOperator(task, mode, scene.view(), seed + OPERATOR_SEED_OFFSET, first_seq=self.seq + 1)
+        operator = None
+        if scene is not None:
+            scene.update(first)
+            operator = ScriptedOperator(task, mode, scene.view(), seed + OPERATOR_SEED_OFFSET, first_seq=self.seq + 1)
+        first_seq = self.seq + 1
         t_start = time.perf_counter()
         outcome: episode_pb2.EpisodeEvent | None = None
 
         def frame(info: TickInfo) -> None:
-            state = self.latest_state()
-            if state is not None:
-                scene.update(state)
-            msg = operator.act(info.index / self.frame_hz)
+            if operator is None:
+                assert recorded is not None
+                msg: input_pb2.OperatorInput | None = played_input(recorded, info.index, first_seq + info.index)
+            else:
+                assert scene is not None
+                state = self.latest_state()
+                if state is not None:
+                    scene.update(state)
+                msg = operator.act(info.index / self.frame_hz)
             if msg is None:
                 return
             stamp = time.time_ns()

@@ -27,10 +27,11 @@ import zenoh
 from vrx.v1 import worker_pb2
 from vrx_schemas import keys
 from vrx_sim.storage import LocalRegistry
-from vrx_sim.worker.client import ClientError, EpisodeReport, HeadsetClient
+from vrx_sim.worker.client import ClientError, EpisodeReport, HeadsetClient, record_inputs
 from vrx_sim.worker.settings import ZenohSettings
 
 RTT_KEY = "vrx/bench/echo"
+INPUT_KINDS = ("scripted", "recorded")
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,14 @@ def _load(session: zenoh.Session, worker_id: str) -> worker_pb2.WorkerLoad | Non
     return None
 
 
-def run_load_bench(operators: int = 8, seconds: float = 20.0, workers: int = 2, task: str = "push") -> LoadBenchResult:
+def run_load_bench(
+    operators: int = 8, seconds: float = 20.0, workers: int = 2, task: str = "push", inputs: str = "scripted"
+) -> LoadBenchResult:
+    """inputs: 'scripted' (the closed-loop scripted operator per headset) or 'recorded' (its inputs recorded
+    offline before the run and played back open loop: a fake headset that costs little more than its I/O)."""
+    if inputs not in INPUT_KINDS:
+        raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
+    recordings = [record_inputs(task, seed) for seed in range(min(operators, 8))] if inputs == "recorded" else []
     root = Path(tempfile.mkdtemp(prefix="vrx-load-"))
     ports = [_free_port() for _ in range(workers)]
     capacity = -(-operators // workers) + 1
@@ -138,12 +146,15 @@ def run_load_bench(operators: int = 8, seconds: float = 20.0, workers: int = 2, 
             seed = 1000 * k
             try:
                 with HeadsetClient(session, f"load-{k % workers}", operator_id=f"load-op-{k}") as client:
+                    i = 0
                     while time.monotonic() < stop_at:
                         left = max(1.0, stop_at - time.monotonic())
-                        report = client.run_episode(task, seed, max_wall_s=left)
+                        rec = recordings[(k + i) % len(recordings)] if recordings else None
+                        episode_seed = rec.seed if rec is not None else seed + i
+                        report = client.run_episode(task, episode_seed, max_wall_s=left, recorded=rec)
                         with lock:
                             reports.append(report)
-                        seed += 1
+                        i += 1
             except ClientError:
                 with lock:
                     errors[0] += 1
