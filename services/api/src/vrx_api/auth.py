@@ -86,23 +86,26 @@ class PrincipalCache:
         self._entries: dict[str, tuple[float, Principal]] = {}
         self._lock = threading.Lock()
 
-    def get(self, session: Session, secret: str) -> Principal | None:
-        key = hash_secret(secret)
-        now = time.monotonic()
+    def peek(self, secret: str) -> Principal | None:
+        """The cached principal of `secret` while fresh (no database access), else None."""
         with self._lock:
-            hit = self._entries.get(key)
-        if hit is not None and now - hit[0] < self.ttl_s:
-            cached = hit[1]
-            if cached.expires_at is None or cached.expires_at > utcnow():
-                return cached
+            hit = self._entries.get(hash_secret(secret))
+        if hit is None or time.monotonic() - hit[0] >= self.ttl_s:
+            return None
+        principal = hit[1]
+        return principal if principal.expires_at is None or principal.expires_at > utcnow() else None
+
+    def load(self, session: Session, secret: str) -> Principal | None:
+        """Resolves `secret` in the database and caches the answer."""
         principal = resolve(session, secret)
+        key = hash_secret(secret)
         with self._lock:
             if principal is None:
                 self._entries.pop(key, None)
             else:
                 if len(self._entries) >= self.max_entries:
                     self._entries.clear()
-                self._entries[key] = (now, principal)
+                self._entries[key] = (time.monotonic(), principal)
         return principal
 
     def clear(self) -> None:

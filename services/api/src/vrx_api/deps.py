@@ -6,6 +6,7 @@ from collections.abc import Awaitable, Callable, Iterator
 from typing import Annotated
 
 from fastapi import Depends, Path, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
@@ -34,14 +35,20 @@ def get_session(context: ContextDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(get_session)]
 
 
-def get_principal(
-    session: SessionDep,
+def _load_principal(context: ApiContext, secret: str) -> auth.Principal | None:
+    with context.sessions() as session:
+        return context.principals.load(session, secret)
+
+
+async def get_principal(
     context: ContextDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> auth.Principal:
+    """The caller: from the token cache without leaving the event loop, else from the database (in a thread)."""
     if credentials is None or not credentials.credentials:
         raise unauthorized("missing bearer token: send `Authorization: Bearer <token>`")
-    principal = context.principals.get(session, credentials.credentials)
+    secret = credentials.credentials
+    principal = context.principals.peek(secret) or await run_in_threadpool(_load_principal, context, secret)
     if principal is None:
         raise unauthorized("the token is unknown, expired or revoked (or its operator is disabled): ask for a new one")
     return principal

@@ -12,8 +12,10 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from vrx_api import qa
+from vrx_api.context import ApiContext
 from vrx_api.deps import Admin, ContextDep, IdPath, Service, SessionDep, TrajectoryReader
 from vrx_api.errors import FORBIDDEN, Responses, conflict, forbidden, not_found
+from vrx_api.metrics import ApiMetrics
 from vrx_api.pagination import before, encode
 from vrx_api.responses import json_response
 from vrx_api.schemas import (
@@ -63,10 +65,13 @@ def _existing(session: Session, body: TrajectoryRecordIn) -> Trajectory | None:
         409: {"description": "The episode id is registered with other content, or the content under another id."},
     },
 )
-def register(
-    body: TrajectoryRecordIn, session: SessionDep, context: ContextDep, request: Request, _: Service
-) -> Response:
-    metrics = request.app.state.metrics
+def register(body: TrajectoryRecordIn, context: ContextDep, request: Request, _: Service) -> Response:
+    # The session is opened here, not by a dependency: one thread hop per registration, not three.
+    with context.sessions() as session:
+        return _register(session, body, context, request.app.state.metrics)
+
+
+def _register(session: Session, body: TrajectoryRecordIn, context: ApiContext, metrics: ApiMetrics) -> Response:
     record = body.model_dump()
     problems = qa.record_problems(record)
     record["id"] = record.pop("episode_id")
