@@ -59,7 +59,8 @@ def test_stats_match_the_trajectories(client: TestClient) -> None:
     for i in range(12):
         ok = i % 3 != 0
         changes = {
-            "campaign_id": campaign["id"], "operator_id": f"op-{i % 2}", "control_mode": ("controller", "posture")[i % 4 // 2],
+            "campaign_id": campaign["id"], "operator_id": f"op-{i % 2}",
+            "control_mode": ("controller", "posture")[i % 4 // 2],
             "duration_s": 5.0 + i, "ticks": int((5.0 + i) * 100), "success": ok,
             "status": "succeeded" if ok else "failed", "object_key": f"trajectories/x/place/ep-{i}.mcap",
         }  # fmt: skip
