@@ -30,7 +30,7 @@ from vrx.v1 import episode_pb2, gateway_pb2
 from vrx_schemas import keys
 from vrx_session import envelope
 from vrx_session.assign import NoWorker, WorkerDirectory, rank_workers
-from vrx_session.auth import Operator, TokenVerifier
+from vrx_session.auth import Operator, TokenRefused, TokenVerifier
 from vrx_session.metrics import Metrics
 from vrx_session.resume import ResumeClaims, ResumeRefused, ResumeSigner
 from vrx_session.settings import SessionSettings
@@ -134,8 +134,6 @@ class SessionService:
     # ---- authentication -----------------------------------------------------------------------------------
     def authenticate(self, token: str) -> Operator:
         """The token's operator; raises auth.TokenRefused (counted by reason)."""
-        from vrx_session.auth import TokenRefused
-
         try:
             return self.verifier.verify(token)
         except TokenRefused as exc:
