@@ -108,6 +108,12 @@ def test_bad_inputs_are_rejected_and_counted_while_sessions_carry_on(
             await a.send_raw(raw)
             await asyncio.wait_for(ws.wait_closed(), WAIT_S)
             assert ws.close_code == 1009
+            for _ in range(int(WAIT_S * 10)):  # the client reconnects with its resume token: the same session
+                if a.moves.resumed:
+                    break
+                await asyncio.sleep(0.1)
+            assert a.moves.resumed == 1 and a.assigned is not None and a.assigned.session_id == assigned.session_id
+            assert a.assigned.resumed and a.assigned.reason == "resumed"
             b_tick = (await b.wait_state(WAIT_S)).tick  # type: ignore[union-attr]
             await asyncio.sleep(0.3)
             assert (await b.wait_state(WAIT_S)).tick > b_tick + 10  # type: ignore[union-attr]
@@ -157,3 +163,33 @@ def test_no_worker_is_a_clear_refusal_and_health_and_metrics_answer(service: Any
     assert 'vrx_session_refusals_total{reason="no_worker"} 1.0' in metrics
     assert "vrx_session_connections 0.0" in metrics
     assert httpx.get(f"{service.http}/other", timeout=WAIT_S).status_code == 404
+
+
+def test_a_resume_token_of_a_closed_session_gets_a_fresh_session_and_a_forged_one_is_refused(
+    service: Any, make_worker: Callable[..., Any]
+) -> None:
+    worker = make_worker(service.zenoh_endpoint, "gw-resume")
+    wait_for("the worker to be live", lambda: service.app.service.directory.is_live("gw-resume"), WAIT_S)
+    token = service.tokens.add("op-back")
+
+    async def scenario() -> tuple[Any, Any, list[str]]:
+        async with GatewayClient(service.url, token, timeout_s=WAIT_S) as c:
+            first = await c.open_session("push")
+        # a clean close ended the session on the worker: the token now names a session that is gone
+        wait_for("the session to close on the worker", lambda: not worker.runtime.sessions, WAIT_S)
+        later = GatewayClient(service.url, token, timeout_s=WAIT_S)
+        later.assigned = first
+        await later.connect()
+        again = await later.wait_session(WAIT_S)
+        await later.close()
+        forged = GatewayClient(service.url, token, timeout_s=WAIT_S)
+        forged.assigned = gateway_pb2.SessionAssigned(session_id="x", resume_token=first.resume_token + "x")
+        await forged.connect()
+        await asyncio.sleep(0.5)
+        await forged.close()
+        return first, again, [e.reason for e in forged.errors]
+
+    first, again, errors = asyncio.run(scenario())
+    assert again is not None and again.session_id != first.session_id and not again.resumed
+    assert again.reason == "session gone" and again.worker_id == "gw-resume" and again.task == "push"
+    assert any("cannot resume" in e and "not one this service issued" in e for e in errors), errors
