@@ -17,7 +17,10 @@ UInt16 = np.ndarray[Any, np.dtype[np.uint16]]
 
 def depth_to_mm(depth_m: np.ndarray[Any, Any]) -> UInt16:
     """Metric depth (float metres, 0 = nothing hit) as uint16 millimetres, rounded, clipped at 65.535 m."""
-    return np.clip(np.rint(depth_m * MM_PER_M), 0, UINT16_MAX).astype(np.uint16)
+    mm = np.multiply(depth_m, MM_PER_M, dtype=np.float32)  # float32 holds every mm below 65.535 m exactly
+    np.rint(mm, out=mm)
+    np.clip(mm, 0, UINT16_MAX, out=mm)
+    return mm.astype(np.uint16)
 
 
 def segmentation_to_uint16(seg: np.ndarray[Any, Any]) -> UInt16:

@@ -14,10 +14,13 @@ Features (``<camera>`` for each camera of the spec, in the spec's order):
 - ``observation.segmentation.<camera>`` (when the spec asks for it): geom id + 1 as a 16-bit PNG, 0 = background.
 - The task string is the episode's natural-language instruction.
 
-Depth and segmentation features carry ``info`` {"is_depth_map"/"is_segmentation", unit} in meta/info.json, and
-their statistics in meta/stats.json are replaced by true values in their unit (lerobot computes image statistics
-from an 8-bit RGB conversion). Policies whose backbones take 3-channel images (ACT, diffusion) are trained on the
-RGB cameras by naming their input features (``policy.input_features``); see ``policy_input_features``.
+Depth and segmentation are image features of the data files like any lerobot image feature, but the exporter
+writes them itself (PNG in threads, joined to the rows after finalize, see _lerobot_files): lerobot's writer would
+spend 12 ms a 256x256 frame on statistics of an 8-bit RGB conversion of them. They carry ``info``
+{"is_depth_map"/"is_segmentation", unit} in meta/info.json and exact statistics in their unit in meta/stats.json
+(no per-episode stats/ columns in meta/episodes). Policies whose backbones take 3-channel images (ACT, diffusion)
+are trained on the RGB cameras by naming their input features (``policy.input_features``); see
+``policy_input_features``.
 
 Episode metadata (episode_id, operator_id, campaign_id, success, seed, split, interrupted, robot, task) are columns
 of meta/episodes; meta/info.json "splits" holds the episode ranges of each split ("train": "0:8"), several ranges
@@ -30,23 +33,22 @@ import json
 import math
 import shutil
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import PIL.Image
-import pyarrow as pa  # type: ignore[import-untyped]
-import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from vrx_replay.episode import EpisodeData
+from vrx_replay.exporters import _lerobot_files as files
 from vrx_replay.exporters._lerobot_rlds_planes import UINT16_MAX, depth_to_mm, segmentation_to_uint16
 from vrx_replay.exporters._lerobot_video import EpisodeVideoEncoder, VideoSettings
 from vrx_replay.exporters.base import DatasetSpec, ExportError, register_exporter
 from vrx_replay.exporters.hdf5_rosbag_checks import EpisodeLayout, check_episode
 
 FORMAT = "lerobot"
-IMAGE_WRITER_THREADS = 1  # depth/segmentation PNGs compress in a thread, beside the main loop and the video encoder
+PNG_THREADS = 2  # depth/segmentation PNGs compress in threads (zlib releases the GIL), beside the video encoder
 METADATA_COLUMNS = (
     "episode_id",
     "operator_id",
@@ -72,13 +74,9 @@ def segmentation_key(camera: str) -> str:
     return f"observation.segmentation.{camera}"
 
 
-def gray16(plane: np.ndarray[Any, np.dtype[np.uint16]]) -> PIL.Image.Image:
-    """A 16-bit grayscale image (mode I;16), which lerobot's image writer saves as a lossless 16-bit PNG."""
-    return PIL.Image.fromarray(np.ascontiguousarray(plane))
-
-
 def features_for(spec: DatasetSpec, episode: EpisodeData) -> dict[str, dict[str, Any]]:
-    """The lerobot feature dictionary of the export, from the spec and the first episode's layout."""
+    """The lerobot feature dictionary of the export, from the spec and the first episode's layout (the 16-bit
+    plane features included; ``is_plane`` tells them apart)."""
     names = list(episode.state_names)
     features: dict[str, dict[str, Any]] = {
         "observation.state": {"dtype": "float32", "shape": (len(names),), "names": names},
@@ -110,6 +108,12 @@ def features_for(spec: DatasetSpec, episode: EpisodeData) -> dict[str, dict[str,
     return features
 
 
+def is_plane(feature: dict[str, Any]) -> bool:
+    """A 16-bit plane (depth, segmentation): written by the exporter itself, not by lerobot's writer."""
+    info = feature.get("info", {})
+    return bool(info.get("is_depth_map") or info.get("is_segmentation"))
+
+
 def policy_input_features(root: Path) -> dict[str, dict[str, Any]]:
     """The ``policy.input_features`` that train an RGB policy (ACT, diffusion...) on an export: the state and the
     RGB cameras, channel-first, leaving the 1-channel depth and segmentation images out of the image backbone."""
@@ -126,43 +130,37 @@ def policy_input_features(root: Path) -> dict[str, dict[str, Any]]:
 
 @dataclass
 class _PlaneStats:
-    """Running statistics of a 16-bit plane in its own unit (mm, ids), for meta/stats.json."""
+    """Statistics of a 16-bit plane in its own unit (mm, ids), for meta/stats.json, from its value histogram (one
+    bincount pass per episode; mean, std and quantiles are exact from it)."""
 
-    count: int = 0
-    total: float = 0.0
-    total_sq: float = 0.0
-    low: int = UINT16_MAX
-    high: int = 0
     histogram: np.ndarray[Any, np.dtype[np.int64]] = field(
         default_factory=lambda: np.zeros(UINT16_MAX + 1, dtype=np.int64)
     )
 
     def update(self, planes: np.ndarray[Any, np.dtype[np.uint16]]) -> None:
-        flat = planes.reshape(-1)
-        if flat.size == 0:
-            return
-        self.count += int(flat.size)
-        self.total += float(flat.sum(dtype=np.float64))
-        self.total_sq += float(np.square(flat, dtype=np.float64).sum())
-        self.low = min(self.low, int(flat.min()))
-        self.high = max(self.high, int(flat.max()))
-        self.histogram += np.bincount(flat, minlength=UINT16_MAX + 1)
+        self.histogram += np.bincount(planes.reshape(-1), minlength=UINT16_MAX + 1)
 
     def as_stats(self, frames: int) -> dict[str, Any]:
-        mean = self.total / max(self.count, 1)
-        std = math.sqrt(max(self.total_sq / max(self.count, 1) - mean * mean, 0.0))
+        count = int(self.histogram.sum())
+        values = np.arange(UINT16_MAX + 1, dtype=np.float64)
+        mean = float(values @ self.histogram) / max(count, 1)
+        var = float(np.square(values - mean) @ self.histogram) / max(count, 1)
+        seen = np.flatnonzero(self.histogram)
         cdf = np.cumsum(self.histogram)
 
-        def quantile(q: float) -> list[list[list[float]]]:
-            return [[[float(np.searchsorted(cdf, q * self.count))]]]
+        def one(value: float) -> list[list[list[float]]]:
+            return [[[float(value)]]]
 
         return {
-            "min": [[[float(self.low)]]],
-            "max": [[[float(self.high)]]],
-            "mean": [[[mean]]],
-            "std": [[[std]]],
+            "min": one(float(seen[0]) if seen.size else 0.0),
+            "max": one(float(seen[-1]) if seen.size else 0.0),
+            "mean": one(mean),
+            "std": one(math.sqrt(var)),
             "count": [frames],
-            **{f"q{round(q * 100):02d}": quantile(q) for q in (0.01, 0.10, 0.50, 0.90, 0.99)},
+            **{
+                f"q{round(q * 100):02d}": one(float(np.searchsorted(cdf, q * count)))
+                for q in (0.01, 0.10, 0.50, 0.90, 0.99)
+            },
         }
 
 
@@ -186,6 +184,7 @@ class LeRobotExporter:
         self._plane_stats: dict[str, _PlaneStats] = {}
         self._frames = 0
         self._finished = False
+        self._png_pool: ThreadPoolExecutor | None = None
 
     def _create(self, episode: EpisodeData) -> Any:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -198,13 +197,13 @@ class LeRobotExporter:
         dataset = LeRobotDataset.create(
             repo_id=self.spec.name,
             fps=round(self.spec.fps),
-            features=self._features,
+            features={key: ft for key, ft in self._features.items() if not is_plane(ft)},
             root=self.out_dir,
             robot_type=self.spec.robot,
             use_videos=True,
             vcodec=self.video.vcodec,
-            image_writer_threads=IMAGE_WRITER_THREADS,
         )
+        self._png_pool = ThreadPoolExecutor(PNG_THREADS, thread_name_prefix="lerobot-png")
         # RGB is encoded while frames are added, by our encoder in lerobot's streaming slot (see _lerobot_video)
         dataset._streaming_encoder = EpisodeVideoEncoder(round(self.spec.fps), self.video)
         return dataset
@@ -221,10 +220,15 @@ class LeRobotExporter:
             )
         if self._dataset is None:
             self._dataset = self._create(episode)
+        episode_index = len(self._metadata)
+        planes = self._planes_of(episode)
+        assert self._png_pool is not None
+        pngs = {key: [self._png_pool.submit(files.png16, frame) for frame in plane] for key, plane in planes.items()}
         for frame in self._frames_of(episode):
             self._dataset.add_frame(frame)
         self._dataset.save_episode()
         self._check_video_lengths(episode)
+        files.write_side_file(self.out_dir, episode_index, {key: _results(fs) for key, fs in pngs.items()})
         self._metadata.append(
             {
                 "episode_id": episode.episode_id,
@@ -240,7 +244,7 @@ class LeRobotExporter:
         )
         self._frames += len(episode)
 
-    def _frames_of(self, episode: EpisodeData) -> Iterator[dict[str, Any]]:
+    def _planes_of(self, episode: EpisodeData) -> dict[str, np.ndarray[Any, np.dtype[np.uint16]]]:
         planes: dict[str, np.ndarray[Any, np.dtype[np.uint16]]] = {}
         for camera in self.spec.cameras:
             cam = episode.cameras[camera]
@@ -250,6 +254,9 @@ class LeRobotExporter:
                 planes[segmentation_key(camera)] = segmentation_to_uint16(cam.segmentation)
         for key, plane in planes.items():
             self._plane_stats.setdefault(key, _PlaneStats()).update(plane)
+        return planes
+
+    def _frames_of(self, episode: EpisodeData) -> Iterator[dict[str, Any]]:
         for k in range(len(episode)):
             frame: dict[str, Any] = {
                 "observation.state": episode.state[k],
@@ -260,8 +267,6 @@ class LeRobotExporter:
                 rgb = episode.cameras[camera].rgb
                 if rgb is not None:
                     frame[image_key(camera)] = rgb[k]
-            for key, plane in planes.items():
-                frame[key] = gray16(plane[k])
             yield frame
 
     def _check_video_lengths(self, episode: EpisodeData) -> None:
@@ -284,36 +289,22 @@ class LeRobotExporter:
             raise ExportError(f"dataset {self.spec.name!r} has no episodes: nothing to export to LeRobot")
         self._dataset.finalize()
         self._finished = True
+        if self._png_pool is not None:
+            self._png_pool.shutdown()
+        planes = {key: ft for key, ft in self._features.items() if is_plane(ft)}
         for path in sorted((self.out_dir / "data").rglob("*.parquet")):
-            _drop_random_fingerprint(path)
-        self._write_episode_metadata()
-        self._write_info()
-        self._write_plane_stats()
+            files.rewrite_data_file(path, self.out_dir, list(planes))
+        shutil.rmtree(self.out_dir / files.PLANES_DIR, ignore_errors=True)
+        files.add_episode_columns(self.out_dir, self._metadata, METADATA_COLUMNS)
+        features = {key: {**ft, "shape": list(ft["shape"])} for key, ft in planes.items()}
+        splits = split_ranges([row["split"] for row in self._metadata])
+        files.update_json(self.out_dir / "meta" / "info.json", {"splits": splits, "features": features})
+        stats = {key: plane.as_stats(self._frames) for key, plane in self._plane_stats.items()}
+        files.update_json(self.out_dir / "meta" / "stats.json", stats)
         for leftover in self.out_dir.glob("tmp*"):  # lerobot's per-episode encoding folders, normally removed
             if leftover.is_dir():
                 shutil.rmtree(leftover)
         return _files(self.out_dir)
-
-    def _write_episode_metadata(self) -> None:
-        for path in sorted((self.out_dir / "meta" / "episodes").rglob("*.parquet")):
-            table = pq.read_table(path)
-            rows = [self._metadata[int(i)] for i in table.column("episode_index").to_pylist()]
-            for column in METADATA_COLUMNS:
-                table = table.append_column(column, pa.array([row[column] for row in rows]))
-            pq.write_table(table, path, compression="snappy")
-
-    def _write_info(self) -> None:
-        path = self.out_dir / "meta" / "info.json"
-        info = json.loads(path.read_text())
-        info["splits"] = split_ranges([row["split"] for row in self._metadata])
-        path.write_text(json.dumps(info, indent=4) + "\n")
-
-    def _write_plane_stats(self) -> None:
-        path = self.out_dir / "meta" / "stats.json"
-        stats = json.loads(path.read_text())
-        for key, plane in self._plane_stats.items():
-            stats[key] = plane.as_stats(self._frames)
-        path.write_text(json.dumps(stats, indent=4) + "\n")
 
 
 def split_ranges(splits: list[str]) -> dict[str, str]:
@@ -329,23 +320,8 @@ def split_ranges(splits: list[str]) -> dict[str, str]:
     return {split: ",".join(f"{a}:{b}" for a, b in spans) for split, spans in ranges.items()}
 
 
-def _drop_random_fingerprint(path: Path) -> None:
-    """Rewrite a data file without the random fingerprint that Hugging Face datasets stamps into its schema
-    metadata (a cache key, never read back), so that the same episodes give the same bytes; row groups (one per
-    episode) are kept."""
-    source = pq.ParquetFile(path)
-    metadata = dict(source.schema_arrow.metadata or {})
-    hf = json.loads(metadata.get(b"huggingface", b"{}"))
-    if "fingerprint" not in hf:
-        return
-    del hf["fingerprint"]
-    metadata[b"huggingface"] = json.dumps(hf).encode()
-    schema = source.schema_arrow.with_metadata(metadata)
-    tables = [source.read_row_group(i).replace_schema_metadata(metadata) for i in range(source.num_row_groups)]
-    source.close()
-    with pq.ParquetWriter(path, schema=schema, compression="snappy", use_dictionary=True) as writer:
-        for table in tables:
-            writer.write_table(table)
+def _results(futures: list[Future[bytes]]) -> list[bytes]:
+    return [future.result() for future in futures]
 
 
 def _files(root: Path) -> list[str]:
