@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from vrobotix import replay_cli
+from vrobotix import api_cli, replay_cli, up_cli
 from vrobotix.output import console, print_json_line
 
 bench = typer.Typer(help="Benchmarks; each prints one JSON object as its last line.", no_args_is_help=True)
@@ -32,25 +32,6 @@ def sim(
     print_json_line(result.to_json())
 
 
-@bench.command("load")
-def load(
-    operators: Annotated[int, typer.Option(min=1, help="Fake headsets (scripted operators over Zenoh).")] = 8,
-    seconds: Annotated[float, typer.Option(min=1.0, help="How long the operators play episodes.")] = 20.0,
-    workers: Annotated[int, typer.Option(min=1, help="Sim-worker processes started on this machine.")] = 2,
-    task: Annotated[str, typer.Option(help="Task the operators play.")] = "push",
-) -> None:
-    """Worker processes and N fake headsets over Zenoh: tick rate, late ticks, latency, uploads."""
-    from vrx_sim.worker.loadbench import run_load_bench
-
-    with console.status(f"{operators} operators on {workers} workers for {seconds:.0f} s"):
-        result = run_load_bench(operators=operators, seconds=seconds, workers=workers, task=task)
-    console.print(
-        f"{result.episodes} episodes ({result.episodes_succeeded} succeeded),"
-        f" tick rate {result.tick_rate_p50_hz:.1f} Hz,"
-        f" late {result.late_ticks_pct:.2f} %, input->state p50 {result.input_to_state_ms_p50:.1f} ms"
-        f" p99 {result.input_to_state_ms_p99:.1f} ms (bare Zenoh round trip {result.zenoh_rtt_us_p50:.0f} us)"
-    )
-    print_json_line(result.to_json())
-
-
 bench.command("replay")(replay_cli.bench_replay)
+bench.command("load")(up_cli.bench_load)
+bench.command("api")(api_cli.bench_api)

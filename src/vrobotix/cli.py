@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from vrobotix import bench_cli, export_cli, replay_cli, sim_cli, up_cli
+from vrobotix import api_cli, bench_cli, export_cli, replay_cli, sim_cli, up_cli
 
 app = typer.Typer(
     name="vrobotix",
@@ -19,4 +19,5 @@ app.command("demo")(sim_cli.demo)
 app.command("replay")(replay_cli.replay)
 app.command("export")(export_cli.export)
 app.command("up")(up_cli.up)
+app.command("api")(api_cli.serve_api)
 app.add_typer(bench_cli.bench, name="bench")
