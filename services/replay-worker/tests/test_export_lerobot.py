@@ -185,14 +185,19 @@ def test_a_fractional_rate_is_refused(tmp_path: Path) -> None:
 
 
 def test_encode_cost_per_frame(tmp_path: Path) -> None:
-    """Measures what the LeRobot writer costs per 256x256 RGB-D frame (one camera) and prints it as JSON."""
-    spec = DatasetSpec(name="vrx/bench", robot="panda", fps=30.0, cameras=("front",), modalities=("rgb", "depth"))
-    episode = synthetic_episode(n_frames=60, cameras=spec.cameras, size=(256, 256))
-    start = time.perf_counter()
-    export(tmp_path / "bench", [(episode, "train")], spec)
-    per_frame_ms = 1000.0 * (time.perf_counter() - start) / len(episode)
-    print(json.dumps({"lerobot_write_ms_per_frame": round(per_frame_ms, 2), "size": "256x256", "frames": 60}))
-    assert per_frame_ms > 0.0
+    """Measures what the LeRobot writer costs per 256x256 frame (one camera, RGB and RGB-D, lerobot already
+    imported) and prints it as one JSON line; the export benchmark (vrobotix bench replay) holds the goal."""
+    import lerobot.datasets.lerobot_dataset  # noqa: F401  (the import is not a per-frame cost)
+
+    costs = {}
+    for modalities in (("rgb",), ("rgb", "depth")):
+        spec = DatasetSpec(name="vrx/bench", robot="panda", fps=30.0, cameras=("front",), modalities=modalities)
+        episode = synthetic_episode(n_frames=90, cameras=spec.cameras, size=(256, 256), modalities=modalities)
+        start = time.perf_counter()
+        export(tmp_path / "-".join(modalities), [(episode, "train")], spec)
+        costs["_".join(modalities)] = round(1000.0 * (time.perf_counter() - start) / len(episode), 2)
+    print(json.dumps({"lerobot_write_ms_per_frame": costs, "size": "256x256", "frames": 90, "codec": "h264"}))
+    assert all(cost > 0.0 for cost in costs.values())
 
 
 def test_lerobot_train_runs_on_the_export(
