@@ -34,15 +34,19 @@ def test_an_altered_state_fails_resimulation_at_its_tick(recorded: Path) -> None
     report = verify_trajectory(traj)
     assert not report.ok
     [problem] = report.problems
-    assert problem["check"] == "resimulation" and problem["tick"] == int(traj.tick[row])
-    assert "qvel" in problem["detail"]
+    assert (
+        problem["code"] == "resimulation" and problem["source"] == "replay" and problem["tick"] == int(traj.tick[row])
+    )
+    assert "qvel" in problem["message"]
 
 
 def test_a_non_finite_value_is_named_with_its_tick(recorded: Path) -> None:
     traj = read_trajectory(recorded)
     traj.ctrl[7, 2] = np.nan
     report = verify_trajectory(traj)
-    assert not report.ok and report.problems == [{"check": "finite", "detail": "non-finite ctrl", "tick": 7}]
+    assert not report.ok and report.problems == [
+        {"code": "finite", "source": "replay", "message": "non-finite ctrl", "tick": 7}
+    ]
 
 
 def test_a_model_that_is_not_the_recorded_one_fails(recorded: Path) -> None:
@@ -51,11 +55,11 @@ def test_a_model_that_is_not_the_recorded_one_fails(recorded: Path) -> None:
     mjb[len(mjb) // 2] ^= 0xFF
     object.__setattr__(traj, "model_mjb", bytes(mjb))
     report = verify_trajectory(traj)
-    assert [p["check"] for p in report.problems] == ["model"]
+    assert [p["code"] for p in report.problems] == ["model"]
 
 
 def test_an_unreadable_file_fails_readable(tmp_path: Path) -> None:
     path = tmp_path / "x.mcap"
     path.write_bytes(b"not an mcap file")
     report = verify_file(path)
-    assert not report.ok and report.problems[0]["check"] == "readable"
+    assert not report.ok and report.problems[0]["code"] == "readable"

@@ -116,13 +116,15 @@ def verify_job(job: VerifyTrajectory, settings: ReplaySettings, reporter: Report
         fetch(store, job.object_key, path)
         report = verify_file(path)
     except MissingObjectError as exc:
-        reporter.trajectory(job.trajectory_id, replay_state="failed", replay_detail={"problems": [str(exc)]})
+        problem = {"code": "missing", "source": "replay", "message": str(exc)}
+        reporter.trajectory(job.trajectory_id, replay_state="failed", qa_problems=[problem])
         return {"trajectory_id": job.trajectory_id, "ok": False}
     finally:
         path.unlink(missing_ok=True)
     fields: dict[str, Any] = {
         "replay_state": "verified" if report.ok else "failed",
-        "replay_detail": report.to_dict(),
+        "replay_detail": {"ticks": report.ticks, "truncated": report.truncated},
+        "qa_problems": report.problems,
     }
     if report.metrics is not None:
         fields["metrics"] = report.metrics

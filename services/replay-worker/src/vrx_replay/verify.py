@@ -27,7 +27,7 @@ from vrx_sim.replay import resimulate
 @dataclass(frozen=True)
 class VerifyReport:
     ok: bool
-    problems: list[dict[str, Any]] = field(default_factory=list)  # [{"check", "detail", "tick"?}]
+    problems: list[dict[str, Any]] = field(default_factory=list)  # the API's QaProblem: code, message, source, tick?
     ticks: int = 0
     truncated: bool = False
     metrics: dict[str, Any] | None = None
@@ -54,7 +54,7 @@ def verify_file(path: Path, *, resim: bool = True) -> VerifyReport:
     try:
         traj = read_trajectory(Path(path))
     except (TrajectoryError, OSError) as exc:
-        return VerifyReport(False, [{"check": "readable", "detail": str(exc)}])
+        return VerifyReport(False, [{"code": "readable", "source": "replay", "message": str(exc)}])
     return verify_trajectory(traj, resim=resim)
 
 
@@ -62,19 +62,32 @@ def verify_trajectory(traj: Trajectory, *, resim: bool = True) -> VerifyReport:
     ticks = len(traj)
     problems: list[dict[str, Any]] = []
     if not traj.model_mjb:
-        problems.append({"check": "model", "detail": "the file carries no model (truncated before its attachments)"})
+        problems.append(
+            {
+                "code": "model",
+                "source": "replay",
+                "message": "the file carries no model (truncated before its attachments)",
+            }
+        )
     elif hashlib.sha256(traj.model_mjb).hexdigest() != traj.header.model_sha256:
-        problems.append({"check": "model", "detail": "the carried model does not hash to the header's model_sha256"})
+        problems.append(
+            {
+                "code": "model",
+                "source": "replay",
+                "message": "the carried model does not hash to the header's model_sha256",
+            }
+        )
     bad = None if problems else _first_non_finite(traj)
     if bad is not None:
-        problems.append({"check": "finite", "detail": f"non-finite {bad[0]}", "tick": bad[1]})
+        problems.append({"code": "finite", "source": "replay", "message": f"non-finite {bad[0]}", "tick": bad[1]})
     if not problems and resim and ticks > 1:
         divergence = resimulate(traj)
         if divergence is not None:
             problems.append(
                 {
-                    "check": "resimulation",
-                    "detail": f"{divergence.field} differs by {divergence.max_abs_error:.3g}",
+                    "code": "resimulation",
+                    "source": "replay",
+                    "message": f"{divergence.field} differs by {divergence.max_abs_error:.3g}",
                     "tick": divergence.tick,
                 }
             )

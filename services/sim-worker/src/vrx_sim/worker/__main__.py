@@ -1,9 +1,10 @@
 """`python -m vrx_sim.worker`: one sim-worker process on the Zenoh network until SIGTERM or SIGINT.
 
 Settings come from the environment: VRX_SIM_* (simulation, data dir, max sessions), VRX_WORKER_* (id, capacity,
-drain timeout, preload) and VRX_ZENOH_* (mode, connect, listen, multicast scouting). SIGTERM or SIGINT drains
-(no new sessions or episodes; running episodes get VRX_WORKER_DRAIN_TIMEOUT_S to finish, then end with reason
-'worker draining'); a second signal ends them at once. Exit status 0 after a drain.
+drain timeout, preload; api_url + service_token register trajectories with the API instead of the local
+registry) and VRX_ZENOH_* (mode, connect, listen, multicast scouting). SIGTERM or SIGINT drains (no new sessions
+or episodes; running episodes get VRX_WORKER_DRAIN_TIMEOUT_S to finish, then end with reason 'worker
+draining'); a second signal ends them at once. Exit status 0 after a drain.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import zenoh
 
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry, Spool, TrajectoryStore, Uploader, default_store_url
+from vrx_sim.storage.http_registry import HttpRegistry
+from vrx_sim.storage.registry import TrajectoryRegistry
 from vrx_sim.worker import logs
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
@@ -36,7 +39,12 @@ def main() -> int:
     spool = Spool(sim_settings.spool_dir, keep_done=sim_settings.keep_uploaded)
     recovered = spool.recover()
     store = TrajectoryStore.from_url(sim_settings.store_url or default_store_url(sim_settings.data_dir))
-    uploader = Uploader(spool, store, LocalRegistry(sim_settings.registry_path))
+    registry: TrajectoryRegistry
+    if worker_settings.api_url:
+        registry = HttpRegistry(worker_settings.api_url, worker_settings.service_token)
+    else:
+        registry = LocalRegistry(sim_settings.registry_path)
+    uploader = Uploader(spool, store, registry)
     uploads_stop = threading.Event()
     uploads = threading.Thread(target=uploader.run, args=(uploads_stop.is_set,), name="vrx-upload", daemon=True)
     uploads.start()

@@ -79,6 +79,10 @@ class WorkerSettings(BaseSettings):
         default_factory=list, description="'robot/task' scenes compiled at start (comma-separated), e.g. panda/push."
     )
     log_level: str = Field("INFO", description="Logging level of the worker process.")
+    api_url: str = Field(
+        "", description="The API that registers trajectories (http://host:8000); empty: the local SQLite registry."
+    )
+    service_token: str = Field("", description="Bearer token of the service role, for the API (with api_url).")
     stats_interval_s: float = Field(30.0, gt=0.0, description="Tick statistics are logged this often.")
 
     @field_validator("preload", mode="before")
