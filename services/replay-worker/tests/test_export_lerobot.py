@@ -69,7 +69,7 @@ def test_frames_read_back_with_lerobot(exported: tuple[Path, list[tuple[EpisodeD
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root, items, files = exported
-    ds = LeRobotDataset(SPEC.name, root=root, video_backend="pyav")
+    ds = LeRobotDataset(SPEC.name, root=root)  # the default video backend (torchcodec)
     assert ds.num_episodes == len(items)
     assert ds.num_frames == sum(len(ep) for ep, _ in items) == len(ds)
     assert ds.fps == 30
@@ -205,7 +205,7 @@ def test_lerobot_train_runs_on_the_export(
 ) -> None:
     root, _items, _files = exported
     config = {
-        "dataset": {"repo_id": SPEC.name, "root": str(root), "video_backend": "pyav"},
+        "dataset": {"repo_id": SPEC.name, "root": str(root)},
         "policy": {
             "type": "act",
             "device": "cpu",

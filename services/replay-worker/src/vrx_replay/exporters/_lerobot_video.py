@@ -47,8 +47,8 @@ def codec_options(settings: VideoSettings) -> dict[str, str]:
         raise ExportError(f"video codec {settings.vcodec!r} is not one of {', '.join(sorted(ENCODERS))}")
     options = {"g": str(settings.gop), "crf": str(settings.crf), "preset": settings.preset}
     if settings.vcodec == "h264":
-        # one thread per encoder: frame threads would make x264's output depend on scheduling less than on the
-        # input; the cameras are encoded in parallel threads instead
+        # one thread per encoder: a 256x256 frame is too small to gain from x264's frame threads, and the cameras
+        # are encoded in parallel threads already
         options["threads"] = "1"
     return options
 
