@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import base64
 import json
+import sqlite3
 import time
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -19,7 +21,7 @@ from vrx_api.app import create_app
 from vrx_api.db import make_engine, make_sessionmaker
 from vrx_api.queue import OutboxDispatcher, backoff_s, celery_app, celery_sender
 from vrx_api.settings import ApiSettings
-from vrx_api.testing import SERVICE, record
+from vrx_api.testing import ADMIN_SECRET, SERVICE, SERVICE_SECRET, record
 from vrx_schemas.db.models import OutboxTask
 from vrx_schemas.tasks import REPLAY_QUEUE, VERIFY_TRAJECTORY, VerifyTrajectory
 
@@ -86,3 +88,16 @@ def test_backoff_doubles_up_to_a_minute() -> None:
     assert 0.5 <= backoff_s(1) <= 0.625
     assert 4.0 <= backoff_s(4) <= 5.0
     assert 60.0 <= backoff_s(30) <= 75.0
+
+
+def test_embedded_broker_receives_the_task(tmp_path: Path) -> None:
+    """The single-machine default: kombu's SQLAlchemy transport on a SQLite file in the data dir."""
+    settings = ApiSettings(data_dir=tmp_path, admin_token=ADMIN_SECRET, service_token=SERVICE_SECRET)
+    assert settings.resolved_broker_url() == f"sqla+sqlite:///{(tmp_path / 'queue.sqlite').resolve()}"
+    send = celery_sender(celery_app(settings.resolved_broker_url()))
+    send(VERIFY_TRAJECTORY, {"trajectory_id": "ep-1", "object_key": "k"})
+    with sqlite3.connect(tmp_path / "queue.sqlite") as db:
+        (payload,) = db.execute("SELECT payload FROM kombu_message").fetchone()
+    message = json.loads(payload)
+    assert message["headers"]["task"] == VERIFY_TRAJECTORY
+    assert json.loads(base64.b64decode(message["body"]))[1]["payload"]["trajectory_id"] == "ep-1"

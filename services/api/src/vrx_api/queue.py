@@ -47,8 +47,9 @@ def celery_app(broker_url: str) -> Celery:
         broker_connection_retry=False,
         broker_connection_retry_on_startup=False,
         broker_connection_timeout=3,
-        broker_transport_options={"socket_connect_timeout": 3, "socket_timeout": 5, "max_retries": 0},
     )
+    if broker_url.startswith(("redis://", "rediss://")):  # other transports take other options (sqla: engine args)
+        app.conf.broker_transport_options = {"socket_connect_timeout": 3, "socket_timeout": 5, "max_retries": 0}
     return app
 
 
