@@ -40,8 +40,12 @@ def replay(
     ] = None,
     quality: Annotated[str, typer.Option(help="Render preset: fast (CPU) or high (shadows, multisampling).")] = "fast",
     verify: Annotated[bool, typer.Option(help="Check every recorded state against the physics first.")] = True,
+    camera_config: Annotated[
+        Path | None, typer.Option(help="JSON file of cameras added by configuration (vrx_replay.cameras).")
+    ] = None,
 ) -> None:
     """Replay a trajectory kinematically and render RGB, metric depth and segmentation from any cameras."""
+    from vrx_replay.cameras import camera_config as read_camera_config
     from vrx_replay.cameras import parse_cameras
     from vrx_replay.errors import ReplayError
     from vrx_replay.outputs import write_replay_dir
@@ -56,7 +60,12 @@ def replay(
             raise _fail(f"--fps {fps} is not a positive rate; give frames per second, e.g. 30")
         source = load(traj, fps)
         scene_cameras = [source.model.camera(i).name for i in range(source.model.ncam)]
-        specs = parse_cameras(cameras, (width, height), scene_cameras)
+        configured = {}
+        if camera_config is not None:
+            if not camera_config.is_file():
+                raise _fail(f"{camera_config}: no such camera configuration file")
+            configured = read_camera_config(camera_config.read_text())
+        specs = parse_cameras(cameras, (width, height), scene_cameras, configured)
         randomization = RandomizationSpec(randomize_seed) if randomize_seed is not None else None
         config = ReplayConfig(
             cameras=specs, fps=fps, modalities=wanted, randomization=randomization, quality=quality, verify=verify

@@ -11,6 +11,7 @@ import pytest
 from vrx_replay.cameras import (
     CameraError,
     CameraSpec,
+    camera_config,
     camera_specs,
     default_cameras,
     intrinsics,
@@ -82,3 +83,34 @@ def test_look_at_points_the_cameras_minus_z_at_the_target() -> None:
     assert mat[2, 1] > 0  # the image's up points up in the world
     with pytest.raises(CameraError, match="parallel"):
         look_at((0, 0, 1), (0, 0, 0), up=(0, 0, 1))
+
+
+def test_cameras_added_by_configuration() -> None:
+    text = """{"cameras": [
+        {"name": "corner", "pos": [1.2, 0.8, 0.9], "look_at": [0.45, 0.0, 0.0], "fovy": 60},
+        {"name": "link", "mount": "body", "parent": "panda0_link7", "pos": [0, 0, 0.1], "quat": [1, 0, 0, 0]}
+    ]}"""
+    configured = camera_config(text)
+    corner, link = configured["corner"], configured["link"]
+    assert corner.mount == "world" and corner.fovy == 60 and corner.quat == look_at((1.2, 0.8, 0.9), (0.45, 0, 0))
+    assert link.mount == "body" and link.parent == "panda0_link7" and link.pos == (0.0, 0.0, 0.1)
+    specs = parse_cameras("front,corner@64x48,link", (32, 24), SCENE, configured)
+    assert [s.name for s in specs] == ["front", "corner", "link"]
+    assert (specs[1].width, specs[1].height, specs[1].mount) == (64, 48, "world")
+    with pytest.raises(CameraError, match="choose among front, overhead, side, corner, link, wrist"):
+        parse_cameras("attic", scene_cameras=SCENE, configured=configured)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("not json", "not valid"),
+        ('{"cams": []}', "not valid"),
+        ('{"cameras": [{"name": "x", "zoom": 2}]}', "not valid"),
+        ('{"cameras": [{"name": "x", "mount": "scene"}]}', "mounted on a body"),
+        ('{"cameras": [{"name": "x", "mount": "site"}]}', "needs the parent"),
+    ],
+)
+def test_bad_camera_configuration_says_why(text: str, message: str) -> None:
+    with pytest.raises(CameraError, match=message):
+        camera_config(text)

@@ -93,6 +93,18 @@ def test_randomized_replay_changes_pixels_not_poses_of_fixed_cameras_beyond_the_
     assert 0 < np.abs(position - [1.45, 0.0, 0.55]).max() <= 0.02
 
 
+def test_a_configured_camera_from_a_file(trajectory: Path, tmp_path: Path) -> None:
+    config = tmp_path / "cameras.json"
+    config.write_text('{"cameras": [{"name": "corner", "pos": [1.0, 0.7, 0.8], "look_at": [0.45, 0, 0], "fovy": 60}]}')
+    out = tmp_path / "out"
+    code, output = run(str(trajectory), "--cameras", "corner", "--size", "32x24", "--fps", "10",
+                       "--modalities", "rgb", "--camera-config", str(config), "--out", str(out))  # fmt: skip
+    assert code == 0, output
+    meta = json.loads((out / "cameras.json").read_text())
+    np.testing.assert_allclose(meta["cameras"]["corner"]["frames"][0]["position"], [1.0, 0.7, 0.8])
+    assert (out / "corner" / "rgb.mp4").stat().st_size > 0
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -103,10 +115,13 @@ def test_randomized_replay_changes_pixels_not_poses_of_fixed_cameras_beyond_the_
         (["TRAJ", "--size", "large"], "WIDTHxHEIGHT"),
         (["TRAJ", "--modalities", "rgb,thermal"], "unknown modality"),
         (["TRAJ", "--fps", "0"], "not a positive rate"),
+        (["TRAJ", "--camera-config", "nowhere.json"], "no such camera configuration"),
     ],
 )
 def test_bad_input_exits_2_saying_what_to_do(trajectory: Path, tmp_path: Path, args: list[str], message: str) -> None:
-    args = [str(trajectory) if a == "TRAJ" else str(tmp_path / a) if a.endswith(".mcap") else a for a in args]
+    args = [
+        str(trajectory) if a == "TRAJ" else str(tmp_path / a) if a.endswith((".mcap", ".json")) else a for a in args
+    ]
     code, output = run(*args, "--out", str(tmp_path / "out"))
     assert code == 2, output
     assert message in " ".join(output.split())

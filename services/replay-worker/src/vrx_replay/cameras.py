@@ -12,9 +12,10 @@ and the principal point is the image centre.
 
 from __future__ import annotations
 
+import json
 import math
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import mujoco
@@ -125,10 +126,15 @@ _ITEM = re.compile(r"^(?P<name>[A-Za-z_][\w\-]*)(?:@(?P<w>\d+)x(?P<h>\d+))?$")
 
 
 def parse_cameras(
-    text: str, default_size: tuple[int, int] = DEFAULT_SIZE, scene_cameras: Sequence[str] | None = None
+    text: str,
+    default_size: tuple[int, int] = DEFAULT_SIZE,
+    scene_cameras: Sequence[str] | None = None,
+    configured: Mapping[str, CameraSpec] | None = None,
 ) -> tuple[CameraSpec, ...]:
     """Parse the command line's ``front,wrist,side@320x240`` (size per camera, default_size where omitted).
-    With ``scene_cameras``, names that are neither a scene camera nor a preset are refused here."""
+    Names resolve to ``configured`` cameras first (camera_config), then presets, then scene cameras; with
+    ``scene_cameras``, a name that is none of these is refused here."""
+    configured = configured or {}
     specs = []
     for item in (part.strip() for part in text.split(",")):
         match = _ITEM.match(item)
@@ -138,11 +144,44 @@ def parse_cameras(
         if match["w"]:
             width, height = int(match["w"]), int(match["h"])
         name = match["name"]
+        if name in configured:
+            specs.append(configured[name].with_size(width, height))
+            continue
         if scene_cameras is not None and name not in PRESETS and name not in scene_cameras:
-            raise CameraError(unknown_camera_message(name, scene_cameras))
+            raise CameraError(unknown_camera_message(name, [*scene_cameras, *configured]))
         specs.append(camera_spec(name, width, height))
     _check_unique(specs)
     return tuple(specs)
+
+
+def camera_config(text: str) -> dict[str, CameraSpec]:
+    """Cameras added by configuration, from JSON: ``{"cameras": [{"name": "corner", "mount": "world",
+    "pos": [1.2, 0.8, 0.9], "look_at": [0.45, 0, 0], "fovy": 60}, {"name": "cam2", "mount": "body",
+    "parent": "panda0_link7", "pos": [...], "quat": [w, x, y, z]}]}``; ``look_at`` (a point in the parent frame,
+    with an optional ``up``) instead of ``quat``. Sizes come from the command line."""
+    try:
+        items = json.loads(text)["cameras"]
+        specs = {}
+        for item in items:
+            item = dict(item)
+            target, up = item.pop("look_at", None), item.pop("up", (0.0, 0.0, 1.0))
+            item.setdefault("mount", "world")
+            if item["mount"] == "scene":
+                raise CameraError(
+                    f"camera {item.get('name')!r}: a configured camera is mounted on a body, site or world"
+                )
+            if target is not None:
+                item["quat"] = look_at(item.get("pos", (0.0, 0.0, 0.0)), target, up)
+            for key in ("pos", "quat"):
+                if key in item:
+                    item[key] = tuple(float(v) for v in item[key])
+            spec = CameraSpec(**item)
+            specs[spec.name] = spec
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, CameraError):
+            raise
+        raise CameraError(f"camera configuration is not valid ({exc}); see vrx_replay.cameras.camera_config") from exc
+    return specs
 
 
 def unknown_camera_message(name: str, scene_cameras: Sequence[str]) -> str:
