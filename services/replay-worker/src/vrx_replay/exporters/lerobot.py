@@ -184,7 +184,7 @@ class LeRobotExporter:
         self._plane_stats: dict[str, _PlaneStats] = {}
         self._frames = 0
         self._finished = False
-        self._png_pool: ThreadPoolExecutor | None = None
+        self._png_pool = ThreadPoolExecutor(PNG_THREADS, thread_name_prefix="lerobot-png")  # threads start on use
 
     def _create(self, episode: EpisodeData) -> Any:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -203,7 +203,6 @@ class LeRobotExporter:
             use_videos=True,
             vcodec=self.video.vcodec,
         )
-        self._png_pool = ThreadPoolExecutor(PNG_THREADS, thread_name_prefix="lerobot-png")
         # RGB is encoded while frames are added, by our encoder in lerobot's streaming slot (see _lerobot_video)
         dataset._streaming_encoder = EpisodeVideoEncoder(round(self.spec.fps), self.video)
         return dataset
@@ -222,7 +221,6 @@ class LeRobotExporter:
             self._dataset = self._create(episode)
         episode_index = len(self._metadata)
         planes = self._planes_of(episode)
-        assert self._png_pool is not None
         pngs = {key: [self._png_pool.submit(files.png16, frame) for frame in plane] for key, plane in planes.items()}
         for frame in self._frames_of(episode):
             self._dataset.add_frame(frame)
@@ -270,7 +268,8 @@ class LeRobotExporter:
             yield frame
 
     def _check_video_lengths(self, episode: EpisodeData) -> None:
-        """The encoded video of every camera spans the episode (the streaming encoder may not drop frames)."""
+        """The encoded video of every camera spans the episode: no frame may be lost between the episode and its
+        video (lerobot's own streaming encoder drops frames when it falls behind; this check keeps that out)."""
         latest = self._dataset.meta.latest_episode
         for camera in self.spec.cameras:
             key = image_key(camera)
@@ -279,7 +278,7 @@ class LeRobotExporter:
             if abs(span - want) > 0.5 / self.spec.fps:
                 raise ExportError(
                     f"episode {episode.episode_id!r}: the {camera!r} video lasts {span:.3f} s, the episode {want:.3f} s"
-                    " (the encoder dropped frames); export again on a less loaded machine"
+                    " (frames were lost in encoding); this is a bug of the exporter, report it with the episode"
                 )
 
     def finish(self) -> list[str]:
@@ -289,8 +288,7 @@ class LeRobotExporter:
             raise ExportError(f"dataset {self.spec.name!r} has no episodes: nothing to export to LeRobot")
         self._dataset.finalize()
         self._finished = True
-        if self._png_pool is not None:
-            self._png_pool.shutdown()
+        self._png_pool.shutdown()
         planes = {key: ft for key, ft in self._features.items() if is_plane(ft)}
         for path in sorted((self.out_dir / "data").rglob("*.parquet")):
             files.rewrite_data_file(path, self.out_dir, list(planes))
