@@ -88,6 +88,9 @@ class ReplayDivergenceError(ReplayError):
             "recording or is replayed on another MuJoCo build (replay without verification to render it anyway)"
         )
 
+    def __reduce__(self) -> tuple[type[ReplayDivergenceError], tuple[int, int, str, float, float]]:
+        return type(self), (self.tick, self.frame, self.body, self.error_m, self.error_rad)  # crosses processes
+
 
 def frame_rows(tick_times: Float64, fps: float) -> np.ndarray[Any, np.dtype[np.int64]]:
     """Row of the recorded tick nearest to each output time k / fps, k = 0.. up to the last tick's time."""
