@@ -53,10 +53,14 @@ export function when(iso) {
 export function table(id, columns, items, empty = "Nothing yet.") {
   if (!items.length) return h("p", { id, class: "muted empty" }, empty);
   return h(
-    "table",
-    { id },
-    h("thead", {}, h("tr", {}, columns.map(([title]) => h("th", {}, title)))),
-    h("tbody", {}, items.map((item) => h("tr", {}, columns.map(([, cell]) => h("td", {}, cell(item)))))),
+    "div",
+    { class: "scroll" },
+    h(
+      "table",
+      { id },
+      h("thead", {}, h("tr", {}, columns.map(([title]) => h("th", {}, title)))),
+      h("tbody", {}, items.map((item) => h("tr", {}, columns.map(([, cell]) => h("td", {}, cell(item)))))),
+    ),
   );
 }
 

@@ -57,13 +57,17 @@ function timeChart(id, title, rows) {
 }
 
 async function draw(view) {
-  const [stats, sessions, workers] = await Promise.all([
+  const [stats, sessions, workers, operators] = await Promise.all([
     api("/api/v1/stats"),
     api("/api/v1/sessions?state=live&limit=100"),
     api("/api/v1/workers"),
+    api("/api/v1/operators?limit=500"),
   ]);
+  const names = new Map(operators.items.map((o) => [o.id, o.name]));
+  const operatorName = (id) => (id ? names.get(id) || id : "(none)");
   const byMode = aggregate(stats.groups, (g) => `${g.task} · ${g.control_mode}`);
-  const byOperator = aggregate(stats.groups, (g) => g.operator_id || "(none)");
+  // Grouped by id (two operators may share a name), labelled by name.
+  const byOperator = aggregate(stats.groups, (g) => g.operator_id).map((r) => ({ ...r, label: operatorName(r.label) }));
   view.replaceChildren(
     h("h1", {}, "Overview"),
     h(
@@ -93,7 +97,7 @@ async function draw(view) {
     h("h2", {}, "Live sessions"),
     table("live-sessions", [
       ["Session", (x) => x.id],
-      ["Operator", (x) => x.operator_id],
+      ["Operator", (x) => operatorName(x.operator_id)],
       ["Campaign", (x) => x.campaign_id || "–"],
       ["Worker", (x) => x.worker_id],
       ["State", (x) => badge(x.state)],

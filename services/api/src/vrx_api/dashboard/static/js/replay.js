@@ -76,7 +76,7 @@ export function createReplay(container, scene) {
   if (nb) center.divideScalar(nb);
   const camera = new THREE.PerspectiveCamera(45, width / height, 0.01, 50);
   camera.up.set(0, 0, 1);
-  camera.position.set(center.x + 1.3, center.y - 1.1, center.z + 0.8);
+  camera.position.set(center.x + 0.9, center.y - 0.8, center.z + 0.55);
   const controls = new OrbitControls(camera, renderer.domElement);
   controls.target.copy(center);
   controls.update();
