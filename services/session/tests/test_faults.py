@@ -35,6 +35,8 @@ def test_worker_killed_mid_episode_moves_the_operator_and_its_spool_registers_th
     token = service.tokens.add("op-kill")
     warm_token = service.tokens.add("op-warm")
 
+    killed_at: list[float] = []
+
     async def scenario() -> tuple[GatewayClient, Any, Any, float]:
         async with (
             GatewayClient(service.url, token, timeout_s=WAIT_S) as c,
@@ -48,8 +50,10 @@ def test_worker_killed_mid_episode_moves_the_operator_and_its_spool_registers_th
             await asyncio.sleep(0.5)
             assert (await other.end("warm-up over")).ok
             episode = asyncio.create_task(c.run_episode("push", seed=4, max_wall_s=40.0))
-            await asyncio.sleep(2.0)
+            while c._last_tick < 100 and not episode.done():  # 1 s into the episode (its start can take a while)
+                await asyncio.sleep(0.05)
             procs[first.worker_id].send_signal(signal.SIGKILL)
+            killed_at.append(time.perf_counter())
             report = await asyncio.wait_for(episode, WAIT_S)
             assigned = await c.wait_session(WAIT_S)
             assert assigned is not None
@@ -68,6 +72,9 @@ def test_worker_killed_mid_episode_moves_the_operator_and_its_spool_registers_th
     assert moved.reason == f"worker lost: {first.worker_id}"
     assert client.moves.reassigned == 1
     took = t_state - client.moves.worker_lost_at[0]
+    told = client.moves.worker_lost_at[0] - killed_at[0]
+    print(f"SIGKILL -> WORKER_LOST notice {told:.3f} s; notice -> the new session's first state {took:.3f} s")
+    assert told < 2.0, f"the operator was told {told:.2f} s after the worker was killed"
     assert took < 2.0, f"from the WORKER_LOST notice to the new session's first state: {took:.2f} s"
     metrics = service.app.service.metrics
     assert metrics.value("vrx_session_reassignments_total") == 1

@@ -40,12 +40,38 @@ log = logging.getLogger("vrx_session.gateway")
 OUTBOX_LIMIT = 256  # queued messages of one connection beyond which states are dropped
 
 
+class Waker:
+    """Wakes the writers of connections with queued messages, one event-loop wake-up for all of them: a worker
+    publishes the states of all its sessions back to back, so one wake-up serves a burst of connections."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop = loop
+        self._dirty: list[Connection] = []
+        self._lock = threading.Lock()
+        self._scheduled = False
+
+    def mark(self, conn: Connection) -> None:
+        with self._lock:
+            self._dirty.append(conn)
+            if self._scheduled:
+                return
+            self._scheduled = True
+        self.loop.call_soon_threadsafe(self._flush)
+
+    def _flush(self) -> None:
+        with self._lock:
+            batch, self._dirty = self._dirty, []
+            self._scheduled = False
+        for conn in batch:
+            conn._wake.set()
+
+
 class Connection:
     """One client's outgoing queue and current binding (the service's Sink)."""
 
-    def __init__(self, ws: ServerConnection, loop: asyncio.AbstractEventLoop, service: SessionService) -> None:
+    def __init__(self, ws: ServerConnection, waker: Waker, service: SessionService) -> None:
         self.ws = ws
-        self.loop = loop
+        self.waker = waker
         self.service = service
         self.binding: Binding | None = None
         self.operator: Operator | None = None
@@ -67,7 +93,7 @@ class Connection:
             if self._scheduled:
                 return
             self._scheduled = True
-        self.loop.call_soon_threadsafe(self._wake.set)
+        self.waker.mark(self)
 
     def rebind(self, binding: Binding | None) -> None:
         self.binding = binding
@@ -95,6 +121,7 @@ class Gateway:
         self.connections: set[Connection] = set()
         self.started = time.time()
         self.server: Server | None = None
+        self.waker: Waker | None = None
 
     async def start(self, host: str | None = None, port: int | None = None) -> Server:
         s = self.settings
@@ -162,8 +189,9 @@ class Gateway:
         await conn.ws.close(code, reason[:120])
 
     async def handle(self, ws: ServerConnection) -> None:
-        loop = asyncio.get_running_loop()
-        conn = Connection(ws, loop, self.service)
+        if self.waker is None:
+            self.waker = Waker(asyncio.get_running_loop())
+        conn = Connection(ws, self.waker, self.service)
         self.connections.add(conn)
         self.metrics.connections.inc()
         writer = asyncio.create_task(conn.writer())

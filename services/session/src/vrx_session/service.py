@@ -213,6 +213,7 @@ class SessionService:
                 binding = self._bind(session_id, worker_id, operator, request, sink)
                 reply = self.directory.open_session(worker_id, session_id, operator.id)
                 if reply.ok:
+                    self._await_routable(session_id)
                     self._register(binding)
                     self.metrics.assignments.labels(kind).inc()
                     log.info(
@@ -230,6 +231,13 @@ class SessionService:
                 errors.append(f"{worker_id}: {reply.error}")
         self.metrics.refusals.labels("no_worker").inc()
         raise SessionRefused("no sim-worker took the session: " + "; ".join(errors))
+
+    def _await_routable(self, session_id: str, timeout_s: float = 2.0) -> None:
+        """Wait until the new session's control queryable answers through the network: the worker's open reply
+        can arrive before its declarations have reached every router, and a start sent then would find nobody."""
+        deadline = time.monotonic() + timeout_s
+        while not self.directory.hosts(session_id) and time.monotonic() < deadline:
+            time.sleep(0.01)
 
     def resume(self, operator: Operator, resume_token: str, sink: Sink) -> tuple[Binding, bool]:
         """(binding, resumed): the session of the token if it still exists, else a fresh one for its request."""
