@@ -86,36 +86,47 @@ class OutboxDispatcher:
 
     def run_once(self) -> int:
         """Sends the due rows (one batch); the number sent. Stops at the first failure: the broker is down."""
-        sent = 0
         with self.sessions() as session, session.begin():
-            rows = session.scalars(
-                sa.select(OutboxTask)
+            rows = session.execute(
+                sa.select(OutboxTask.id, OutboxTask.task_name, OutboxTask.payload, OutboxTask.attempts)
                 .where(OutboxTask.sent_at.is_(None), OutboxTask.next_attempt_at <= utcnow())
                 .order_by(OutboxTask.id)
                 .limit(self.batch)
                 .with_for_update(skip_locked=True)
             ).all()
-            for row in rows:
+            sent: list[int] = []
+            for row_id, name, payload, attempts in rows:
                 try:
-                    self.send(row.task_name, row.payload)
+                    self.send(name, payload)
                 except Exception as exc:  # any broker or transport error: retry later
-                    row.attempts += 1
-                    row.last_error = f"{type(exc).__name__}: {exc}"[:2000]
-                    row.next_attempt_at = utcnow() + timedelta(seconds=backoff_s(row.attempts))
+                    error = f"{type(exc).__name__}: {exc}"[:2000]
+                    retry_at = utcnow() + timedelta(seconds=backoff_s(attempts + 1))
+                    session.execute(
+                        sa.update(OutboxTask)
+                        .where(OutboxTask.id == row_id)
+                        .values(attempts=OutboxTask.attempts + 1, last_error=error, next_attempt_at=retry_at)
+                    )
+                    # The rest wait as long: one failure says the broker is down for all of them.
+                    rest = [r[0] for r in rows if r[0] > row_id]
+                    if rest:
+                        session.execute(
+                            sa.update(OutboxTask).where(OutboxTask.id.in_(rest)).values(next_attempt_at=retry_at)
+                        )
                     self.on_failure()
                     log.warning(
-                        "outbox send failed", extra={"outbox_id": row.id, "task": row.task_name,
-                                                     "attempts": row.attempts, "error": row.last_error},
-                    )  # fmt: skip
-                    # Push the rest back too: one failure says the broker is down for all of them.
-                    for rest in rows[rows.index(row) + 1 :]:
-                        rest.next_attempt_at = row.next_attempt_at
+                        "outbox send failed",
+                        extra={"outbox_id": row_id, "task": name, "attempts": attempts + 1, "error": error},
+                    )
                     break
-                row.sent_at = utcnow()
-                row.attempts += 1
-                sent += 1
+                sent.append(row_id)
                 self.on_sent()
-        return sent
+            if sent:
+                session.execute(
+                    sa.update(OutboxTask)
+                    .where(OutboxTask.id.in_(sent))
+                    .values(sent_at=utcnow(), attempts=OutboxTask.attempts + 1)
+                )
+        return len(sent)
 
     def pending(self) -> int:
         with self.sessions() as session:
