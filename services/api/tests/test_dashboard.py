@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,10 +23,11 @@ from playwright.sync_api import Browser, Page, sync_playwright
 
 from vrx_api import dashboard
 from vrx_api.app import create_app
+from vrx_api.dashboard.cache import LruCache
 from vrx_api.dashboard.geometry import decimate, model_geometry
 from vrx_api.dashboard.scene import frame_rows
 from vrx_api.server import running_server
-from vrx_api.testing import ADMIN, ADMIN_SECRET, SERVICE, postgres_database, record, settings_for
+from vrx_api.testing import ADMIN, ADMIN_SECRET, SERVICE, bearer, postgres_database, record, settings_for
 from vrx_sim.collect import run_episode
 from vrx_sim.recording import read_trajectory
 from vrx_sim.replay import replay_model
@@ -45,6 +47,7 @@ class Stack:
     http: httpx.Client
     campaign_id: str
     operator_id: str
+    operator_secret: str
     recorded: list[str]  # trajectories with a real file in the store
     synthetic: list[str]  # registered records whose file was never uploaded
     recordings: dict[str, Path]
@@ -87,7 +90,8 @@ def _seed(http: httpx.Client, store: TrajectoryStore, folder: Path) -> Stack:
         {"name": "push-controller", "task": "push", "control_mode": "controller", "target_successes": 4,
          "state": "active"},
     )["id"]  # fmt: skip
-    operator = _post(http, "/api/v1/operators", {"name": "Ada", "role": "operator"})["operator"]["id"]
+    ada = _post(http, "/api/v1/operators", {"name": "Ada", "role": "operator"})
+    operator, operator_secret = ada["operator"]["id"], ada["token"]["secret"]
     recordings = _record_and_register(http, store, folder, campaign, operator)
     synthetic = []
     for i, (task, mode, who, ok) in enumerate(
@@ -117,6 +121,7 @@ def _seed(http: httpx.Client, store: TrajectoryStore, folder: Path) -> Stack:
     _post(http, "/api/v1/training-runs", {"name": "moe-push", "export_id": export})
     return Stack(
         base=str(http.base_url).rstrip("/"), http=http, campaign_id=campaign, operator_id=operator,
+        operator_secret=operator_secret,
         recorded=sorted(recordings), synthetic=synthetic, recordings=recordings, export_id=export,
     )  # fmt: skip
 
@@ -245,6 +250,33 @@ def test_scene_errors_name_the_problem(stack: Stack) -> None:
     assert stack.http.get(f"/api/v1/trajectories/{stack.recorded[0]}/scene").status_code == 401
 
 
+def test_scene_is_visible_to_whoever_may_read_the_trajectory(stack: Stack) -> None:
+    url = f"/api/v1/trajectories/{stack.recorded[0]}/scene"
+    own = stack.http.get(url, headers=bearer(stack.operator_secret))
+    assert own.status_code == 200 and own.json()["trajectory_id"] == stack.recorded[0]
+    for role, status in (("operator", 404), ("consumer", 200)):
+        other = _post(stack.http, "/api/v1/operators", {"name": f"other {role}", "role": role})["token"]["secret"]
+        assert stack.http.get(url, headers=bearer(other)).status_code == status, role
+
+
+def test_cache_builds_each_key_once_and_evicts_the_oldest() -> None:
+    cache: LruCache[str, int] = LruCache(max_entries=2)
+    calls: list[str] = []
+
+    def slow(key: str) -> int:
+        calls.append(key)
+        time.sleep(0.05)
+        return len(calls)
+
+    with ThreadPoolExecutor(4) as pool:
+        values = list(pool.map(lambda _: cache.get_or_build("a", lambda: slow("a")), range(4)))
+    assert values == [1, 1, 1, 1] and calls == ["a"]
+    cache.get_or_build("b", lambda: slow("b"))
+    cache.get("a")  # a is now the most recent
+    cache.get_or_build("c", lambda: slow("c"))
+    assert cache.get("b") is None and cache.get("a") == 1 and len(cache) == 2
+
+
 def test_exports_are_listed_newest_first(stack: Stack) -> None:
     listed = stack.get("/api/v1/exports")
     assert [e["id"] for e in listed["items"]] == [stack.export_id]
@@ -357,6 +389,12 @@ def test_trajectory_page_replays_in_3d_and_a_reject_round_trips(page: Page, stac
     page.wait_for_timeout(100)
     _, last_image = _painted(page)
     assert last_image != first_image, "the bodies did not move between the first and the last frame"
+
+    with page.expect_download() as fetched:
+        page.click("#download")
+    saved = fetched.value.path()
+    assert saved.read_bytes() == stack.recordings[episode].read_bytes()
+    assert fetched.value.suggested_filename == f"{episode}.mcap"
 
     page.fill("#qa-reason-input", "cube pushed past the target")
     page.click("#qa-reject")

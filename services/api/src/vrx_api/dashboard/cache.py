@@ -45,18 +45,20 @@ class LruCache(Generic[K, V]):
             return value
         with self._lock:
             gate = self._building.setdefault(key, threading.Lock())
-        with gate:
-            value = self.get(key)
-            if value is None:
-                with self._lock:
-                    self.misses += 1
-                value = build()
-                self.put(key, value)
-            else:
-                with self._lock:
-                    self.hits += 1
-        with self._lock:
-            self._building.pop(key, None)
+        try:
+            with gate:
+                value = self.get(key)
+                if value is None:
+                    with self._lock:
+                        self.misses += 1
+                    value = build()  # an exception caches nothing: the next caller tries again
+                    self.put(key, value)
+                else:
+                    with self._lock:
+                        self.hits += 1
+        finally:
+            with self._lock:
+                self._building.pop(key, None)
         return value
 
     def __len__(self) -> int:

@@ -73,12 +73,19 @@ class ModelGeometry:
         return sorted({g.body for g in self.geoms})
 
 
+def _linear(keys: Ints) -> Ints:
+    """Rows of non-negative integer triples as one int64 each (order-preserving), so that np.unique runs on a
+    flat array: several times faster than np.unique(axis=0) on rows."""
+    keys = keys - keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    return (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+
+
 def decimate(vertices: Floats, faces: Ints, cell: float) -> Mesh:
     """Vertex clustering on a grid of `cell` metres: one vertex per occupied cell, degenerate and repeated
     triangles dropped, unused vertices removed. Winding of the surviving triangles is kept."""
     keys = np.floor(vertices / cell).astype(np.int64)
-    _, cluster, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    cluster = cluster.reshape(-1)
+    _, cluster, counts = np.unique(_linear(keys), return_inverse=True, return_counts=True)
     merged = np.zeros((counts.shape[0], 3), dtype=np.float64)
     np.add.at(merged, cluster, vertices)
     merged /= counts[:, None]
@@ -86,7 +93,7 @@ def decimate(vertices: Floats, faces: Ints, cell: float) -> Mesh:
     alive = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
     tri = tri[alive]
     if tri.shape[0]:
-        _, first = np.unique(np.sort(tri, axis=1), axis=0, return_index=True)
+        _, first = np.unique(_linear(np.sort(tri, axis=1)), return_index=True)
         tri = tri[np.sort(first)]
     used, remap = np.unique(tri.reshape(-1), return_inverse=True)
     return Mesh(vertices=merged[used], faces=remap.reshape(-1, 3).astype(np.int64))

@@ -1,10 +1,11 @@
 """The dashboard's HTTP side: its pages and static files, and the JSON it needs that the resource routes lack:
 the 3D scene of a trajectory and the list of exports.
 
-The scene is the heaviest call of the pages: reading a 12 MB trajectory, decimating its meshes and running
-kinematics takes about half a second, so the encoded answer (plain and gzip) is cached per trajectory content
-(sha256) and replay rate, and the geometry per model hash; a cached scene is served in well under a
-millisecond, with an ETag so a browser that has it gets a 304.
+The scene is the heaviest call of the pages: reading a 12 MB trajectory, loading its model, decimating the meshes
+and running kinematics takes about a second, so the encoded answer (plain and gzip) is cached per trajectory
+content (sha256) and replay rate, and the model and its geometry per model hash (a new trajectory of a known
+scene costs only its read); a cached scene costs no work beyond the token and row lookups, and carries an ETag
+so a browser that has it gets a 304.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Final
 
+import mujoco
 import sqlalchemy as sa
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse, RedirectResponse
@@ -62,6 +64,7 @@ class DashboardState:
     """What the dashboard keeps for the app's lifetime (app.state.dashboard)."""
 
     scenes: LruCache[tuple[str, str, float], EncodedScene] = field(default_factory=lambda: LruCache(32))
+    models: LruCache[str, mujoco.MjModel] = field(default_factory=lambda: LruCache(4))
     geometry: LruCache[str, ModelGeometry] = field(default_factory=lambda: LruCache(8))
 
 
@@ -97,13 +100,19 @@ def _load_scene(context: ApiContext, state: DashboardState, row: Trajectory, hz:
         raise _unprocessable(row.id, "it holds no recorded tick")
     if not traj.model_mjb:
         raise _unprocessable(row.id, "the file was cut before its model attachment")
-    model_sha = hashlib.sha256(traj.model_mjb).hexdigest()
-    if model_sha != traj.header.model_sha256:
-        raise _unprocessable(row.id, "its model does not hash to the header's model_sha256 (corrupted file)")
-    try:
-        model = replay_model(traj)
-    except Exception as exc:  # MuJoCo raises plain ValueError/RuntimeError for a model it cannot load
-        raise _unprocessable(row.id, f"MuJoCo cannot load its model: {exc}") from exc
+    model_sha = traj.header.model_sha256
+
+    def load_model() -> mujoco.MjModel:
+        if hashlib.sha256(traj.model_mjb).hexdigest() != model_sha:
+            raise _unprocessable(row.id, "its model does not hash to the header's model_sha256 (corrupted file)")
+        try:
+            return replay_model(traj)
+        except Exception as exc:  # MuJoCo raises plain ValueError/RuntimeError for a model it cannot load
+            raise _unprocessable(row.id, f"MuJoCo cannot load its model: {exc}") from exc
+
+    # Models are keyed by the header's hash, checked on first load: later files of the same scene reuse the
+    # checked model (a file whose own copy is damaged still replays right; its QA is the replay worker's job).
+    model = state.models.get_or_build(model_sha, load_model)
     geometry = state.geometry.get_or_build(model_sha, lambda: model_geometry(model))
     return build_scene(row.id, traj, model, hz, geometry)
 

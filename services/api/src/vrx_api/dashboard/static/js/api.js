@@ -45,3 +45,25 @@ export function query(params) {
   const text = q.toString();
   return text ? `?${text}` : "";
 }
+
+/** Saves the file at `path` (fetched with the token, so no secret goes into a link) as `filename`. */
+export async function download(path, filename) {
+  const reply = await fetch(path, { headers: { Authorization: `Bearer ${token.get() || ""}` } });
+  if (!reply.ok) {
+    let detail = reply.statusText;
+    try {
+      detail = (await reply.json()).detail;
+    } catch {
+      // not JSON: keep the status text
+    }
+    throw new ApiError(reply.status, detail);
+  }
+  const url = URL.createObjectURL(await reply.blob());
+  const link = document.createElement("a");
+  link.href = url;
+  link.download = filename;
+  document.body.append(link);
+  link.click();
+  link.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 60000);
+}

@@ -1,7 +1,7 @@
 // One trajectory: its record and metrics, QA state (automatic verdict and problems, the label and its history)
 // with accept / reject actions, and the 3D replay of the recording.
 
-import { api, ApiError } from "./api.js";
+import { api, ApiError, download } from "./api.js";
 import { badge, fmt, h, table, when } from "./dom.js";
 
 const FIELDS = [
@@ -80,12 +80,25 @@ export async function trajectory(view, id) {
   accept.addEventListener("click", () => labelWith("accept"));
   reject.addEventListener("click", () => labelWith("reject"));
 
+  const fetchFile = h("button", { id: "download", type: "button" }, "Download MCAP");
+  const fileMessage = h("span", { id: "download-message", class: "muted" });
+  fetchFile.addEventListener("click", async () => {
+    fileMessage.textContent = "Downloading…";
+    try {
+      await download(`${path}/download`, `${t.id}.mcap`);
+      fileMessage.textContent = "";
+    } catch (exc) {
+      fileMessage.textContent = exc instanceof ApiError ? exc.detail : String(exc);
+    }
+  });
+
   const replayBox = h("div", { id: "replay", class: "replay" }, h("p", { class: "muted" }, "Loading the replay…"));
   view.replaceChildren(
     h("p", {}, h("a", { href: "#/trajectories" }, "← Trajectories")),
     h("h1", { id: "trajectory-id" }, t.id),
     h("div", { class: "columns" },
-      h("div", { class: "card" }, h("h2", {}, "Record"), details(t), h("h2", {}, "Metrics"), metrics(t)),
+      h("div", { class: "card" }, h("h2", {}, "Record"), details(t), h("p", {}, fetchFile, " ", fileMessage),
+        h("h2", {}, "Metrics"), metrics(t)),
       h("div", { class: "card" }, h("h2", {}, "QA"), stateBox, h("div", { class: "qa-actions" }, reason, accept, reject),
         message, h("h3", {}, "History"), historyBox)),
     h("h2", {}, "Replay"),
