@@ -142,30 +142,32 @@ def list_trajectories(
         if operator_id not in (None, principal.operator_id):
             raise forbidden(("admin", "consumer"), "operator (who sees only their own trajectories)")
         operator_id = principal.operator_id
-    query = sa.select(Trajectory).order_by(Trajectory.registered_at.desc(), Trajectory.id.desc())
+    # Core rows, not ORM objects: a page is read-only, and skipping the identity map halves its Python cost.
+    t = TRAJECTORIES.c
+    query = sa.select(TRAJECTORIES).order_by(t.registered_at.desc(), t.id.desc())
     equal: dict[str, Any] = {
         "campaign_id": campaign_id, "operator_id": operator_id, "task": task, "status": status, "success": success,
         "qa_auto": qa_auto,
     }  # fmt: skip
     for name, value in equal.items():
         if value is not None:
-            query = query.where(getattr(Trajectory, name) == value)
+            query = query.where(t[name] == value)
     if qa_label == "none":
-        query = query.where(Trajectory.qa_label.is_(None))
+        query = query.where(t.qa_label.is_(None))
     elif qa_label:
-        query = query.where(Trajectory.qa_label == qa_label)
+        query = query.where(t.qa_label == qa_label)
     if registered_after is not None:
-        query = query.where(Trajectory.registered_at >= registered_after)
+        query = query.where(t.registered_at >= registered_after)
     if registered_before is not None:
-        query = query.where(Trajectory.registered_at < registered_before)
+        query = query.where(t.registered_at < registered_before)
     if cursor:
-        query = query.where(before(Trajectory.registered_at, Trajectory.id, cursor))
-    rows = list(session.scalars(query.limit(limit + 1)))
+        query = query.where(before(t.registered_at, t.id, cursor))
+    rows = session.execute(query.limit(limit + 1)).mappings().all()
     more = len(rows) > limit
     rows = rows[:limit]
     page = Page[TrajectoryOut](
-        items=[TrajectoryOut.model_validate(r) for r in rows],
-        next_cursor=encode(rows[-1].registered_at, rows[-1].id) if more else None,
+        items=[TrajectoryOut.model_validate(dict(r)) for r in rows],
+        next_cursor=encode(rows[-1]["registered_at"], rows[-1]["id"]) if more else None,
     )
     return json_response(page)
 
