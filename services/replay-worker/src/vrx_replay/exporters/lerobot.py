@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +48,7 @@ from vrx_replay.exporters.base import DatasetSpec, ExportError, register_exporte
 from vrx_replay.exporters.hdf5_rosbag_checks import EpisodeLayout, check_episode
 
 FORMAT = "lerobot"
+Histogram = np.ndarray[Any, np.dtype[np.int64]]
 PNG_THREADS = 2  # depth/segmentation PNGs compress in threads (zlib releases the GIL), beside the video encoder
 METADATA_COLUMNS = (
     "episode_id",
@@ -131,14 +132,9 @@ def policy_input_features(root: Path) -> dict[str, dict[str, Any]]:
 @dataclass
 class _PlaneStats:
     """Statistics of a 16-bit plane in its own unit (mm, ids), for meta/stats.json, from its value histogram (one
-    bincount pass per episode; mean, std and quantiles are exact from it)."""
+    bincount per frame; mean, std and quantiles are exact from it)."""
 
-    histogram: np.ndarray[Any, np.dtype[np.int64]] = field(
-        default_factory=lambda: np.zeros(UINT16_MAX + 1, dtype=np.int64)
-    )
-
-    def update(self, planes: np.ndarray[Any, np.dtype[np.uint16]]) -> None:
-        self.histogram += np.bincount(planes.reshape(-1), minlength=UINT16_MAX + 1)
+    histogram: Histogram = field(default_factory=lambda: np.zeros(UINT16_MAX + 1, dtype=np.int64))
 
     def as_stats(self, frames: int) -> dict[str, Any]:
         count = int(self.histogram.sum())
@@ -221,12 +217,19 @@ class LeRobotExporter:
             self._dataset = self._create(episode)
         episode_index = len(self._metadata)
         planes = self._planes_of(episode)
-        pngs = {key: [self._png_pool.submit(files.png16, frame) for frame in plane] for key, plane in planes.items()}
         for frame in self._frames_of(episode):
             self._dataset.add_frame(frame)
         self._dataset.save_episode()
         self._check_video_lengths(episode)
-        files.write_side_file(self.out_dir, episode_index, {key: _results(fs) for key, fs in pngs.items()})
+        pngs: dict[str, list[bytes]] = {}
+        for key, jobs in planes.items():
+            stats = self._plane_stats.setdefault(key, _PlaneStats())
+            pngs[key] = []
+            for job in jobs:
+                png, histogram = job.result()
+                pngs[key].append(png)
+                stats.histogram += histogram
+        files.write_side_file(self.out_dir, episode_index, pngs)
         self._metadata.append(
             {
                 "episode_id": episode.episode_id,
@@ -242,17 +245,23 @@ class LeRobotExporter:
         )
         self._frames += len(episode)
 
-    def _planes_of(self, episode: EpisodeData) -> dict[str, np.ndarray[Any, np.dtype[np.uint16]]]:
-        planes: dict[str, np.ndarray[Any, np.dtype[np.uint16]]] = {}
+    def _planes_of(self, episode: EpisodeData) -> dict[str, list[Future[tuple[bytes, Histogram]]]]:
+        """Start converting, compressing and counting every plane frame in the PNG threads (numpy and zlib release
+        the GIL, so this runs beside the frame loop and the video encoders)."""
+        jobs: dict[str, list[Future[tuple[bytes, Histogram]]]] = {}
         for camera in self.spec.cameras:
             cam = episode.cameras[camera]
-            if "depth" in self.spec.modalities and cam.depth is not None:
-                planes[depth_key(camera)] = depth_to_mm(cam.depth)
-            if "segmentation" in self.spec.modalities and cam.segmentation is not None:
-                planes[segmentation_key(camera)] = segmentation_to_uint16(cam.segmentation)
-        for key, plane in planes.items():
-            self._plane_stats.setdefault(key, _PlaneStats()).update(plane)
-        return planes
+            for key, frames, convert in (
+                (depth_key(camera), cam.depth if "depth" in self.spec.modalities else None, depth_to_mm),
+                (
+                    segmentation_key(camera),
+                    cam.segmentation if "segmentation" in self.spec.modalities else None,
+                    segmentation_to_uint16,
+                ),
+            ):
+                if frames is not None:
+                    jobs[key] = [self._png_pool.submit(_plane_frame, convert, frame) for frame in frames]
+        return jobs
 
     def _frames_of(self, episode: EpisodeData) -> Iterator[dict[str, Any]]:
         for k in range(len(episode)):
@@ -318,8 +327,12 @@ def split_ranges(splits: list[str]) -> dict[str, str]:
     return {split: ",".join(f"{a}:{b}" for a, b in spans) for split, spans in ranges.items()}
 
 
-def _results(futures: list[Future[bytes]]) -> list[bytes]:
-    return [future.result() for future in futures]
+def _plane_frame(
+    convert: Callable[[np.ndarray[Any, Any]], np.ndarray[Any, np.dtype[np.uint16]]], frame: np.ndarray[Any, Any]
+) -> tuple[bytes, Histogram]:
+    """One plane frame as uint16, its lossless PNG and its value histogram."""
+    plane = convert(frame)
+    return files.png16(plane), np.bincount(plane.reshape(-1), minlength=UINT16_MAX + 1)
 
 
 def _files(root: Path) -> list[str]:
