@@ -320,6 +320,12 @@ def test_overview_shows_counts_progress_and_plots(page: Page, stack: Stack) -> N
     assert rows(page, "live-sessions") == 1 and rows(page, "workers") == 1
     assert page.locator("#live-sessions tbody td").first.text_content() == "s-live"
 
+    page.select_option("#overview-campaign", stack.campaign_id)
+    one = stack.get("/api/v1/stats", campaign_id=stack.campaign_id)
+    page.wait_for_selector(f"#stat-trajectories:text-is('{one['trajectories']}')")
+    assert one["trajectories"] == len(stack.recorded)
+    assert marks(page, "plot-success-mode") == len({(g["task"], g["control_mode"]) for g in one["groups"]})
+
 
 def test_browser_filters_and_pages(page: Page, stack: Stack) -> None:
     login(page, stack, fragment="#/trajectories?limit=5")

@@ -66,7 +66,7 @@ async function render() {
     if (route === "trajectories") cleanup = await trajectories(view, params);
     else if (route === "trajectory" && parts[1]) cleanup = await trajectory(view, parts[1]);
     else if (route === "jobs") cleanup = await jobs(view);
-    else cleanup = await overview(view);
+    else cleanup = await overview(view, params);
   } catch (exc) {
     if (exc instanceof ApiError && exc.status === 401) return;
     view.append(h("p", { class: "error" }, exc instanceof ApiError ? exc.detail : String(exc)));

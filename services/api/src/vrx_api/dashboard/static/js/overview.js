@@ -1,7 +1,7 @@
 // Overview: totals, live sessions and workers, campaign progress toward targets, and success rate and
 // completion time per task x control mode and per operator. Refreshed every few seconds.
 
-import { api } from "./api.js";
+import { api, query } from "./api.js";
 import { badge, fmt, h, pct, table, when } from "./dom.js";
 import { barChart } from "./plots.js";
 
@@ -56,12 +56,23 @@ function timeChart(id, title, rows) {
   })));
 }
 
-async function draw(view) {
-  const [stats, sessions, workers, operators] = await Promise.all([
-    api("/api/v1/stats"),
+function campaignPicker(campaigns, selected) {
+  const picker = h("select", { id: "overview-campaign" },
+    h("option", { value: "" }, "all campaigns"),
+    campaigns.map((c) => h("option", { value: c.id, selected: c.id === selected }, c.name)));
+  picker.addEventListener("change", () => {
+    location.hash = `#/overview${query({ campaign_id: picker.value })}`;
+  });
+  return h("label", { class: "picker" }, "Statistics of ", picker);
+}
+
+async function draw(view, campaignId) {
+  const [stats, sessions, workers, operators, campaigns] = await Promise.all([
+    api(`/api/v1/stats${query({ campaign_id: campaignId })}`),
     api("/api/v1/sessions?state=live&limit=100"),
     api("/api/v1/workers"),
     api("/api/v1/operators?limit=500"),
+    api("/api/v1/campaigns?limit=500"),
   ]);
   const names = new Map(operators.items.map((o) => [o.id, o.name]));
   const operatorName = (id) => (id ? names.get(id) || id : "(none)");
@@ -70,6 +81,7 @@ async function draw(view) {
   const byOperator = aggregate(stats.groups, (g) => g.operator_id).map((r) => ({ ...r, label: operatorName(r.label) }));
   view.replaceChildren(
     h("h1", {}, "Overview"),
+    campaignPicker(campaigns.items, campaignId),
     h(
       "div",
       { class: "stats" },
@@ -115,8 +127,9 @@ async function draw(view) {
   );
 }
 
-export async function overview(view) {
-  await draw(view);
-  const timer = setInterval(() => draw(view).catch(() => {}), REFRESH_MS);
+export async function overview(view, params) {
+  const campaignId = params.get("campaign_id") || "";
+  await draw(view, campaignId);
+  const timer = setInterval(() => draw(view, campaignId).catch(() => {}), REFRESH_MS);
   return () => clearInterval(timer);
 }
