@@ -105,3 +105,16 @@ def test_input_check_refuses_replays_non_finite_and_out_of_range_values() -> Non
     assert check.admit(input_pb2.OperatorInput(seq=4, head=pose(50.0))) == limits.OUT_OF_RANGE
     assert check.admit(input_pb2.OperatorInput(seq=5, head=pose(0.3))) is None
     assert check.last_seq == 5  # refused inputs do not advance the sequence
+
+
+def test_recorded_inputs_replay_the_scripted_operator_with_fresh_sequence_numbers() -> None:
+    from vrx_sim.worker.client import played_input, record_inputs
+
+    rec = record_inputs("push", seed=2, max_s=3.0)
+    seqs = [m.seq for m in rec.frames]
+    assert seqs == sorted(seqs) and len(seqs) == len(set(seqs)) and 200 <= len(seqs) <= 3.0 * 72 + 1
+    first = played_input(rec, 0, seq=501)
+    assert first.seq == 501 and first.right.pose == rec.frames[0].right.pose
+    held = played_input(rec, 10_000, seq=502)  # past the end: the last frame is held
+    assert held.seq == 502 and held.right.pose == rec.frames[-1].right.pose
+    assert rec.frames[0].seq != 501  # the recording itself is left as it was
