@@ -12,9 +12,8 @@ import obstore as obs
 from fastapi.testclient import TestClient
 
 from vrx_api.settings import ApiSettings
-from vrx_api.splits import split_of
 from vrx_api.testing import ADMIN, SERVICE, Actor, record
-from vrx_schemas.tasks import EXPORT_DATASET, ExportDataset, export_prefix
+from vrx_schemas.tasks import EXPORT_DATASET, ExportDataset, assign_split, export_prefix
 from vrx_sim.storage.store import open_store
 
 
@@ -41,7 +40,7 @@ def test_dataset_selection_and_deterministic_splits(client: TestClient) -> None:
     assert ds["per_split"]["train"] + ds["per_split"]["validation"] == 29
     kept = [i for i in range(1, 40) if i % 4 != 3]
     assert ds["per_operator"] == {"op-a": sum(i % 2 == 0 for i in kept), "op-b": sum(i % 2 == 1 for i in kept)}
-    expected_validation = sum(split_of(3, f"ep-{i:03d}", 0.25) == "validation" for i in range(1, 40) if i % 4 != 3)
+    expected_validation = sum(assign_split(f"ep-{i:03d}", 3, 0.25) == "validation" for i in range(1, 40) if i % 4 != 3)
     assert ds["per_split"]["validation"] == expected_validation
     again = client.post("/api/v1/datasets", json=body | {"name": "place-v1-again"}, headers=ADMIN).json()
     assert again["per_split"] == ds["per_split"]  # same seed, same sides

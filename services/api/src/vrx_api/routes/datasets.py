@@ -26,11 +26,10 @@ from vrx_api.schemas import (
     Page,
     Selection,
 )
-from vrx_api.splits import split_of
 from vrx_api.store import download_response
 from vrx_schemas.db import utcnow
 from vrx_schemas.db.models import Dataset, DatasetMember, Export, OutboxTask, Trajectory
-from vrx_schemas.tasks import EXPORT_DATASET, ExportDataset, ExportMember, export_prefix
+from vrx_schemas.tasks import EXPORT_DATASET, ExportDataset, ExportMember, assign_split, export_prefix
 
 router = APIRouter(prefix="/api/v1")
 _FILE_PATH = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*(/[A-Za-z0-9_][A-Za-z0-9_.\-]*)*$")
@@ -105,7 +104,7 @@ def create_dataset(body: DatasetIn, session: SessionDep, principal: Admin) -> Da
                 {
                     "dataset_id": dataset.id,
                     "trajectory_id": t,
-                    "split": split_of(body.seed, t, body.validation_fraction),
+                    "split": assign_split(t, body.seed, body.validation_fraction),
                 }
                 for t in ids
             ],
