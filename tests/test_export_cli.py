@@ -32,13 +32,13 @@ def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_export_writes_every_format_with_its_manifest(tmp_path: Path, collected: Path) -> None:
     out = tmp_path / "exports"
     run = vrobotix(
-        "export", str(collected), "--format", "hdf5,rosbag", "--out", str(out), "--size", "48x32", "--fps", "10",
-        "--cameras", "front,wrist", "--validation", "0.5", "--seed", "1",
+        "export", str(collected), "--format", "hdf5,rosbag,rlds,lerobot", "--out", str(out),
+        "--size", "48x32", "--fps", "10", "--cameras", "front,wrist", "--validation", "0.5", "--seed", "1",
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout.strip().splitlines()[-1])
     assert summary["episodes"] == 2 and sum(summary["splits"].values()) == 2
-    for fmt in ("hdf5", "rosbag"):
+    for fmt in ("hdf5", "rosbag", "rlds", "lerobot"):
         manifest = json.loads((out / fmt / "MANIFEST.json").read_text())
         assert manifest["meta"]["episodes"] == 2
         assert all((out / fmt / f["path"]).stat().st_size == f["size_bytes"] for f in manifest["files"])
@@ -53,6 +53,7 @@ def test_export_writes_every_format_with_its_manifest(tmp_path: Path, collected:
         assert demo["obs"]["wrist_depth"].shape[:3] == (n, 32, 48)
         episode_s = n / 10.0
         assert 2.0 < episode_s < 30.0  # a push episode of a few seconds, at 10 Hz
+        total = sum(int(f["data"][d].attrs["num_samples"]) for d in demos)
         masks = {k: {m.decode() for m in f["mask"][k][:]} for k in f["mask"]}
         assert set().union(*masks.values()) == set(demos)
 
@@ -61,6 +62,19 @@ def test_export_writes_every_format_with_its_manifest(tmp_path: Path, collected:
     with Reader(bags[0]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
     assert topics["/front/image_raw"] == topics["/joint_states"] > 0
+
+
+    import tensorflow_datasets as tfds
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    [info] = (out / "rlds").rglob("dataset_info.json")
+    builder = tfds.builder_from_directory(str(info.parent))
+    steps = sum(len(list(ep["steps"])) for split in builder.info.splits for ep in builder.as_dataset(split=split))
+    dataset = LeRobotDataset("push", root=out / "lerobot")
+    assert dataset.num_episodes == 2 and steps == dataset.num_frames == total  # the same frames in every format
+    frame = dataset[0]
+    assert tuple(frame["observation.images.front"].shape) == (3, 32, 48)
+    assert frame["task"] == "push the red cube into the green target zone"
 
 
 def test_export_refuses_bad_input_with_a_reason(tmp_path: Path, collected: Path) -> None:

@@ -26,8 +26,13 @@ from vrx_replay.cameras import CameraSpec, camera_specs, default_cameras
 from vrx_replay.episode import EpisodeData
 from vrx_replay.exporters import DatasetSpec, Exporter, ExportError, exporter_formats, make_exporter
 from vrx_replay.exporters.base import SPLITS
+from vrx_replay.isolated import IsolatedReplayer
 from vrx_replay.pipeline import ReplayConfig, replay_episode
 from vrx_replay.publish import Manifest, publish, published
+
+# Formats whose writer loads TensorFlow: its LLVM and the CPU renderer's (Mesa llvmpipe) crash together in one
+# process, so their exports render in a child process (vrx_replay.isolated) and only the arrays come back.
+ISOLATED_FORMATS = frozenset({"rlds"})
 
 
 @dataclass(frozen=True)
@@ -104,13 +109,11 @@ def run_export(
     work_dir: Path,
     *,
     progress: ProgressFn | None = None,
-    replay: Callable[[Path, ReplayConfig], EpisodeData] | None = None,
 ) -> dict[str, Manifest]:
     """Replays every member once, writes every format not yet published, publishes each; returns the manifests
     of all requested formats (those found already published included)."""
     if not members:
         raise ExportError(f"dataset {request.name!r} has no members: nothing to export")
-    replay_fn = replay or (lambda path, config: replay_episode(path, config))
     manifests: dict[str, Manifest] = {}
     for fmt in request.formats:
         found = published(store, request.export_prefix, fmt)
@@ -123,6 +126,23 @@ def run_export(
         report(ExportProgress(total, total, "done", 1.0, "already published"))
         return manifests
 
+    if ISOLATED_FORMATS.intersection(todo):
+        with IsolatedReplayer() as child:
+            return _write(request, members, store, work_dir, todo, manifests, report, child.replay)
+    return _write(request, members, store, work_dir, todo, manifests, report, replay_episode)
+
+
+def _write(
+    request: ExportRequest,
+    members: Sequence[Member],
+    store: ObjectStore,
+    work_dir: Path,
+    todo: list[str],
+    manifests: dict[str, Manifest],
+    report: ProgressFn,
+    replay_fn: Callable[[Path, ReplayConfig], EpisodeData],
+) -> dict[str, Manifest]:
+    total = len(members)
     staging_root = Path(work_dir) / "staging" / _safe_name(request.export_prefix)
     if staging_root.exists():  # a previous attempt died here: start again from nothing
         shutil.rmtree(staging_root)
