@@ -15,6 +15,11 @@ import mujoco
 import numpy as np
 from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian
 
+try:  # mink's compiled SE3 operations (built with mink's wheels); the pure-Python group objects otherwise
+    from mink.lie import _lie_ops_c as _native
+except ImportError:  # pragma: no cover - depends on how mink was installed
+    _native = None  # type: ignore[assignment]
+
 from vrx_sim.robots.description import RobotDescription
 from vrx_sim.robots.loader import robot_spec
 from vrx_sim.scene import TABLE_CENTER, TABLE_GEOM, TABLE_HALF, TABLE_TOP_Z
@@ -158,18 +163,72 @@ class IKSolver:
             )
         self.infeasible = 0  # QPs without a solution (the arm then holds its command)
         self.tasks = [self.ee, self.posture]
+        # Preallocated work arrays of the objective and the bounds (see objective()).
+        self._q_home = q_home
+        self._target = np.zeros(7)
+        self._jac = np.zeros((6, nv))
+        self._posture_err = np.zeros(nv)
+        self._jacp, self._jacr = self._jac[:3], self._jac[3:]
+        self._target_quat, self._target_pos = self._target[:4], self._target[4:]
+        data = self.configuration.data
+        self._site_xpos, self._site_xmat = data.site_xpos[self.site], data.site_xmat[self.site]  # views
+        frame_cost = np.asarray(self.ee.cost, dtype=float)
+        posture_cost = np.asarray(self.posture.cost, dtype=float)
+        self._frame_err_coef = -self.ee.gain * frame_cost
+        self._frame_jac_coef = -frame_cost[:, None]
+        self._posture_coef = self.posture.gain * posture_cost * posture_cost
+        self._diag_const = posture_cost * posture_cost + self.weights.damping
+        self._lower = np.zeros(nv)
+        self._upper = np.zeros(nv)
+        self._arm_qmin = self._qmin[arm_v]
+        self._arm_qmax = self._qmax[arm_v]
+        self._step_dt = -1.0
+        self._arm_step = np.zeros(len(arm_v))
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None  # target, q in, q out
 
     def _sync(self, q_arm: np.ndarray) -> None:
-        q = self.configuration.q.copy()
-        q[self.arm_q] = q_arm
-        self.configuration.update(q)
+        """Forward kinematics at q_arm (the fingers stay at qpos0): what mink's Configuration.update does, minus
+        the equality constraints, which no task or limit here reads."""
+        data = self.configuration.data
+        data.qpos[self.arm_q] = q_arm
+        mujoco.mj_kinematics(self.model, data)
+        mujoco.mj_comPos(self.model, data)
 
     def ee_pose(self, q_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Forward kinematics of the end-effector site: (position, rotation matrix)."""
         self._sync(q_arm)
         data = self.configuration.data
         return data.site_xpos[self.site].copy(), data.site_xmat[self.site].reshape(3, 3).copy()
+
+    def objective(self, target_pos: np.ndarray, target_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The QP objective (H, c) of the frame and posture tasks at the synced configuration.
+
+        The same math as `mink.build_ik` on mink's FrameTask and PostureTask with these costs, gains and
+        damping, written out on arrays: the site's body twist error log(T_bt), its Jacobian
+        -Jlog(T_tb) Ad(R_wb^T) J_site, the posture error q - q*, then H = W^T W + (damping + lm) I and
+        c = -W^T e over both weighted residuals. mink's task and problem objects cost more than the math.
+        """
+        if _native is None:  # pragma: no cover - mink without its compiled operations
+            self.ee.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(target_rot), target_pos))
+            problem = mink.build_ik(self.configuration, self.tasks, 1.0, damping=self.weights.damping, limits=[])
+            return problem.P, problem.q
+        target = self._target
+        mujoco.mju_mat2Quat(self._target_quat, target_rot.ravel())
+        self._target_pos[:] = target_pos
+        xmat = self._site_xmat
+        frame = _native.xmat_xpos_to_wxyz_xyz(xmat, self._site_xpos)
+        mujoco.mj_jacSite(self.model, self.configuration.data, self._jacp, self._jacr, self.site)
+        # Frame task: weighted error cost * (-gain * e) and weighted Jacobian cost * (-Jlog(T_tb) Ad J_site).
+        w_err = self._frame_err_coef * _native.se3_rminus(target, frame)
+        jlog = _native.se3_jlog(_native.se3_inverse_multiply(target, frame))
+        w_jac = (self._frame_jac_coef * jlog) @ (_native.se3_rotation_adjoint_from_xmat(xmat) @ self._jac)
+        mu = self.ee.lm_damping * float(w_err @ w_err)
+        # Posture task (identity Jacobian): adds cost^2 to the diagonal and gain * cost^2 * (q - q*) to c.
+        mujoco.mj_differentiatePos(self.model, self._posture_err, 1.0, self._q_home, self.configuration.data.qpos)
+        H = w_jac.T @ w_jac
+        H.flat[:: self.model.nv + 1] += self._diag_const + mu
+        c = self._posture_coef * self._posture_err - w_err @ w_jac
+        return H, c
 
     def solve(self, q_arm: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray, dt: float) -> np.ndarray:
         """Arm joint targets one step of dt towards the target pose, from the current arm joint angles."""
@@ -183,23 +242,22 @@ class IKSolver:
         ):
             return last[3]  # same target, same start, already converged: the QP would return the same step
         self._sync(q_arm)
-        target = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(target_rot), target_pos)
-        self.ee.set_target(target)
-        near = self.configuration.data.site_xpos[self.site][2] - TABLE_TOP_Z < NEAR_TABLE_M
-        problem = mink.build_ik(self.configuration, self.tasks, dt, damping=self.weights.damping, limits=[])
-        q = self.configuration.q
-        arm = self._arm_v
-        lower = np.zeros(self.model.nv)
-        upper = np.zeros(self.model.nv)
-        lower[arm] = np.maximum(LIMIT_GAIN * (self._qmin[arm] - q[arm]), -self._vmax[arm] * dt)
-        upper[arm] = np.minimum(LIMIT_GAIN * (self._qmax[arm] - q[arm]), self._vmax[arm] * dt)
+        q = self.configuration.data.qpos
+        near = self._site_xpos[2] - TABLE_TOP_Z < NEAR_TABLE_M
+        H, c = self.objective(target_pos, target_rot)
+        if dt != self._step_dt:
+            self._step_dt = dt
+            self._arm_step = self._vmax[self._arm_v] * dt
+        lower, upper = self._lower, self._upper
+        lower[self._arm_v] = np.maximum(LIMIT_GAIN * (self._arm_qmin - q_arm), -self._arm_step)
+        upper[self._arm_v] = np.minimum(LIMIT_GAIN * (self._arm_qmax - q_arm), self._arm_step)
         G_rows: list[np.ndarray] = []
         h_rows: list[np.ndarray] = []
         for limit in self.near_limits if near else []:
-            c = limit.compute_qp_inequalities(self.configuration, dt)
-            if c.G is not None and c.h is not None:
-                G_rows.append(c.G)
-                h_rows.append(c.h)
+            cons = limit.compute_qp_inequalities(self.configuration, dt)
+            if cons.G is not None and cons.h is not None:
+                G_rows.append(cons.G)
+                h_rows.append(cons.h)
         if G_rows:
             A = np.vstack(G_rows)
             h = np.minimum(np.concatenate(h_rows), 1e30)
@@ -207,11 +265,12 @@ class IKSolver:
             blower = np.concatenate([lower, np.full(h.shape[0], -1e30)])
         else:
             A, bupper, blower = _NO_ROWS[self.model.nv], upper, lower
-        dq, _, exitflag, _ = daqp.solve(problem.P, problem.q, A, bupper, blower)
+        dq, _, exitflag, _ = daqp.solve(H, c, A, bupper, blower)
         if exitflag < 0:
             self.infeasible += 1
             dq = np.zeros(self.model.nv)
-        vel = np.asarray(dq) / dt
-        q_out = np.asarray(self.configuration.integrate(vel, dt)[self.arm_q])
+        q_next = q.copy()
+        mujoco.mj_integratePos(self.model, q_next, np.asarray(dq) / dt, dt)
+        q_out = q_next[self.arm_q]
         self._last = (target_pos.copy(), target_rot.copy(), q_arm.copy(), q_out)
         return q_out

@@ -1,0 +1,79 @@
+"""The IK objective written out on arrays equals mink's FrameTask + PostureTask objective, and the solver's
+steps equal the ones mink's problem gives, on random configurations and targets."""
+
+from __future__ import annotations
+
+import daqp
+import mink
+import numpy as np
+import pytest
+
+from vrx_sim.control.ik import LIMIT_GAIN, IKSolver, ik_model
+from vrx_sim.robots.description import load_description
+
+DT = 0.01
+
+
+@pytest.fixture(scope="module", params=["panda", "vrx_arm6"])
+def solver(request: pytest.FixtureRequest) -> IKSolver:
+    desc = load_description(request.param)
+    return IKSolver(desc, ik_model(desc))
+
+
+def _random_case(ik: IKSolver, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An arm configuration within its ranges and a target within ~10 cm and ~0.5 rad of its tcp pose."""
+    lo, hi = ik._qmin[ik._arm_v], ik._qmax[ik._arm_v]
+    q = lo + (hi - lo) * rng.uniform(0.1, 0.9, size=lo.shape)
+    pos, rot = ik.ee_pose(q)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = rng.uniform(0.0, 0.5)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    turn = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+    return q, pos + rng.uniform(-0.1, 0.1, size=3), turn @ rot
+
+
+def _mink_objective(ik: IKSolver, q_arm: np.ndarray, pos: np.ndarray, rot: np.ndarray) -> mink.Objective:
+    config = mink.Configuration(ik.model)
+    q = ik.model.qpos0.copy()
+    q[ik.arm_q] = q_arm
+    config.update(q)
+    ik.ee.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot), pos))
+    problem = mink.build_ik(config, ik.tasks, DT, damping=ik.weights.damping, limits=[])
+    return mink.Objective(problem.P, problem.q)
+
+
+def test_objective_equals_minks_build_ik(solver: IKSolver) -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        q, pos, rot = _random_case(solver, rng)
+        H_ref, c_ref = _mink_objective(solver, q, pos, rot)
+        solver._sync(q)
+        H, c = solver.objective(pos, rot)
+        scale = max(1.0, float(np.abs(H_ref).max()), float(np.abs(c_ref).max()))
+        assert np.abs(H - H_ref).max() <= 1e-9 * scale
+        assert np.abs(c - c_ref).max() <= 1e-9 * scale
+
+
+def test_solve_steps_equal_the_steps_of_minks_problem(solver: IKSolver) -> None:
+    """Far from the table (no clearance rows): one solve equals daqp on mink's objective with the same bounds."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(60):
+        q, pos, rot = _random_case(solver, rng)
+        solver._last = None
+        tcp, _ = solver.ee_pose(q)
+        if tcp[2] < 0.2:  # near the table the clearance rows join in; compared in the behaviour tests
+            continue
+        H_ref, c_ref = _mink_objective(solver, q, pos, rot)
+        arm = solver._arm_v
+        lower, upper = np.zeros(solver.model.nv), np.zeros(solver.model.nv)
+        lower[arm] = np.maximum(LIMIT_GAIN * (solver._qmin[arm] - q), -solver._vmax[arm] * DT)
+        upper[arm] = np.minimum(LIMIT_GAIN * (solver._qmax[arm] - q), solver._vmax[arm] * DT)
+        dq, _, flag, _ = daqp.solve(H_ref, c_ref, np.zeros((0, solver.model.nv)), upper, lower)
+        assert flag >= 0
+        expected = q + np.asarray(dq)[arm]
+        got = solver.solve(q, pos, rot, DT)
+        assert np.abs(got - expected).max() <= 1e-9
+        checked += 1
+    assert checked >= 20
