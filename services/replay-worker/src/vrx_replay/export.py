@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -126,7 +127,7 @@ def run_export(
         report(ExportProgress(total, total, "done", 1.0, "already published"))
         return manifests
 
-    if ISOLATED_FORMATS.intersection(todo):
+    if ISOLATED_FORMATS.intersection(todo) or "tensorflow" in sys.modules:  # loaded by an earlier job, too
         with IsolatedReplayer() as child:
             return _write(request, members, store, work_dir, todo, manifests, report, child.replay)
     return _write(request, members, store, work_dir, todo, manifests, report, replay_episode)
