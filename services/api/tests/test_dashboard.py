@@ -385,14 +385,16 @@ def test_trajectory_page_replays_in_3d_and_a_reject_round_trips(page: Page, stac
     page.click("#replay-play")
     until(page, "() => Number(document.getElementById('replay').dataset.frame) >= 5")
     page.click("#replay-play")  # pause
+    assert page.get_attribute("#replay", "data-playing") == "false"
     paused_at = int(page.get_attribute("#replay", "data-frame") or 0)
     page.wait_for_timeout(300)
     assert int(page.get_attribute("#replay", "data-frame") or 0) == paused_at
+    rendered = int(page.get_attribute("#replay", "data-rendered") or 0)
     page.eval_on_selector(
         "#replay-scrub", "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", str(frames - 1)
     )
     until(page, f"() => document.getElementById('replay').dataset.frame === '{frames - 1}'")
-    page.wait_for_timeout(100)
+    until(page, f"() => Number(document.getElementById('replay').dataset.rendered) > {rendered}")
     _, last_image = _painted(page)
     assert last_image != first_image, "the bodies did not move between the first and the last frame"
 
