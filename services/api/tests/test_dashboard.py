@@ -109,6 +109,9 @@ def _seed(http: httpx.Client, store: TrajectoryStore, folder: Path) -> Stack:
         )  # fmt: skip
         _post(http, "/api/v1/trajectories", rec, SERVICE)
         synthetic.append(rec["episode_id"])
+    odd = record("ep-odd-key", object_key="trajectories/../elsewhere.mcap")  # the record's pattern admits '..'
+    _post(http, "/api/v1/trajectories", odd, SERVICE)
+    synthetic.append(odd["episode_id"])
     _post(http, "/api/v1/sessions", {"id": "s-live", "operator_id": operator, "campaign_id": campaign,
                                      "worker_id": "w-1"}, SERVICE)  # fmt: skip
     reply = http.put("/api/v1/workers/w-1", json={"robots": ["panda"], "scenes": ["panda/push"], "sessions": 1,
@@ -245,6 +248,8 @@ def test_scene_errors_name_the_problem(stack: Stack) -> None:
     missing = stack.http.get(f"/api/v1/trajectories/{stack.synthetic[0]}/scene", headers=ADMIN)
     assert missing.status_code == 404 and "not in the store" in missing.json()["detail"]
     assert stack.http.get("/api/v1/trajectories/nope/scene", headers=ADMIN).status_code == 404
+    refused = stack.http.get("/api/v1/trajectories/ep-odd-key/scene", headers=ADMIN)
+    assert refused.status_code == 404 and "not an object-store key" in refused.json()["detail"]
     assert stack.http.get(f"/api/v1/trajectories/{stack.recorded[0]}/scene", params={"hz": 0},
                           headers=ADMIN).status_code == 422  # fmt: skip
     assert stack.http.get(f"/api/v1/trajectories/{stack.recorded[0]}/scene").status_code == 401
@@ -333,7 +338,7 @@ def test_browser_filters_and_pages(page: Page, stack: Stack) -> None:
     assert rows(page, "trajectory-table") == 5
     page.click("#page-next")
     page.wait_for_selector("#page-number:has-text('page 2')")
-    assert rows(page, "trajectory-table") == 2
+    assert rows(page, "trajectory-table") == len(stack.recorded) + len(stack.synthetic) - 5
     assert page.is_disabled("#page-next")
     page.click("#page-prev")
     page.wait_for_selector("#page-number:has-text('page 1')")

@@ -86,6 +86,8 @@ def _load_scene(context: ApiContext, state: DashboardState, row: Trajectory, hz:
         data = context.store.read(row.object_key)
     except FileNotFoundError as exc:
         raise HTTPException(404, f"trajectory {row.id!r}: object {row.object_key!r} is not in the store") from exc
+    except ValueError as exc:  # obstore refuses keys with '..', '.' or empty segments before any I/O
+        raise HTTPException(404, f"trajectory {row.id!r}: {row.object_key!r} is not an object-store key") from exc
     except StoreError as exc:
         raise HTTPException(503, f"object store: cannot read {row.object_key!r}: {exc}; try again later") from exc
     with tempfile.TemporaryDirectory(prefix="vrx-scene-") as folder:
