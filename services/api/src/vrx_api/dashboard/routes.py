@@ -63,7 +63,7 @@ class EncodedScene:
 class DashboardState:
     """What the dashboard keeps for the app's lifetime (app.state.dashboard)."""
 
-    scenes: LruCache[tuple[str, str, float], EncodedScene] = field(default_factory=lambda: LruCache(32))
+    scenes: LruCache[tuple[str, str, int], EncodedScene] = field(default_factory=lambda: LruCache(32))
     models: LruCache[str, mujoco.MjModel] = field(default_factory=lambda: LruCache(4))
     geometry: LruCache[str, ModelGeometry] = field(default_factory=lambda: LruCache(8))
 
@@ -80,7 +80,7 @@ def _unprocessable(trajectory_id: str, why: str) -> HTTPException:
     return HTTPException(422, f"trajectory {trajectory_id!r} cannot be replayed: {why}")
 
 
-def _load_scene(context: ApiContext, state: DashboardState, row: Trajectory, hz: float) -> SceneOut:
+def _load_scene(context: ApiContext, state: DashboardState, row: Trajectory, hz: int) -> SceneOut:
     """Reads the trajectory from the object store and builds its scene; HTTP errors name what is wrong."""
     try:
         data = context.store.read(row.object_key)
@@ -137,7 +137,7 @@ def trajectory_scene(
     session: SessionDep,
     context: ContextDep,
     principal: TrajectoryReader,
-    hz: Annotated[float, Query(gt=0, le=100, description="Replay frames per second (subsampled).")] = DEFAULT_HZ,
+    hz: Annotated[int, Query(ge=1, le=100, description="Replay frames per second (subsampled).")] = DEFAULT_HZ,
 ) -> Response:
     row = session.get(Trajectory, trajectory_id)
     if row is None or (principal.role == "operator" and row.operator_id != principal.operator_id):
@@ -147,7 +147,7 @@ def trajectory_scene(
 
     def encoded() -> EncodedScene:
         plain = _load_scene(context, state, row, hz).model_dump_json().encode()
-        etag = f'"scene-{row.sha256[:32]}-{hz:g}"'
+        etag = f'"scene-{row.sha256[:32]}-{hz}"'
         return EncodedScene(etag=etag, plain=plain, gzipped=gzip.compress(plain, compresslevel=5))
 
     scene = state.scenes.get_or_build((row.id, row.sha256, hz), encoded)

@@ -18,7 +18,7 @@ from vrx_api.dashboard.geometry import ModelGeometry, model_geometry
 from vrx_api.dashboard.schemas import SceneEvent, SceneGeom, SceneMesh, SceneOut
 from vrx_sim.recording import Trajectory
 
-DEFAULT_HZ: Final = 20.0
+DEFAULT_HZ: Final = 20
 POSE_DECIMALS: Final = 5
 VERTEX_DECIMALS: Final = 4
 _NOISY_EVENTS: Final = frozenset((episode_pb2.EVENT_KIND_INPUT_REJECTED, episode_pb2.EVENT_KIND_CLUTCH))
