@@ -8,7 +8,7 @@ import mink
 import numpy as np
 import pytest
 
-from vrx_sim.control.ik import LIMIT_GAIN, IKSolver, ik_model
+from vrx_sim.control.ik import LIMIT_GAIN, SETTLED_STEP_RAD, IKSolver, ik_model
 from vrx_sim.robots.description import load_description
 
 DT = 0.01
@@ -77,3 +77,31 @@ def test_solve_steps_equal_the_steps_of_minks_problem(solver: IKSolver) -> None:
         assert np.abs(got - expected).max() <= 1e-9
         checked += 1
     assert checked >= 20
+
+
+def test_a_converged_arm_on_an_unmoved_target_skips_the_solve_and_the_solve_would_not_move_it(
+    solver: IKSolver,
+) -> None:
+    desc = solver.desc
+    fresh = IKSolver(desc, solver.model)
+    q = np.asarray(desc.home, dtype=float)
+    pos, rot = solver.ee_pose(q)
+    target = pos + np.array([0.03, -0.02, 0.02])
+    solver._last = None
+    skipped_at = None
+    for i in range(400):
+        before = solver._last
+        q_next = solver.solve(q, target, rot, DT)
+        if before is not None and solver._last is before:  # nothing was solved this call
+            skipped_at = i
+            break
+        q = q_next
+    assert skipped_at is not None, "the arm never settled on a fixed target"
+    assert np.array_equal(q_next, q)
+    # What the solver would have done from here: a step below the threshold.
+    fresh._last = None
+    step = np.abs(fresh.solve(q, target, rot, DT) - q).max()
+    assert step < SETTLED_STEP_RAD
+    # A target that moves is solved again.
+    moved = solver.solve(q, target + np.array([0.0, 0.0, 0.01]), rot, DT)
+    assert np.abs(moved - q).max() > 1e-4

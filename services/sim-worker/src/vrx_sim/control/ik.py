@@ -65,7 +65,11 @@ def _colliding_geoms_of(model: mujoco.MjModel, bodies: tuple[str, ...]) -> list[
 # their distances is most of the solve.
 
 NEAR_TABLE_M = 0.08
-SETTLED_RAD = 1e-9
+# A solve is skipped when the target has not moved and the last step, which led to the current command, moved no
+# joint by more than this: with the task gain the next step would be smaller still, and holding the command
+# instead leaves the tcp within about this many metres of where the solver would take it (far below what the
+# position servos or contacts resolve).
+SETTLED_STEP_RAD = 1e-7
 IK_ARENA_BYTES = 1 << 20
 LIMIT_GAIN = 0.95  # fraction of the distance to a joint limit that one step may cover (as mink's default)
 _NO_ROWS = {n: np.zeros((0, n)) for n in range(1, 64)}
@@ -184,7 +188,8 @@ class IKSolver:
         self._arm_qmax = self._qmax[arm_v]
         self._step_dt = -1.0
         self._arm_step = np.zeros(len(arm_v))
-        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None  # target, q in, q out
+        # The last solve: target position and rotation, q in, q out, the step's largest joint motion.
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None = None
 
     def _sync(self, q_arm: np.ndarray) -> None:
         """Forward kinematics at q_arm (the fingers stay at qpos0): what mink's Configuration.update does, minus
@@ -233,14 +238,14 @@ class IKSolver:
     def solve(self, q_arm: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray, dt: float) -> np.ndarray:
         """Arm joint targets one step of dt towards the target pose, from the current arm joint angles."""
         last = self._last
-        if (  # cheapest and likeliest to fail first: bytes compare is 5x faster than np.array_equal here
-            last is not None
-            and np.abs(last[3] - q_arm).max() < SETTLED_RAD
-            and last[2].tobytes() == q_arm.tobytes()
-            and last[0].tobytes() == target_pos.tobytes()
-            and last[1].tobytes() == target_rot.tobytes()
+        if (  # bytes compares are 5x faster than np.array_equal here
+            last is not None and last[0].tobytes() == target_pos.tobytes() and last[1].tobytes() == target_rot.tobytes()
         ):
-            return last[3]  # same target, same start, already converged: the QP would return the same step
+            q_bytes = q_arm.tobytes()
+            if q_bytes == last[2].tobytes():
+                return last[3]  # the same problem as last time: the same answer
+            if q_bytes == last[3].tobytes() and last[4] < SETTLED_STEP_RAD:
+                return last[3]  # converged on an unmoved target: the step would be below SETTLED_STEP_RAD again
         self._sync(q_arm)
         q = self.configuration.data.qpos
         near = self._site_xpos[2] - TABLE_TOP_Z < NEAR_TABLE_M
@@ -272,5 +277,6 @@ class IKSolver:
         q_next = q.copy()
         mujoco.mj_integratePos(self.model, q_next, np.asarray(dq) / dt, dt)
         q_out = q_next[self.arm_q]
-        self._last = (target_pos.copy(), target_rot.copy(), q_arm.copy(), q_out)
+        step = float(np.abs(q_out - q_arm).max())
+        self._last = (target_pos.copy(), target_rot.copy(), q_arm.copy(), q_out, step)
         return q_out
