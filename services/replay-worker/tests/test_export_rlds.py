@@ -1,9 +1,14 @@
-"""The RLDS (Open X-Embodiment) export, read back with tensorflow-datasets' builder_from_directory."""
+"""The RLDS (Open X-Embodiment) export, read back with tensorflow-datasets' builder_from_directory (in a process of
+its own: TensorFlow and MuJoCo's EGL renderer cannot share one)."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+import pickle
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -49,28 +54,55 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[tuple
     return root, items, export(root, items)
 
 
-def read_split(root: Path, split: str) -> list[dict[str, Any]]:
-    import tensorflow_datasets as tfds
+# TensorFlow cannot share a process with MuJoCo's EGL renderer (both carry LLVM), and other tests of this
+# session render: the dataset is read back with tfds in a process of its own, and handed back pickled.
+READER = """
+import os, pickle, sys
+out = os.fdopen(os.dup(1), "wb"); os.dup2(2, 1)
+import tensorflow_datasets as tfds
+builder = tfds.builder_from_directory(sys.argv[1])
+info = {
+    "name": builder.info.name,
+    "splits": {name: split.num_examples for name, split in builder.info.splits.items()},
+    "observation": {k: tuple(v.shape) for k, v in builder.info.features["steps"]["observation"].items()},
+    "metadata": dict(builder.info.metadata or {}),
+}
+splits = {}
+for name in info["splits"]:
+    splits[name] = [
+        {"steps": list(episode["steps"]), "episode_metadata": episode["episode_metadata"]}
+        for episode in tfds.as_numpy(builder.as_dataset(split=name))
+    ]
+pickle.dump({"info": info, "splits": splits}, out)
+out.flush()
+"""
 
-    builder = tfds.builder_from_directory(str(dataset_dir(root, SPEC)))
-    out = []
-    for episode in tfds.as_numpy(builder.as_dataset(split=split)):
-        steps = list(episode["steps"])  # a nested tf.data.Dataset, as RLDS readers see it
-        out.append({"steps": steps, "episode_metadata": episode["episode_metadata"]})
-    return out
+
+def read_back(root: Path, spec: DatasetSpec = SPEC) -> dict[str, Any]:
+    env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "2"}
+    result = subprocess.run(
+        [sys.executable, "-c", READER, str(dataset_dir(root, spec))], capture_output=True, env=env, timeout=300
+    )
+    assert result.returncode == 0, result.stderr.decode()[-3000:]
+    return pickle.loads(result.stdout)  # type: ignore[no-any-return]
 
 
-def test_split_sizes_and_features(exported: tuple[Path, list[tuple[EpisodeData, str]], list[str]]) -> None:
-    import tensorflow_datasets as tfds
+@pytest.fixture(scope="module")
+def read(exported: tuple[Path, list[tuple[EpisodeData, str]], list[str]]) -> dict[str, Any]:
+    return read_back(exported[0])
 
+
+def test_split_sizes_and_features(
+    exported: tuple[Path, list[tuple[EpisodeData, str]], list[str]], read: dict[str, Any]
+) -> None:
     root, items, files = exported
     assert sorted(files) == sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
-    builder = tfds.builder_from_directory(str(dataset_dir(root, SPEC)))
-    assert builder.info.name == dataset_name(SPEC) == "stack_demo"
+    info = read["info"]
+    assert info["name"] == dataset_name(SPEC) == "stack_demo"
     for split in ("train", "validation"):
-        assert builder.info.splits[split].num_examples == sum(1 for _, s in items if s == split)
-    observation = builder.info.features["steps"]["observation"]
-    assert set(observation.keys()) == {
+        assert info["splits"][split] == len(read["splits"][split]) == sum(1 for _, s in items if s == split)
+    observation = info["observation"]
+    assert set(observation) == {
         "image",
         "wrist_image",
         "depth",
@@ -79,15 +111,18 @@ def test_split_sizes_and_features(exported: tuple[Path, list[tuple[EpisodeData, 
         "wrist_segmentation",
         "state",
     }
-    assert observation["image"].shape == (SIZE[1], SIZE[0], 3)
-    assert builder.info.metadata["depth_unit"] == "mm"
+    assert observation["image"] == (SIZE[1], SIZE[0], 3)
+    assert observation["depth"] == (SIZE[1], SIZE[0], 1)
+    assert info["metadata"]["depth_unit"] == "mm"
 
 
 @pytest.mark.parametrize("split", ["train", "validation"])
-def test_steps_read_back_exactly(exported: tuple[Path, list[tuple[EpisodeData, str]], list[str]], split: str) -> None:
-    root, items, _files = exported
+def test_steps_read_back_exactly(
+    exported: tuple[Path, list[tuple[EpisodeData, str]], list[str]], read: dict[str, Any], split: str
+) -> None:
+    _root, items, _files = exported
     want = [ep for ep, s in items if s == split]
-    got = read_split(root, split)
+    got = read["splits"][split]
     assert len(got) == len(want)
     for record, episode in zip(got, want, strict=True):
         steps = record["steps"]
@@ -118,13 +153,22 @@ def test_steps_read_back_exactly(exported: tuple[Path, list[tuple[EpisodeData, s
                 np.testing.assert_array_equal(obs[f"{prefix}segmentation"][..., 0], cam.segmentation[k] + 1)
 
 
-def test_only_filled_splits_exist(tmp_path: Path) -> None:
-    import tensorflow_datasets as tfds
+def test_export_beside_the_egl_renderer(tmp_path: Path) -> None:
+    """The replay worker renders with MuJoCo (EGL) and exports in one process: the RLDS export works there (its
+    TensorFlow runs in a writer process), and a split with no episode does not exist."""
+    import mujoco
 
-    items = [item for item in episodes() if item[1] == "train"]
-    export(tmp_path, items)
-    builder = tfds.builder_from_directory(str(dataset_dir(tmp_path, SPEC)))
-    assert set(builder.info.splits.keys()) == {"train"}
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom type='sphere' size='.1'/></worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    with mujoco.Renderer(model, 32, 32) as renderer:
+        renderer.update_scene(data)
+        assert renderer.render().shape == (32, 32, 3)
+        items = [item for item in episodes() if item[1] == "train"]
+        export(tmp_path, items)
+    got = read_back(tmp_path)
+    assert got["info"]["splits"] == {"train": len(items)}
+    np.testing.assert_array_equal(got["splits"]["train"][0]["steps"][0]["observation"]["state"], items[0][0].state[0])
 
 
 def digest(root: Path) -> dict[str, str]:
@@ -142,11 +186,13 @@ def test_same_episodes_give_the_same_bytes(tmp_path: Path) -> None:
     assert digest(tmp_path / "a") == digest(tmp_path / "b")
 
 
-def test_depth_is_the_lerobot_plane(exported: tuple[Path, list[tuple[EpisodeData, str]], list[str]]) -> None:
+def test_depth_is_the_lerobot_plane(
+    exported: tuple[Path, list[tuple[EpisodeData, str]], list[str]], read: dict[str, Any]
+) -> None:
     root, items, _files = exported
     episode = items[0][0]
     assert episode.cameras["front"].depth is not None
-    first = read_split(root, "train")[0]["steps"][0]["observation"]["depth"][..., 0]
+    first = read["splits"]["train"][0]["steps"][0]["observation"]["depth"][..., 0]
     np.testing.assert_array_equal(first, depth_to_mm(episode.cameras["front"].depth[0]))
     info = json.loads((dataset_dir(root, SPEC) / "dataset_info.json").read_text())
     assert info["name"] == "stack_demo"

@@ -1,8 +1,9 @@
 """RLDS / Open X-Embodiment exporter: a TFDS dataset, loadable with ``tfds.builder_from_directory``.
 
 Written with TFDS's own ``SequentialWriter`` (its feature encoders and example serializer, TFRecord shards, and
-its dataset_info.json / features.json), offline, with no dataset builder class to register. One example per
-episode, in the OXE layout:
+its dataset_info.json / features.json), offline, with no dataset builder class to register, in a writer process
+of its own (_rlds_writer: TensorFlow segfaults beside the EGL renderer). One example per episode, in the OXE
+layout:
 
     steps: Dataset({
         observation: {image (the spec's first camera, uint8 HxWx3 PNG), <camera>_image (the others),
@@ -16,7 +17,7 @@ episode, in the OXE layout:
 
 PNG keeps every image exact (OXE datasets often use JPEG; exactness is worth the size here). Depth is uint16 mm,
 the same plane as the LeRobot export's. Splits are the ones given to add_episode ("train", "validation").
-TensorFlow is imported only here, on first use (it takes seconds and much memory).
+TensorFlow is imported only in the writer process, started at the first episode.
 """
 
 from __future__ import annotations
@@ -29,12 +30,11 @@ import numpy as np
 
 from vrx_replay.episode import EpisodeData
 from vrx_replay.exporters._lerobot_rlds_planes import depth_to_mm, segmentation_to_uint16
+from vrx_replay.exporters._rlds_writer import VERSION, WriterProcess
 from vrx_replay.exporters.base import DatasetSpec, ExportError, register_exporter
 from vrx_replay.exporters.hdf5_rosbag_checks import EpisodeLayout, check_episode
 
 FORMAT = "rlds"
-VERSION = "1.0.0"
-EPISODES_PER_SHARD = 16  # ~300-frame 256x256 RGB-D episodes: shards of a few hundred MB at most
 
 
 def dataset_name(spec: DatasetSpec) -> str:
@@ -58,52 +58,15 @@ def observation_key(spec: DatasetSpec, camera: str, modality: str) -> str:
     return base if camera == spec.cameras[0] else f"{camera}_{base}"
 
 
-def _features(spec: DatasetSpec, episode: EpisodeData) -> Any:
-    import tensorflow as tf
-    import tensorflow_datasets as tfds
-
-    n = len(episode.state_names)
-    observation: dict[str, Any] = {}
+def feature_docs(spec: DatasetSpec, episode: EpisodeData) -> dict[str, str]:
+    """The description of each observation and of the action, for features.json."""
+    names = "[" + ", ".join(episode.state_names) + "]"
+    docs = {"state": names, "action": names}
     for camera in spec.cameras:
-        intr = episode.cameras[camera].intrinsics
-        hw = (intr.height, intr.width)
-        if "rgb" in spec.modalities:
-            observation[observation_key(spec, camera, "rgb")] = tfds.features.Image(
-                shape=(*hw, 3), dtype=tf.uint8, encoding_format="png", doc=f"{camera} RGB"
-            )
-        if "depth" in spec.modalities:
-            observation[observation_key(spec, camera, "depth")] = tfds.features.Image(
-                shape=(*hw, 1), dtype=tf.uint16, encoding_format="png", doc=f"{camera} depth, uint16 millimetres"
-            )
-        if "segmentation" in spec.modalities:
-            observation[observation_key(spec, camera, "segmentation")] = tfds.features.Image(
-                shape=(*hw, 1), dtype=tf.uint16, encoding_format="png", doc=f"{camera} geom id + 1, 0 = background"
-            )
-    names = ", ".join(episode.state_names)
-    observation["state"] = tfds.features.Tensor(shape=(n,), dtype=tf.float32, doc=f"[{names}]")
-    steps = {
-        "observation": tfds.features.FeaturesDict(observation),
-        "action": tfds.features.Tensor(shape=(int(episode.action.shape[1]),), dtype=tf.float32, doc=f"[{names}]"),
-        "language_instruction": tfds.features.Text(),
-        "reward": tfds.features.Scalar(dtype=tf.float32),
-        "discount": tfds.features.Scalar(dtype=tf.float32),
-        "is_first": tfds.features.Scalar(dtype=tf.bool),
-        "is_last": tfds.features.Scalar(dtype=tf.bool),
-        "is_terminal": tfds.features.Scalar(dtype=tf.bool),
-    }
-    metadata = {
-        "episode_id": tfds.features.Text(),
-        "file_path": tfds.features.Text(),
-        "operator_id": tfds.features.Text(),
-        "campaign_id": tfds.features.Text(),
-        "task": tfds.features.Text(),
-        "success": tfds.features.Scalar(dtype=tf.bool),
-        "interrupted": tfds.features.Scalar(dtype=tf.bool),
-        "seed": tfds.features.Scalar(dtype=tf.int64),
-    }
-    return tfds.features.FeaturesDict(
-        {"steps": tfds.features.Dataset(steps), "episode_metadata": tfds.features.FeaturesDict(metadata)}
-    )
+        docs[observation_key(spec, camera, "rgb")] = f"{camera} RGB"
+        docs[observation_key(spec, camera, "depth")] = f"{camera} depth, uint16 millimetres, 0 = nothing hit"
+        docs[observation_key(spec, camera, "segmentation")] = f"{camera} MuJoCo geom id + 1, 0 = background"
+    return docs
 
 
 def episode_example(spec: DatasetSpec, episode: EpisodeData) -> dict[str, Any]:
@@ -147,7 +110,8 @@ def episode_example(spec: DatasetSpec, episode: EpisodeData) -> dict[str, Any]:
 
 
 class RldsExporter:
-    """Writes episodes into one TFDS (RLDS) dataset under ``out_dir/<name>/<version>``."""
+    """Writes episodes into one TFDS (RLDS) dataset under ``out_dir/<name>/<version>``, through a writer process
+    (see _rlds_writer: TensorFlow cannot share the replay's process with the EGL renderer)."""
 
     format = FORMAT
 
@@ -157,48 +121,34 @@ class RldsExporter:
         self.out_dir = Path(out_dir)
         self.spec = spec
         self.data_dir = dataset_dir(self.out_dir, spec)
-        self._writer: Any = None
+        self._writer: WriterProcess | None = None
         self._layout: EpisodeLayout | None = None
         self._finished = False
-
-    def _create(self, episode: EpisodeData) -> Any:
-        import tensorflow_datasets as tfds
-        from tensorflow_datasets.core import dataset_info, sequential_writer
-
-        if self.data_dir.exists() and any(self.data_dir.iterdir()):
-            raise ExportError(f"RLDS export folder {self.data_dir} is not empty; export into a fresh staging folder")
-        self.data_dir.mkdir(parents=True, exist_ok=True)
-        info = dataset_info.DatasetInfo(
-            builder=dataset_info.DatasetIdentity(
-                name=dataset_name(self.spec), data_dir=str(self.data_dir), module_name="", version=VERSION
-            ),
-            description=self.spec.description or f"{self.spec.name}: {self.spec.robot} demonstrations (VRobotix)",
-            features=_features(self.spec, episode),
-            metadata=tfds.core.MetadataDict(
-                robot=self.spec.robot,
-                fps=self.spec.fps,
-                cameras=list(self.spec.cameras),
-                depth_unit="mm",
-                **{f"extra_{k}": v for k, v in sorted(self.spec.extra.items())},
-            ),
-        )
-        return sequential_writer.SequentialWriter(info, max_examples_per_shard=EPISODES_PER_SHARD)
 
     def add_episode(self, episode: EpisodeData, split: str) -> None:
         if self._finished:
             raise ExportError("the RLDS export is finished; start a new exporter for more episodes")
         self._layout = check_episode(self.spec, episode, split, self._layout)
+        example = episode_example(self.spec, episode)
         if self._writer is None:
-            self._writer = self._create(episode)
-        # a split exists once it has an episode (an empty split would be a split with no shards to read)
-        self._writer.initialize_splits([split], fail_if_exists=False)
-        self._writer.add_examples({split: [episode_example(self.spec, episode)]})
+            if self.data_dir.exists() and any(self.data_dir.iterdir()):
+                raise ExportError(
+                    f"RLDS export folder {self.data_dir} is not empty; export into a fresh staging folder"
+                )
+            self.data_dir.mkdir(parents=True, exist_ok=True)
+            self._writer = WriterProcess()
+            name = dataset_name(self.spec)
+            self._writer.call("open", str(self.data_dir), self.spec, name, feature_docs(self.spec, episode), example)
+        self._writer.call("add", example, split)
 
     def finish(self) -> list[str]:
         if not self._finished:
             if self._writer is None:
                 raise ExportError(f"dataset {self.spec.name!r} has no episodes: nothing to export to RLDS")
-            self._writer.close_all()
+            try:
+                self._writer.call("close")
+            finally:
+                self._writer.close()
             self._finished = True
         return sorted(str(p.relative_to(self.out_dir)) for p in self.out_dir.rglob("*") if p.is_file())
 
