@@ -69,3 +69,30 @@ def test_the_mapping_smooths_a_shaking_controller_and_still_follows_it() -> None
     assert np.std(np.diff(smooth[20:], axis=0)) < np.std(np.diff(raw[20:], axis=0)) / 3
     moved = targets(True, np.array([0.05, 0.0, 0.0]))
     assert abs((moved[-1] - moved[100])[0] - 0.05) < 0.005  # a 5 cm move of the hand still arrives
+
+
+def test_the_filter_equals_the_one_euro_formula_on_arrays() -> None:
+    """The float implementation computes Casiez et al.'s recursion, written here once more with numpy."""
+    rng = np.random.default_rng(3)
+    f = OneEuroFilter(min_cutoff_hz=1.5, beta=4.0, d_cutoff_hz=1.2)
+
+    def alpha(dt: float, fc: float) -> float:
+        tau = 1.0 / (2 * np.pi * fc)
+        return 1.0 / (1.0 + tau / dt)
+
+    x_hat = dx_hat = None
+    t_prev = 0.0
+    for i in range(300):
+        x = rng.normal(size=3)
+        t = i / HZ + (0.01 if i % 7 == 0 else 0.0)
+        got = f(x, t)
+        if x_hat is None:
+            x_hat, dx_hat = x.copy(), np.zeros(3)
+        else:
+            dt = min(max(t - t_prev, 1e-3), 0.1)
+            a_d = alpha(dt, 1.2)
+            dx_hat = a_d * (x - x_hat) / dt + (1 - a_d) * dx_hat
+            a = alpha(dt, 1.5 + 4.0 * np.linalg.norm(dx_hat))
+            x_hat = a * x + (1 - a) * x_hat
+        t_prev = t
+        assert np.allclose(got, x_hat, rtol=0, atol=1e-12)

@@ -17,6 +17,12 @@ def _alpha(dt: float, cutoff_hz: float) -> float:
 
 
 class OneEuroFilter:
+    """One Euro filter of a small vector (a position, a quaternion).
+
+    Computed on Python floats: on 3 or 4 values each numpy operation costs about a microsecond, ten times the
+    arithmetic, and the filter runs for every input frame of every session.
+    """
+
     def __init__(self, min_cutoff_hz: float = 2.0, beta: float = 10.0, d_cutoff_hz: float = 1.0) -> None:
         if min_cutoff_hz <= 0 or beta < 0 or d_cutoff_hz <= 0:
             raise ValueError("One Euro filter needs min_cutoff_hz > 0, beta >= 0 and d_cutoff_hz > 0")
@@ -26,23 +32,33 @@ class OneEuroFilter:
         self.reset()
 
     def reset(self) -> None:
-        self._x: np.ndarray | None = None
-        self._dx: np.ndarray | None = None
+        self._x: list[float] | None = None
+        self._dx: list[float] = []
         self._t = 0.0
 
     def __call__(self, x: np.ndarray, t: float) -> np.ndarray:
         """The filtered value of sample x taken at time t (seconds)."""
-        if self._x is None or self._dx is None:
-            self._x, self._dx, self._t = x.copy(), np.zeros_like(x), t
-            return self._x
+        return np.array(self.filter_values(x.tolist(), t))
+
+    def filter_values(self, x: list[float], t: float) -> list[float]:
+        """__call__ on a list of floats."""
+        prev = self._x
+        if prev is None:
+            self._x, self._dx, self._t = list(x), [0.0] * len(x), t
+            return list(x)
         dt = min(max(t - self._t, 1e-3), 0.1)  # out-of-order or stalled clocks must not break the filter
         self._t = t
         a_d = _alpha(dt, self.d_cutoff_hz)
-        self._dx = a_d * (x - self._x) / dt + (1.0 - a_d) * self._dx
-        cutoff = self.min_cutoff_hz + self.beta * math.sqrt(float(self._dx @ self._dx))
-        a = _alpha(dt, cutoff)
-        self._x = a * x + (1.0 - a) * self._x
-        return self._x
+        b_d = 1.0 - a_d
+        dx = [a_d * (xi - pi) / dt + b_d * di for xi, pi, di in zip(x, prev, self._dx, strict=True)]
+        speed_sq = 0.0
+        for d in dx:
+            speed_sq += d * d
+        a = _alpha(dt, self.min_cutoff_hz + self.beta * math.sqrt(speed_sq))
+        b = 1.0 - a
+        out = [a * xi + b * pi for xi, pi in zip(x, prev, strict=True)]
+        self._x, self._dx = out, dx
+        return out[:]
 
 
 class QuaternionFilter:
@@ -52,15 +68,18 @@ class QuaternionFilter:
 
     def __init__(self, min_cutoff_hz: float = 2.0, beta: float = 2.0) -> None:
         self._filter = OneEuroFilter(min_cutoff_hz, beta)
-        self._last: np.ndarray | None = None
+        self._last: list[float] | None = None
 
     def reset(self) -> None:
         self._filter.reset()
         self._last = None
 
     def __call__(self, q: np.ndarray, t: float) -> np.ndarray:
-        if self._last is not None and float(q @ self._last) < 0.0:
-            q = -q
-        out = self._filter(q, t)
-        self._last = out / math.sqrt(float(out @ out))
-        return self._last
+        w, x, y, z = q.tolist()
+        last = self._last
+        if last is not None and w * last[0] + x * last[1] + y * last[2] + z * last[3] < 0.0:
+            w, x, y, z = -w, -x, -y, -z
+        w, x, y, z = self._filter.filter_values([w, x, y, z], t)
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        self._last = [w / norm, x / norm, y / norm, z / norm]
+        return np.array(self._last)

@@ -135,9 +135,10 @@ class ControlMapping:
         pos, quat = self._smoothed(*pose_arrays(c.pose))
         rot = quat_to_mat(quat)
         if self._anchor is None or not was:
-            self._anchor = (pos, rot, self.target_pos.copy(), self.target_rot.copy())
-        p0, r0, e0, er0 = self._anchor
-        self._move_target(e0 + self.config.translation_scale * (pos - p0), rot @ r0.T @ er0)
+            # The controller's turn since the anchor, rot r0^T, applies to the anchored target er0: r0^T er0 once.
+            self._anchor = (pos, rot, self.target_pos.copy(), rot.T @ self.target_rot)
+        p0, _, e0, turn_to_target = self._anchor
+        self._move_target(e0 + self.config.translation_scale * (pos - p0), rot @ turn_to_target)
 
     def _arm_target_wrist(self, h: input_pb2.Hand) -> None:
         if not h.tracked:
