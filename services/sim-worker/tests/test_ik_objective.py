@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import daqp
 import mink
+import mujoco
 import numpy as np
 import pytest
+from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian
 
-from vrx_sim.control.ik import LIMIT_GAIN, SETTLED_STEP_RAD, IKSolver, ik_model
+from vrx_sim.control.ik import LIMIT_GAIN, SETTLED_STEP_RAD, IKSolver, TableClearance, ik_model
 from vrx_sim.robots.description import load_description
+from vrx_sim.scene import TABLE_TOP_Z
 
 DT = 0.01
 
@@ -105,3 +108,41 @@ def test_a_converged_arm_on_an_unmoved_target_skips_the_solve_and_the_solve_woul
     # A target that moves is solved again.
     moved = solver.solve(q, target + np.array([0.0, 0.0, 0.01]), rot, DT)
     assert np.abs(moved - q).max() > 1e-4
+
+
+def _reference_clearance_rows(limit: TableClearance, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of the table clearance pair by pair with mink's witness-point Jacobians (the bound as documented)."""
+    model, far = limit.model, limit.collision_detection_distance
+    fromto, normal = np.zeros(6), np.zeros(3)
+    jac1, jac2 = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    G, h = [], []
+    for g1, g2 in limit.geom_id_pairs:
+        dist = mujoco.mj_geomDistance(model, data, g1, g2, far, fromto)
+        if abs(dist - far) < 1e-12:
+            continue
+        row = compute_contact_normal_jacobian(model, data, g1, g2, fromto, normal, jac1, jac2)
+        G.append((-1.0 if dist >= 0 else 1.0) * row)
+        h.append(limit.gain * (dist - limit.minimum_distance_from_collisions))
+    return np.array(G).reshape(-1, model.nv), np.array(h)
+
+
+def test_table_clearance_rows_equal_minks_witness_point_jacobians(solver: IKSolver) -> None:
+    rng = np.random.default_rng(5)
+    limit = solver.near_limits[0]
+    assert isinstance(limit, TableClearance)
+    q = np.asarray(solver.desc.home, dtype=float)
+    pos, rot = solver.ee_pose(q)
+    seen = 0
+    for _ in range(400):  # down to the table and along it: pairs come in and out of range, some penetrate
+        goal = np.array([pos[0] + rng.uniform(-0.1, 0.1), pos[1] + rng.uniform(-0.1, 0.1), TABLE_TOP_Z - 0.05])
+        q = solver.solve(q, goal, rot, DT)
+        solver._sync(q)
+        data = solver.configuration.data
+        G_ref, h_ref = _reference_clearance_rows(limit, data)
+        got = limit.compute_qp_inequalities(solver.configuration, DT)
+        assert got.G is not None and got.h is not None
+        assert got.G.shape == G_ref.shape
+        assert np.abs(got.G - G_ref).max(initial=0.0) <= 1e-9
+        assert np.abs(got.h - h_ref).max(initial=0.0) <= 1e-12
+        seen += len(h_ref)
+    assert seen > 100

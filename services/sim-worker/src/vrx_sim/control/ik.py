@@ -13,7 +13,6 @@ import daqp
 import mink
 import mujoco
 import numpy as np
-from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian
 
 try:  # mink's compiled SE3 operations (built with mink's wheels); the pure-Python group objects otherwise
     from mink.lie import _lie_ops_c as _native
@@ -72,6 +71,7 @@ NEAR_TABLE_M = 0.08
 SETTLED_STEP_RAD = 1e-7
 IK_ARENA_BYTES = 1 << 20
 LIMIT_GAIN = 0.95  # fraction of the distance to a joint limit that one step may cover (as mink's default)
+_YZX, _ZXY = np.array([1, 2, 0]), np.array([2, 0, 1])
 _NO_ROWS = {n: np.zeros((0, n)) for n in range(1, 64)}
 
 
@@ -82,23 +82,81 @@ class TableClearance(mink.CollisionAvoidanceLimit):
     displacement, so 100x too loose at dt = 0.01; and by 0 once d < d_min, so a geom that got inside (the limit
     is linearised at one witness point) is never pushed back out and creeps in. Here the bound is
     gain * (d - d_min) on either side of d_min: it slows the approach and pushes a penetrating geom out.
+
+    Only pairs within the detection distance give rows (the others would be rows of zeros bounded by
+    infinity). Each row is the normal n times the difference of the witness points' velocity Jacobians; a
+    point p on body b moves with J_p(p) = J_p(b) - [p - x_b]x J_r(b), so n^T J_p(p) = n^T J_p(b) +
+    ((p - x_b) x n)^T J_r(b), and one Jacobian per body serves all of the body's geoms (the Panda's hand and
+    fingers are 29 boxes on 3 bodies).
     """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        geom_pairs: list[tuple[list[str], list[str]]],
+        minimum_distance_from_collisions: float,
+        collision_detection_distance: float,
+    ) -> None:
+        super().__init__(
+            model,
+            geom_pairs,
+            minimum_distance_from_collisions=minimum_distance_from_collisions,
+            collision_detection_distance=collision_detection_distance,
+        )
+        pairs = np.array(self.geom_id_pairs, dtype=int).reshape(-1, 2)
+        self._pair_list = [(int(g1), int(g2)) for g1, g2 in pairs]
+        bodies, slots = np.unique(model.geom_bodyid[pairs], return_inverse=True)
+        self._bodies = [int(b) for b in bodies]
+        slots = slots.reshape(-1, 2)
+        self._slot1, self._slot2 = slots[:, 0], slots[:, 1]
+        self._moving = [k for k, b in enumerate(self._bodies) if model.body_weldid[b] != 0]
+        self._static_sides = {
+            side for side, s in ((1, self._slot1), (2, self._slot2)) if all(k not in self._moving for k in s.tolist())
+        }
+        self._body_jac = np.zeros((len(bodies), 6, model.nv))  # per body: [J_p; J_r] at the body frame
+        self._witness = np.zeros((len(pairs), 6))  # per pair: mj_geomDistance's fromto (point on g1, on g2)
+        self._witness_rows = list(self._witness)
+        self._dist = np.zeros(len(pairs))
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
         model, data = self.model, configuration.data
-        upper = np.full((self.max_num_contacts,), np.inf)
-        rows = np.zeros((self.max_num_contacts, model.nv))
-        for idx in self._broadphase_survivors(data):
-            g1, g2 = self.geom_id_pairs[idx]
-            dist = mujoco.mj_geomDistance(model, data, g1, g2, self.collision_detection_distance, self._fromto)
-            if abs(dist - self.collision_detection_distance) < 1e-12:
-                continue
-            row = compute_contact_normal_jacobian(
-                model, data, g1, g2, self._fromto, self._normal, self._jac1, self._jac2
-            )
-            upper[idx] = self.gain * (dist - self.minimum_distance_from_collisions)
-            rows[idx] = (-1.0 if dist >= 0 else 1.0) * row
-        return mink.Constraint(G=rows, h=upper)
+        far = self.collision_detection_distance
+        pairs, witness_rows, dist = self._pair_list, self._witness_rows, self._dist
+        active = []
+        for idx in self._broadphase_survivors(data).tolist():
+            g1, g2 = pairs[idx]
+            d = mujoco.mj_geomDistance(model, data, g1, g2, far, witness_rows[idx])
+            if abs(d - far) >= 1e-12:
+                dist[idx] = d
+                active.append(idx)
+        if not active:
+            return mink.Constraint(G=_NO_ROWS[model.nv], h=np.zeros(0))
+        jac = self._body_jac
+        for k in self._moving:
+            mujoco.mj_jacBody(model, data, jac[k, :3], jac[k, 3:], self._bodies[k])
+        rows = np.array(sorted(active))  # in pair order, as mink's rows
+        points = self._witness[rows]
+        normal = points[:, 3:] - points[:, :3]
+        length = np.sqrt(np.einsum("ij,ij->i", normal, normal))
+        degenerate = length < mujoco.mjMINVAL  # as mju_normalize3: coincident points give the x axis
+        normal /= np.where(degenerate, 1.0, length)[:, None]
+        normal[degenerate] = (1.0, 0.0, 0.0)
+        body_pos = data.xpos[self._bodies]
+        G = np.zeros((len(rows), model.nv))
+        for side, slots, sign in ((1, self._slot1, -1.0), (2, self._slot2, 1.0)):
+            if side in self._static_sides:
+                continue  # the table: on the world body, its points do not move
+            slot = slots[rows]
+            coef = np.empty((len(rows), 6))
+            coef[:, :3] = normal
+            r = points[:, 3:] if side == 2 else points[:, :3]
+            r = r - body_pos[slot]
+            # (r x n), without np.cross (20 us on a few rows)
+            coef[:, 3:] = r[:, _YZX] * normal[:, _ZXY] - r[:, _ZXY] * normal[:, _YZX]
+            G += sign * np.einsum("ij,ijk->ik", coef, jac[slot])
+        d = dist[rows]
+        G *= np.where(d >= 0, -1.0, 1.0)[:, None]
+        return mink.Constraint(G=G, h=self.gain * (d - self.minimum_distance_from_collisions))
 
 
 @dataclass(frozen=True)
