@@ -25,13 +25,20 @@ def up(
     zenoh_port: Annotated[int, typer.Option(help="Port of the embedded Zenoh router (loopback).")] = 7447,
     capacity: Annotated[int, typer.Option(min=1, help="Sessions per worker.")] = 20,
     operator: Annotated[str, typer.Option(help="Operator id of the development token printed at start.")] = "dev",
+    api: Annotated[
+        bool,
+        typer.Option(help="Also the API (+ dashboard) and a replay worker; tokens and trajectories go through it."),
+    ] = True,
+    api_port: Annotated[int, typer.Option(help="API port (http://127.0.0.1:PORT, dashboard at /dashboard).")] = 8000,
 ) -> None:
-    """Start the session service and N sim-workers; print where to connect and a development token."""
+    """Start the API, a replay worker, the session service and N sim-workers; print where to connect and tokens."""
     from vrx_session.auth import LocalTokens
     from vrx_session.stack import UpStack
 
-    stack = UpStack(data_dir, workers=workers, host=host, port=port, zenoh_port=zenoh_port, capacity=capacity)
-    token = LocalTokens(stack.data_dir / "session" / "tokens.json").add(operator, name=f"{operator} (development)")
+    stack = UpStack(
+        data_dir, workers=workers, host=host, port=port, zenoh_port=zenoh_port, capacity=capacity,
+        api_port=api_port if api else None,
+    )  # fmt: skip
     stopping = False
 
     def on_signal(_signum: int, _frame: FrameType | None) -> None:
@@ -40,8 +47,21 @@ def up(
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
-        with console.status("starting the session service and workers"):
+        with console.status("starting the stack"):
             stack.start()
+        api_info: dict[str, str] = {}
+        if api:
+            token = stack.operator_token(operator)
+            api_info = {
+                "api": stack.api_url,
+                "dashboard": f"{stack.api_url}/dashboard/",
+                "admin_token": stack.secrets["admin"],
+            }
+            console.print(
+                f"API {api_info['api']} (dashboard {api_info['dashboard']}), admin token: {api_info['admin_token']}"
+            )
+        else:
+            token = LocalTokens(stack.data_dir / "session" / "tokens.json").add(operator, name=f"{operator} (dev)")
         console.print(
             f"[bold]VRobotix is up[/]: gateway {stack.url} (health {stack.url.replace('ws', 'http', 1)}/healthz), "
             f"Zenoh router {stack.endpoint}, {workers} workers ({', '.join(stack.worker_ids())}), "
@@ -57,6 +77,7 @@ def up(
                 "operator_id": operator,
                 "workers": stack.worker_ids(),
                 "data_dir": str(stack.data_dir),
+                **api_info,
             }
         )
         while not stopping:

@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 from playwright.sync_api import Browser, Page, sync_playwright
 
-from vrx_api import dashboard
 from vrx_api.app import create_app
 from vrx_api.dashboard.cache import LruCache
 from vrx_api.dashboard.geometry import decimate, model_geometry
@@ -109,9 +108,9 @@ def _seed(http: httpx.Client, store: TrajectoryStore, folder: Path) -> Stack:
         )  # fmt: skip
         _post(http, "/api/v1/trajectories", rec, SERVICE)
         synthetic.append(rec["episode_id"])
-    odd = record("ep-odd-key", object_key="trajectories/../elsewhere.mcap")  # the record's pattern admits '..'
-    _post(http, "/api/v1/trajectories", odd, SERVICE)
-    synthetic.append(odd["episode_id"])
+    odd = record("ep-odd-key", object_key="trajectories/../elsewhere.mcap")  # a key stepping out of its prefix
+    refused = http.post("/api/v1/trajectories", json=odd, headers=SERVICE)
+    assert refused.status_code == 422 and "object_key" in refused.text
     _post(http, "/api/v1/sessions", {"id": "s-live", "operator_id": operator, "campaign_id": campaign,
                                      "worker_id": "w-1"}, SERVICE)  # fmt: skip
     reply = http.put("/api/v1/workers/w-1", json={"robots": ["panda"], "scenes": ["panda/push"], "sessions": 1,
@@ -135,7 +134,6 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     with postgres_database("vrx_test_dashboard") as url:
         settings = settings_for(url, data_dir, worker_live_s=3600.0)  # the heartbeat stays live all module long
         app = create_app(settings, sender=lambda name, payload: None)
-        dashboard.mount(app)
         with running_server(app) as base, httpx.Client(base_url=base, timeout=60) as http:
             store = TrajectoryStore.from_url(settings.resolved_store_url())
             folder = data_dir / "recorded"
@@ -248,8 +246,6 @@ def test_scene_errors_name_the_problem(stack: Stack) -> None:
     missing = stack.http.get(f"/api/v1/trajectories/{stack.synthetic[0]}/scene", headers=ADMIN)
     assert missing.status_code == 404 and "not in the store" in missing.json()["detail"]
     assert stack.http.get("/api/v1/trajectories/nope/scene", headers=ADMIN).status_code == 404
-    refused = stack.http.get("/api/v1/trajectories/ep-odd-key/scene", headers=ADMIN)
-    assert refused.status_code == 404 and "not an object-store key" in refused.json()["detail"]
     assert stack.http.get(f"/api/v1/trajectories/{stack.recorded[0]}/scene", params={"hz": 0},
                           headers=ADMIN).status_code == 422  # fmt: skip
     assert stack.http.get(f"/api/v1/trajectories/{stack.recorded[0]}/scene").status_code == 401

@@ -92,7 +92,10 @@ def test_health_readiness_metrics_and_request_logs(
     assert ready.status_code == 200 and ready.json()["status"] == "ready"
     with caplog.at_level(logging.INFO, logger="vrx_api"):
         client.get("/api/v1/trajectories", headers=ADMIN)
-    (line,) = [r for r in caplog.records if r.getMessage() == "request"]
+    # Servers of earlier tests may still be logging from their threads: take the line of this request's route.
+    (line,) = [
+        r for r in caplog.records if r.getMessage() == "request" and getattr(r, "route", "") == "/api/v1/trajectories"
+    ]
     assert (line.route, line.status, line.method) == ("/api/v1/trajectories", 200, "GET")  # type: ignore[attr-defined]
     assert line.ms > 0  # type: ignore[attr-defined]
     from vrx_api.logs import JsonFormatter

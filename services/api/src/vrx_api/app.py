@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from vrx_api import auth
+from vrx_api import auth, dashboard
 from vrx_api.context import ApiContext
 from vrx_api.db import make_engine, make_sessionmaker, transaction
 from vrx_api.metrics import ApiMetrics
@@ -108,6 +108,7 @@ def create_app(settings: ApiSettings | None = None, *, sender: Sender | None = N
     app.state.metrics = metrics
     for module in (system, operators, campaigns, sessions, trajectories, datasets, jobs, stats):
         app.include_router(module.router)
+    dashboard.mount(app)
     app.add_middleware(ObserveMiddleware, metrics=metrics)
     _install_error_handlers(app)
     return app

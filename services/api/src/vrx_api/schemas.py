@@ -73,7 +73,10 @@ TrajectoryStatus = Literal["succeeded", "failed", "ended", "interrupted"]
 QaLabelValue = Literal["accept", "reject"]
 QaAuto = Literal["passed", "failed"]
 Sha256 = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{64}$")]
-ObjectKey = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.\-/]{0,511}$")]
+# Object keys and export file paths: "/"-separated segments, none empty or starting with a dot (so no "." or
+# ".." segment can step outside a prefix), at most 512 characters.
+_KEY_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*(/[A-Za-z0-9_][A-Za-z0-9_.\-]*)*$"
+ObjectKey = Annotated[str, StringConstraints(pattern=_KEY_PATTERN, max_length=512)]
 
 assert set(ROLES) == set(Role.__args__)  # type: ignore[attr-defined]
 assert set(CAMPAIGN_STATES) == set(CampaignState.__args__)  # type: ignore[attr-defined]
@@ -439,7 +442,7 @@ class ExportIn(In):
 
 class ExportFile(In):
     format: ExportFormat
-    path: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.\-/]{0,511}$")]
+    path: ObjectKey
     size_bytes: Annotated[int, Field(ge=0, le=MAX_BIGINT)]
     sha256: Sha256
 

@@ -30,6 +30,8 @@ def download_response(context: ApiContext, key: str, *, filename: str, media_typ
         result = obs.get(store, key)
     except FileNotFoundError as exc:
         raise HTTPException(404, f"object {key!r} is missing from the object store") from exc
+    except ValueError as exc:  # a key the store refuses as a path (registered before keys were checked)
+        raise HTTPException(404, f"object key {key!r} is not a valid store path: {exc}") from exc
     except (BaseError, OSError) as exc:
         raise HTTPException(503, f"object store: cannot read {key!r}: {exc}; try again later") from exc
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import re
 import shutil
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,13 +26,8 @@ from vrx_replay.cameras import CameraSpec, camera_specs, default_cameras
 from vrx_replay.episode import EpisodeData
 from vrx_replay.exporters import DatasetSpec, Exporter, ExportError, exporter_formats, make_exporter
 from vrx_replay.exporters.base import SPLITS
-from vrx_replay.isolated import IsolatedReplayer
 from vrx_replay.pipeline import ReplayConfig, replay_episode
 from vrx_replay.publish import Manifest, publish, published
-
-# Formats whose writer loads TensorFlow: its LLVM and the CPU renderer's (Mesa llvmpipe) crash together in one
-# process, so their exports render in a child process (vrx_replay.isolated) and only the arrays come back.
-ISOLATED_FORMATS = frozenset({"rlds"})
 
 
 @dataclass(frozen=True)
@@ -127,10 +121,10 @@ def run_export(
         report(ExportProgress(total, total, "done", 1.0, "already published"))
         return manifests
 
-    if ISOLATED_FORMATS.intersection(todo) or "tensorflow" in sys.modules:  # loaded by an earlier job, too
-        with IsolatedReplayer() as child:
-            return _write(request, members, store, work_dir, todo, manifests, report, child.replay)
-    return _write(request, members, store, work_dir, todo, manifests, report, replay_episode)
+    # Train members first, each split in the given order: formats that index episodes by range (LeRobot's
+    # "splits": {"train": "0:N"}) get one range per split.
+    ordered = sorted(members, key=lambda m: SPLITS.index(m.split))
+    return _write(request, ordered, store, work_dir, todo, manifests, report, replay_episode)
 
 
 def _write(

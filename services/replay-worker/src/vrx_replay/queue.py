@@ -40,7 +40,10 @@ def make_app(settings: ReplaySettings | None = None) -> Celery:
         worker_prefetch_multiplier=1,
         task_default_queue=REPLAY_QUEUE,
         task_routes={VERIFY_TRAJECTORY: {"queue": REPLAY_QUEUE}, EXPORT_DATASET: {"queue": REPLAY_QUEUE}},
-        broker_transport_options={"visibility_timeout": settings.visibility_timeout_s},
+        # Only Redis knows a visibility timeout; the SQLAlchemy transport hands its options to create_engine.
+        broker_transport_options=(
+            {"visibility_timeout": settings.visibility_timeout_s} if broker.startswith(("redis", "rediss")) else {}
+        ),
         broker_connection_retry_on_startup=True,
         worker_hijack_root_logger=False,
         worker_send_task_events=False,

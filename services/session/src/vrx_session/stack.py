@@ -1,11 +1,14 @@
 """Launching the single-machine stack: the session service (in this process on its own event loop thread, or as
-a process) and sim-worker processes connected to its embedded router. Used by `vrobotix up`, the load
-benchmark through the gateway, and the tests."""
+a process) and sim-worker processes connected to its embedded router; with the API, also the API server and a
+replay worker, all on the embedded defaults of one data folder (SQLite database, local object store, SQLite
+queue). Used by `vrobotix up`, the load benchmark through the gateway, and the tests."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import os
+import secrets
 import socket
 import subprocess
 import sys
@@ -14,6 +17,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+
+import httpx
 
 from vrx_session.app import App, build
 from vrx_session.auth import TokenVerifier
@@ -107,6 +112,19 @@ def spawn_service(env: dict[str, str], log_path: Path | None = None) -> subproce
     return spawn([sys.executable, "-m", "vrx_session"], env, log_path)
 
 
+def stack_secrets(path: Path) -> dict[str, str]:
+    """The admin and service secrets of an embedded stack: made once, kept in a file only its owner reads."""
+    if path.exists():
+        data: dict[str, str] = json.loads(path.read_text())
+        return data
+    data = {"admin": secrets.token_urlsafe(32), "service": secrets.token_urlsafe(32)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f)
+    return data
+
+
 @dataclass
 class UpStack:
     """`vrobotix up`: the session service (embedded router + gateway) and N sim-workers as processes on this
@@ -121,12 +139,63 @@ class UpStack:
     zenoh_port: int = 7447
     capacity: int = 20
     preload: str = "panda/push,panda/place,panda/stack"
+    api_port: int | None = None  # with a port: the API and a replay worker too (tokens and registration via the API)
 
     def __post_init__(self) -> None:
         self.data_dir = self.data_dir.resolve()
         self.service: subprocess.Popen[bytes] | None = None
         self.worker_procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.api: subprocess.Popen[bytes] | None = None
+        self.replay: subprocess.Popen[bytes] | None = None
         self.restarts = 0
+        self.secrets = stack_secrets(self.data_dir / "secrets.json") if self.api_port is not None else {}
+
+    @property
+    def api_url(self) -> str:
+        return f"http://127.0.0.1:{self.api_port}" if self.api_port is not None else ""
+
+    def api_env(self) -> dict[str, str]:
+        from vrx_sim.storage import default_store_url
+
+        return {
+            **os.environ,
+            "VRX_API_DATA_DIR": str(self.data_dir),
+            "VRX_API_STORE_URL": default_store_url(self.data_dir),
+            "VRX_API_PORT": str(self.api_port),
+            "VRX_API_ADMIN_TOKEN": self.secrets.get("admin", ""),
+            "VRX_API_SERVICE_TOKEN": self.secrets.get("service", ""),
+        }
+
+    def replay_env(self) -> dict[str, str]:
+        return {
+            **os.environ,
+            "VRX_REPLAY_DATA_DIR": str(self.data_dir),
+            "VRX_REPLAY_API_URL": self.api_url,
+            "VRX_REPLAY_SERVICE_TOKEN": self.secrets.get("service", ""),
+        }
+
+    def _spawn_replay(self) -> subprocess.Popen[bytes]:
+        return spawn(
+            [sys.executable, "-m", "vrx_replay", "--pool", "solo"], self.replay_env(), self.logs / "replay.log"
+        )
+
+    def operator_token(self, name: str) -> str:
+        """A token of the operator `name` from the API (made once, then reused while the API accepts it)."""
+        path = self.data_dir / "operators.json"
+        known: dict[str, str] = json.loads(path.read_text()) if path.exists() else {}
+        service = {"Authorization": f"Bearer {self.secrets['service']}"}
+        if name in known:
+            reply = httpx.post(f"{self.api_url}/api/v1/auth/verify", json={"token": known[name]}, headers=service)
+            if reply.status_code == 200:
+                return known[name]
+        admin = {"Authorization": f"Bearer {self.secrets['admin']}"}
+        reply = httpx.post(f"{self.api_url}/api/v1/operators", json={"name": name, "role": "operator"}, headers=admin)
+        reply.raise_for_status()
+        known[name] = str(reply.json()["token"]["secret"])
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            json.dump(known, f)
+        return known[name]
 
     @property
     def endpoint(self) -> str:
@@ -147,6 +216,11 @@ class UpStack:
             "VRX_SESSION_PORT": str(self.port),
             "VRX_SESSION_ZENOH_LISTEN": self.endpoint,
             "VRX_SESSION_DATA_DIR": str(self.data_dir / "session"),
+            **(
+                {"VRX_SESSION_AUTH_URL": self.api_url, "VRX_SESSION_AUTH_SERVICE_TOKEN": self.secrets["service"]}
+                if self.api_url
+                else {}
+            ),
         }
 
     def worker_ids(self) -> list[str]:
@@ -162,10 +236,34 @@ class UpStack:
             self.capacity,
             self.preload,
             VRX_SIM_STORE_URL=default_store_url(self.data_dir),
+            **(
+                {"VRX_WORKER_API_URL": self.api_url, "VRX_WORKER_SERVICE_TOKEN": self.secrets["service"]}
+                if self.api_url
+                else {}
+            ),
         )
         return spawn_worker(env, self.logs / f"{worker_id}.log")
 
+    def _start_api(self, timeout_s: float) -> None:
+        self.api = spawn([sys.executable, "-m", "vrx_api"], self.api_env(), self.logs / "api.log")
+        api = self.api
+
+        def ready() -> bool:
+            if api.poll() is not None:
+                return True
+            try:
+                return httpx.get(f"{self.api_url}/readyz", timeout=1.0).status_code == 200
+            except httpx.HTTPError:
+                return False
+
+        wait_for(f"the API on port {self.api_port} (log: {self.logs / 'api.log'})", ready, timeout_s)
+        if api.poll() is not None:
+            raise RuntimeError(f"the API exited ({api.returncode}): see {self.logs / 'api.log'}")
+        self.replay = self._spawn_replay()
+
     def start(self, timeout_s: float = 60.0) -> None:
+        if self.api_port is not None:
+            self._start_api(timeout_s)
         self.service = spawn_service(self.service_env(), self.logs / "session.log")
         service = self.service
         wait_for(
@@ -182,7 +280,13 @@ class UpStack:
         """Restart workers that exited; the ids restarted. Raises if the service itself exited."""
         if self.service is not None and self.service.poll() is not None:
             raise RuntimeError(f"the session service exited ({self.service.returncode}): see {self.logs}")
+        if self.api is not None and self.api.poll() is not None:
+            raise RuntimeError(f"the API exited ({self.api.returncode}): see {self.logs / 'api.log'}")
         restarted = []
+        if self.replay is not None and self.replay.poll() is not None:
+            self.replay = self._spawn_replay()
+            self.restarts += 1
+            restarted.append("replay")
         for wid, proc in list(self.worker_procs.items()):
             if proc.poll() is not None:
                 self.worker_procs[wid] = self._spawn_worker(wid)
@@ -198,10 +302,11 @@ class UpStack:
                 proc.terminate()
         for proc in procs:
             _wait_or_kill(proc, timeout_s)
-        if self.service is not None:
-            if self.service.poll() is None:
-                self.service.terminate()
-            _wait_or_kill(self.service, 30.0)
+        for other in (self.service, self.replay, self.api):  # the API last: the others report to it
+            if other is not None:
+                if other.poll() is None:
+                    other.terminate()
+                _wait_or_kill(other, 30.0)
 
 
 def _wait_or_kill(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
