@@ -22,7 +22,7 @@ UP = "import typer; from vrobotix.up_cli import up; app = typer.Typer(); app.com
 def test_up_serves_an_episode_into_the_object_store_and_registry(tmp_path: Path) -> None:
     data = tmp_path / "data"
     port, zport = free_port(), free_port()
-    argv = [sys.executable, "-c", UP, "--workers", "1", "--data-dir", str(data), "--port", str(port)]
+    argv = [sys.executable, "-c", UP, "--no-api", "--workers", "1", "--data-dir", str(data), "--port", str(port)]
     proc = subprocess.Popen(
         [*argv, "--zenoh-port", str(zport), "--capacity", "2"],
         stdout=subprocess.PIPE,

@@ -1,11 +1,10 @@
 """The worker-level protocol beside vrx_schemas.keys: opening and closing a session on a worker.
 
-vrx_schemas.keys has no key for a worker's session queryables yet, so the one function below builds them from
-keys.worker_load(worker_id); a `keys.worker_sessions(worker_id)` in vrx_schemas.keys would replace it. A request
-is a Zenoh get on the key with selector parameters, and its reply is a vrx.v1.ControlReply:
+A request is a Zenoh get on ``keys.worker_sessions(worker_id, verb)`` with selector parameters, and its reply is
+a vrx.v1.ControlReply:
 
-    vrx/workers/<worker_id>/load/open?session_id=<id>;operator_id=<op>   -> ControlReply{ok, error}
-    vrx/workers/<worker_id>/load/close?session_id=<id>                  -> ControlReply{ok, error, episode_id}
+    vrx/workers/<worker_id>/sessions/open?session_id=<id>;operator_id=<op>   -> ControlReply{ok, error}
+    vrx/workers/<worker_id>/sessions/close?session_id=<id>                  -> ControlReply{ok, error, episode_id}
 
 Session ids are given by the caller (the session service assigns them); an open of a session the worker hosts
 already is answered ok (a retry after a lost reply), so opening is idempotent.

@@ -299,7 +299,8 @@ class WorkerRuntime:
 
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------
     def _on_load(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, self.load().SerializeToString())
+        # On its own key, not the query's: a wildcard query (every worker's load) gets one distinct reply each.
+        query.reply(keys.worker_load(self.worker_id), self.load().SerializeToString())
 
     def _on_open(self, query: zenoh.Query) -> None:
         params = query.parameters
