@@ -63,7 +63,6 @@ def test_export_writes_every_format_with_its_manifest(tmp_path: Path, collected:
         topics = {c.topic: c.msgcount for c in reader.connections}
     assert topics["/front/image_raw"] == topics["/joint_states"] > 0
 
-
     import tensorflow_datasets as tfds
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
