@@ -14,6 +14,21 @@ from rosbags.rosbag2 import Reader
 
 from vrx_sim.collect import collect
 
+READER = """
+import json, sys
+from pathlib import Path
+import tensorflow_datasets as tfds
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+out = Path(sys.argv[1])
+[info] = (out / "rlds").rglob("dataset_info.json")
+builder = tfds.builder_from_directory(str(info.parent))
+steps = sum(len(list(ep["steps"])) for split in builder.info.splits for ep in builder.as_dataset(split=split))
+dataset = LeRobotDataset("push", root=out / "lerobot")
+frame = dataset[0]
+print(json.dumps({"episodes": dataset.num_episodes, "rlds_steps": steps, "lerobot_frames": dataset.num_frames,
+                  "image_shape": list(frame["observation.images.front"].shape), "task": frame["task"]}))
+"""
+
 
 def vrobotix(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
@@ -63,17 +78,14 @@ def test_export_writes_every_format_with_its_manifest(tmp_path: Path, collected:
         topics = {c.topic: c.msgcount for c in reader.connections}
     assert topics["/front/image_raw"] == topics["/joint_states"] > 0
 
-    import tensorflow_datasets as tfds
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    [info] = (out / "rlds").rglob("dataset_info.json")
-    builder = tfds.builder_from_directory(str(info.parent))
-    steps = sum(len(list(ep["steps"])) for split in builder.info.splits for ep in builder.as_dataset(split=split))
-    dataset = LeRobotDataset("push", root=out / "lerobot")
-    assert dataset.num_episodes == 2 and steps == dataset.num_frames == total  # the same frames in every format
-    frame = dataset[0]
-    assert tuple(frame["observation.images.front"].shape) == (3, 32, 48)
-    assert frame["task"] == "push the red cube into the green target zone"
+    # TensorFlow and lerobot are read in a child: TensorFlow loaded into this process would crash the CPU
+    # renderer of later tests (their LLVM and Mesa's llvmpipe clash).
+    read = subprocess.run([sys.executable, "-c", READER, str(out)], capture_output=True, text=True, timeout=300)
+    assert read.returncode == 0, read.stderr[-3000:]
+    back = json.loads(read.stdout.strip().splitlines()[-1])
+    assert back["episodes"] == 2 and back["rlds_steps"] == back["lerobot_frames"] == total  # the same frames
+    assert back["image_shape"] == [3, 32, 48]
+    assert back["task"] == "push the red cube into the green target zone"
 
 
 def test_export_refuses_bad_input_with_a_reason(tmp_path: Path, collected: Path) -> None:

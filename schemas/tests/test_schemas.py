@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
+import subprocess
 import sys
 from pathlib import Path
 
@@ -15,12 +15,11 @@ SCHEMAS = Path(__file__).resolve().parents[1]
 
 
 def test_generated_protobuf_modules_match_the_proto_files() -> None:
-    spec = importlib.util.spec_from_file_location("generate", SCHEMAS / "tools" / "generate.py")
-    assert spec is not None and spec.loader is not None
-    generate = importlib.util.module_from_spec(spec)
-    sys.modules["generate"] = generate
-    spec.loader.exec_module(generate)
-    assert generate.is_current(), "run: uv run python schemas/tools/generate.py"
+    # In a child: protoc's extension must not share a process with the libraries other tests load (TensorFlow).
+    check = subprocess.run(
+        [sys.executable, str(SCHEMAS / "tools" / "generate.py"), "--check"], capture_output=True, text=True, timeout=120
+    )
+    assert check.returncode == 0, f"run: uv run python schemas/tools/generate.py\n{check.stdout}{check.stderr}"
 
 
 def test_session_keys_share_one_prefix_per_session() -> None:
