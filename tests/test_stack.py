@@ -103,6 +103,11 @@ def test_a_campaign_collects_is_curated_exported_and_downloaded(stack: Stack) ->
     progress = stack.call("GET", f"/api/v1/campaigns/{campaign['id']}")["progress"]
     assert progress["successes"] == 3
 
+    workers = stack.until("the worker's heartbeat", lambda: stack.call("GET", "/api/v1/workers"))
+    assert [w["id"] for w in workers] == stack.info["workers"] and workers[0]["live"]
+    sessions = stack.call("GET", "/api/v1/sessions")["items"]
+    assert len(sessions) >= 1 and sessions[0]["worker_id"] == stack.info["workers"][0]
+
     page = stack.api.get("/dashboard/")
     assert page.status_code == 200 and "<html" in page.text.lower()  # the dashboard is served by the stack's API
     scene = stack.call("GET", f"/api/v1/trajectories/{trajectories[0]['id']}/scene", params={"hz": 10})

@@ -32,6 +32,7 @@ from vrx_session import envelope
 from vrx_session.assign import NoWorker, WorkerDirectory, rank_workers
 from vrx_session.auth import Operator, TokenRefused, TokenVerifier
 from vrx_session.metrics import Metrics
+from vrx_session.reporting import ApiReporter
 from vrx_session.resume import ResumeClaims, ResumeRefused, ResumeSigner
 from vrx_session.settings import SessionSettings
 from vrx_sim.worker import protocol
@@ -117,15 +118,22 @@ class SessionService:
         self._lock = threading.Lock()
         self._assign_lock = threading.Lock()
         self._moves = ThreadPoolExecutor(max_workers=4, thread_name_prefix="vrx-reassign")
+        self.reporter: ApiReporter | None = None
+        if settings.auth_url:  # the API that checks tokens also keeps the live view of sessions and workers
+            self.reporter = ApiReporter(settings.auth_url, settings.auth_service_token, self.directory.loads)
 
     def start(self) -> None:
         self.directory.start()
+        if self.reporter is not None:
+            self.reporter.start()
 
     def close(self) -> None:
         """Stop bridging (worker sessions stay, so clients can resume on a restarted service)."""
         self._moves.shutdown(wait=True)
         for binding in list(self.bindings.values()):
             self.detach(binding)
+        if self.reporter is not None:
+            self.reporter.close()
         self.directory.close()
 
     def _count_workers(self) -> None:
@@ -194,6 +202,8 @@ class SessionService:
         binding.entities, binding.input_pub = [], None
         if close_on_worker and self.directory.is_live(binding.worker_id):
             self.directory.close_session(binding.worker_id, binding.session_id)
+        if close_on_worker and self.reporter is not None:
+            self.reporter.session_state(binding.session_id, "ended")
 
     # ---- assignment ------------------------------------------------------------------------------------------
     def open(
@@ -216,6 +226,8 @@ class SessionService:
                     self._await_routable(session_id)
                     self._register(binding)
                     self.metrics.assignments.labels(kind).inc()
+                    if self.reporter is not None:
+                        self.reporter.session_opened(session_id, operator.id, request.campaign_id, worker_id)
                     log.info(
                         "session assigned",
                         extra={
@@ -278,6 +290,8 @@ class SessionService:
     def _move(self, binding: Binding, worker_id: str) -> None:
         sink = binding.sink
         self.detach(binding)
+        if self.reporter is not None:
+            self.reporter.session_state(binding.session_id, "lost")
         notice = gateway_pb2.Notice(kind=gateway_pb2.NOTICE_KIND_WORKER_LOST, detail=f"worker {worker_id} is gone")
         sink.push(envelope.server(notice=notice))
         try:
