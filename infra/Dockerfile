@@ -1,0 +1,10 @@
+# One image for every VRobotix service: the locked environment of the workspace, headless Mesa for rendering.
+FROM python:3.11-slim-bookworm
+RUN apt-get update \
+ && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends ffmpeg libegl1 libgl1-mesa-dri libosmesa6 \
+ && rm -rf /var/lib/apt/lists/*
+RUN pip install --no-cache-dir uv
+WORKDIR /app
+COPY . /app
+RUN uv sync --frozen --no-dev
+ENV PATH=/app/.venv/bin:$PATH MUJOCO_GL=egl PYTHONUNBUFFERED=1
