@@ -46,6 +46,7 @@ def make_app(settings: ReplaySettings | None = None) -> Celery:
         ),
         broker_connection_retry_on_startup=True,
         worker_hijack_root_logger=False,
+        worker_redirect_stdouts=False,  # logs are JSON lines on stderr (vrx_sim.worker.logs), not print redirects
         worker_send_task_events=False,
     )
     return app
