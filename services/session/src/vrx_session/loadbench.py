@@ -15,7 +15,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
 from vrx.v1 import worker_pb2
@@ -23,7 +22,6 @@ from vrx_schemas import keys
 from vrx_session.auth import LocalTokens
 from vrx_session.client import GatewayClient
 from vrx_session.stack import UpStack, free_port, wait_for
-from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs, record_inputs
 from vrx_sim.worker.loadbench import RTT_KEY, LoadBenchResult
 from vrx_sim.worker.settings import ZenohSettings
@@ -138,24 +136,14 @@ def run_gateway_load_bench(
         for s in (observer, echo):
             if s is not None:
                 s.close()  # type: ignore[no-untyped-call]
-    latencies = np.array([ms for r in reports for ms in r.latency_ms])
-    uploaded = 0
-    for wid in stack.worker_ids():
-        reg = root / "workers" / wid / "registry.sqlite"
-        if reg.exists():
-            uploaded += len(LocalRegistry(reg).records())
-    return LoadBenchResult(
+    return LoadBenchResult.summarize(
         operators=operators,
         workers=workers,
         seconds=seconds,
-        tick_rate_p50_hz=float(np.median(rates)) if rates else float("nan"),
-        late_ticks_pct=float(np.mean([ld.late_ticks_pct for ld in loads])) if loads else float("nan"),
-        input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
-        input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
-        zenoh_rtt_us_p50=rtt,
-        dropped_frames=sum(r.dropped_frames for r in reports),
-        trajectories_uploaded=uploaded,
-        episodes=len(reports),
-        episodes_succeeded=sum(r.success for r in reports),
+        rates=rates,
+        loads=loads,
+        reports=reports,
+        rtt_us=rtt,
+        registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
         client_errors=errors,
     )

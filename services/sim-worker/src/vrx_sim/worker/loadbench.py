@@ -18,6 +18,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -49,6 +50,39 @@ class LoadBenchResult:
     episodes: int
     episodes_succeeded: int
     client_errors: int
+
+    @classmethod
+    def summarize(
+        cls,
+        *,
+        operators: int,
+        workers: int,
+        seconds: float,
+        rates: Sequence[float],
+        loads: Sequence[worker_pb2.WorkerLoad],
+        reports: Sequence[EpisodeReport],
+        rtt_us: float,
+        registries: Iterable[Path],
+        client_errors: int,
+    ) -> LoadBenchResult:
+        """The result of a run (either benchmark) from what it sampled: tick rates of busy workers, the workers'
+        final loads, every headset's episode reports and the workers' registries (those that exist)."""
+        latencies = np.array([ms for r in reports for ms in r.latency_ms])
+        return cls(
+            operators=operators,
+            workers=workers,
+            seconds=seconds,
+            tick_rate_p50_hz=float(np.median(rates)) if rates else float("nan"),
+            late_ticks_pct=float(np.mean([ld.late_ticks_pct for ld in loads])) if loads else float("nan"),
+            input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
+            input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
+            zenoh_rtt_us_p50=rtt_us,
+            dropped_frames=sum(r.dropped_frames for r in reports),
+            trajectories_uploaded=sum(len(LocalRegistry(p).records()) for p in registries if p.exists()),
+            episodes=len(reports),
+            episodes_succeeded=sum(r.success for r in reports),
+            client_errors=client_errors,
+        )
 
     def to_json(self) -> dict[str, object]:
         """Rounded; a value that could not be measured (NaN) becomes null, as JSON has no NaN."""
@@ -181,24 +215,14 @@ def run_load_bench(
             session.close()  # type: ignore[no-untyped-call]
         echo_queryable.undeclare()  # type: ignore[no-untyped-call]
         echo.close()  # type: ignore[no-untyped-call]
-    latencies = np.array([ms for r in reports for ms in r.latency_ms])
-    uploaded = sum(
-        len(LocalRegistry(root / f"worker{i}" / "registry.sqlite").records())
-        for i in range(workers)
-        if (root / f"worker{i}" / "registry.sqlite").exists()
-    )
-    return LoadBenchResult(
+    return LoadBenchResult.summarize(
         operators=operators,
         workers=workers,
         seconds=seconds,
-        tick_rate_p50_hz=float(np.median(rates)) if rates else float("nan"),
-        late_ticks_pct=float(np.mean([ld.late_ticks_pct for ld in loads])) if loads else float("nan"),
-        input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
-        input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
-        zenoh_rtt_us_p50=rtt,
-        dropped_frames=sum(r.dropped_frames for r in reports),
-        trajectories_uploaded=uploaded,
-        episodes=len(reports),
-        episodes_succeeded=sum(r.success for r in reports),
+        rates=rates,
+        loads=loads,
+        reports=reports,
+        rtt_us=rtt,
+        registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
         client_errors=errors[0],
     )
