@@ -32,7 +32,15 @@ from vrx.v1 import episode_pb2, gateway_pb2, input_pb2, state_pb2
 from vrx_sim.collect import OPERATOR_SEED_OFFSET
 from vrx_sim.operators import ScriptedOperator
 from vrx_sim.worker import protocol
-from vrx_sim.worker.client import FRAME_HZ, ClientError, EpisodeReport, RecordedInputs, RemoteScene, played_input
+from vrx_sim.worker.client import (
+    FRAME_HZ,
+    ClientError,
+    EpisodeReport,
+    RecordedInputs,
+    RemoteScene,
+    count_state,
+    played_input,
+)
 from vrx_sim.world import shared_world
 
 log = logging.getLogger("vrx_session.client")
@@ -199,18 +207,10 @@ class GatewayClient:
     def _on_state(self, state: state_pb2.SessionState) -> None:
         now = time.time_ns()
         self._latest = state
-        rep = self._report
-        if rep is not None:
-            rep.states += 1
-            tick = int(state.tick)
-            if self._last_tick >= 0 and tick > self._last_tick + 1:
-                rep.dropped_frames += tick - self._last_tick - 1
-            self._last_tick = max(self._last_tick, tick)
-            rep.last_tick = self._last_tick
-            seq = int(state.input_seq)
-            if seq > self._measured_seq and seq in self._sent_stamps:
-                self._measured_seq = seq
-                rep.latency_ms.append((now - state.input_stamp_ns) / 1e6)
+        if self._report is not None:
+            self._last_tick, self._measured_seq = count_state(
+                self._report, state, now, self._last_tick, self._measured_seq, self._sent_stamps
+            )
         self._state_evt.set()
 
     async def send(self, msg: gateway_pb2.ClientMessage) -> bool:

@@ -171,6 +171,30 @@ def played_input(recorded: RecordedInputs, k: int, seq: int) -> input_pb2.Operat
     return msg
 
 
+def count_state(
+    report: EpisodeReport,
+    state: state_pb2.SessionState,
+    now_ns: int,
+    last_tick: int,
+    measured_seq: int,
+    sent_stamps: dict[int, int],
+) -> tuple[int, int]:
+    """Counts one received state into the episode's report (frames, ticks skipped as dropped frames, the
+    latency of the first state that applied each newer input); returns the new (last_tick, measured_seq).
+    Shared by the Zenoh headset and the gateway client, so both benchmarks measure the same way."""
+    report.states += 1
+    tick = int(state.tick)
+    if last_tick >= 0 and tick > last_tick + 1:
+        report.dropped_frames += tick - last_tick - 1
+    last_tick = max(last_tick, tick)
+    report.last_tick = last_tick
+    seq = int(state.input_seq)
+    if seq > measured_seq and seq in sent_stamps:
+        measured_seq = seq
+        report.latency_ms.append((now_ns - state.input_stamp_ns) / 1e6)
+    return last_tick, measured_seq
+
+
 class HeadsetClient:
     def __init__(
         self,
@@ -284,18 +308,10 @@ class HeadsetClient:
             return
         with self._lock:
             self._latest = state
-            rep = self._report
-            if rep is not None:
-                rep.states += 1
-                tick = int(state.tick)
-                if self._last_tick >= 0 and tick > self._last_tick + 1:
-                    rep.dropped_frames += tick - self._last_tick - 1
-                self._last_tick = max(self._last_tick, tick)
-                rep.last_tick = self._last_tick
-                seq = int(state.input_seq)
-                if seq > self._measured_seq and seq in self._sent_stamps:
-                    self._measured_seq = seq
-                    rep.latency_ms.append((now - state.input_stamp_ns) / 1e6)
+            if self._report is not None:
+                self._last_tick, self._measured_seq = count_state(
+                    self._report, state, now, self._last_tick, self._measured_seq, self._sent_stamps
+                )
             self._new_state.notify_all()
 
     def _on_event(self, sample: zenoh.Sample) -> None:
