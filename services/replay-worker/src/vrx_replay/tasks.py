@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import logging
 import shutil
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -54,9 +56,7 @@ def fetch(store: ObjectStore, key: str, dest: Path) -> Path:
     return dest
 
 
-def _throttled(reporter: Reporter, export_id: str, every_s: float = 2.0) -> Any:
-    import time
-
+def _throttled(reporter: Reporter, export_id: str, every_s: float = 2.0) -> Callable[[ExportProgress], None]:
     last = [0.0]
 
     def report(p: ExportProgress) -> None:
