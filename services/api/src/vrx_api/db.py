@@ -26,7 +26,9 @@ def make_engine(url: str) -> sa.Engine:
             cur.close()
 
         return engine
-    return sa.create_engine(url, pool_size=10, max_overflow=10, pool_pre_ping=True)
+    # No pre-ping: it costs a round trip per request. A connection the server dropped fails its request once with
+    # 503 (the callers retry), and that disconnect invalidates the whole pool; recycling bounds their age.
+    return sa.create_engine(url, pool_size=10, max_overflow=10, pool_recycle=1800)
 
 
 def make_sessionmaker(engine: sa.Engine) -> sessionmaker[Session]:

@@ -3,12 +3,12 @@ same transaction), filtered keyset listing, replay results, human QA labels, and
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Annotated, Any, cast
 
 import sqlalchemy as sa
 from fastapi import APIRouter, HTTPException, Query, Request, Response
-from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from vrx_api import qa
@@ -83,16 +83,17 @@ def _register(session: Session, body: TrajectoryRecordIn, context: ApiContext, m
         "qa_file_checked_at": None, "qa_label": None, "qa_reason": None, "replay_state": "pending",
         "replay_detail": None,
     }  # fmt: skip
-    # The common case in one statement per table: insert unless the id or the content is there already.
-    if session.execute(_insert_new(session, row)).first() is not None:
+    # The common case in one statement per table: insert unless the id or the content is there already. The
+    # statements are built once and take their values as parameters, so SQLAlchemy compiles each only once.
+    insert_trajectory, insert_task = _statements(tuple(row))
+    if session.execute(insert_trajectory, row).first() is not None:
         task = VerifyTrajectory(
             trajectory_id=row["id"], object_key=row["object_key"], sha256=row["sha256"], campaign_id=row["campaign_id"]
         )
         session.execute(
-            sa.insert(OUTBOX).values(
-                task_name=VERIFY_TRAJECTORY, payload=task.model_dump(mode="json"), created_at=now, attempts=0,
-                next_attempt_at=now,
-            )
+            insert_task,
+            {"task_name": VERIFY_TRAJECTORY, "payload": task.model_dump(mode="json"), "created_at": now, "attempts": 0,
+             "next_attempt_at": now},
         )  # fmt: skip
         session.commit()
         context.outbox_written()
@@ -110,12 +111,18 @@ def _register(session: Session, body: TrajectoryRecordIn, context: ApiContext, m
     return json_response(TrajectoryOut.model_validate(existing), 200)
 
 
-def _insert_new(session: Session, row: dict[str, Any]) -> Any:
-    dialect = session.get_bind().dialect.name
-    insert: Any = {"postgresql": postgresql.insert, "sqlite": sqlite.insert}.get(dialect)
-    if insert is None:
-        raise RuntimeError(f"registration supports PostgreSQL and SQLite, not {dialect}")
-    return insert(TRAJECTORIES).values(row).on_conflict_do_nothing().returning(TRAJECTORIES.c.id)
+@functools.cache
+def _statements(columns: tuple[str, ...]) -> tuple[Any, Any]:
+    """The registration's two INSERTs: the trajectory (`columns`) unless its id or content exists, returning its
+    id when inserted; and its outbox task. Text with typed parameters, because SQLAlchemy does not cache the
+    compiled form of a dialect's ``on_conflict_do_nothing`` insert (it would compile it on every request);
+    ``ON CONFLICT DO NOTHING ... RETURNING`` reads the same on PostgreSQL and SQLite."""
+    names = ", ".join(columns)
+    values = ", ".join(f":{c}" for c in columns)
+    insert_trajectory = sa.text(
+        f"INSERT INTO {TRAJECTORIES.name} ({names}) VALUES ({values}) ON CONFLICT DO NOTHING RETURNING id"
+    ).bindparams(*(sa.bindparam(c, type_=TRAJECTORIES.c[c].type) for c in columns))
+    return insert_trajectory, sa.insert(OUTBOX)
 
 
 @router.get(
