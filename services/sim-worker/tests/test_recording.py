@@ -32,7 +32,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
-from vrx_sim.recording import Trajectory, TrajectoryError, TrajectoryWriter, read_trajectory
+from vrx_sim.recording import Trajectory, TrajectoryError, TrajectoryWriter, read_summary, read_trajectory
 from vrx_sim.recording import writer as recording_writer
 
 NQ, NV, NU, NMOCAP = 50, 45, 9, 1
@@ -405,6 +405,31 @@ def test_aborted_or_unclosed_writer_leaves_an_interrupted_file_with_every_tick(t
         raise KeyboardInterrupt
     traj = read_trajectory(in_block)
     assert traj.interrupted and len(traj) == 7 and traj.inputs == []
+
+
+def test_summary_gives_header_and_outcome_of_closed_files_only(episode: tuple[Path, Recorded], tmp_path: Path) -> None:
+    path, _ = episode
+    assert read_summary(path) == (HEADER, OUTCOME) == (read_trajectory(path).header, read_trajectory(path).outcome)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) - 100])  # the footer and part of the summary are gone
+    aborted = tmp_path / "aborted.mcap"
+    write_episode(aborted, ticks=20, outcome=None)
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"not an mcap file at all")
+    for path in (cut, aborted, garbage):
+        assert read_summary(path) is None, path.name  # read those whole: read_trajectory
+
+
+def test_close_without_fsync_still_leaves_a_complete_file(tmp_path: Path) -> None:
+    path = tmp_path / "fast.mcap"
+    rng = np.random.default_rng(1)
+    writer = TrajectoryWriter(path, HEADER, MODEL_MJB_ZST, MODEL_XML)
+    for i in range(60):
+        writer.write_tick(T0_NS + i, *make_tick(i, rng), None)
+    writer.close(OUTCOME, durable=False)
+    traj = read_trajectory(path)
+    assert not traj.truncated and traj.outcome == OUTCOME and len(traj) == 60
 
 
 def test_header_part_is_on_disk_before_the_first_tick(tmp_path: Path) -> None:

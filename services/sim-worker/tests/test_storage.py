@@ -17,7 +17,7 @@ import subprocess
 import sys
 import textwrap
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -46,6 +46,7 @@ from vrx_sim.storage import (
     open_store,
     trajectory_key,
 )
+from vrx_sim.storage import spool as spool_module
 from vrx_sim.storage.spool import iter_quarantined
 from vrx_sim.world import shared_world
 
@@ -576,3 +577,36 @@ def test_a_session_commits_its_closed_file_to_the_spool(tmp_path: Path) -> None:
     session.end_episode("ended", "test over")
     assert not session.path.exists()
     assert (spool.ready_dir / session.path.name).exists()  # handed over for upload on close
+
+
+def test_a_finisher_commits_the_closed_file_later_and_the_upload_reads_only_its_summary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    spool = Spool(tmp_path / "spool")
+    later: list[Callable[[], None]] = []
+    session = SimSession(
+        shared_world("panda", "push"), out_dir=spool.recording_dir, on_closed=spool.commit, finisher=later.append
+    )
+    session.start_episode(seed=5)
+    for _ in range(30):
+        session.tick()
+    outcome = session.end_episode("ended", "test over")
+    path = session.path
+    assert path is not None and len(later) == 1
+    traj = read_trajectory(path)  # complete already: outcome, summary and footer are written
+    assert not traj.truncated and traj.outcome == outcome
+    assert not list(spool.ready_dir.iterdir())  # not handed over before its fsync ran
+    later.pop()()
+    assert not path.exists() and (spool.ready_dir / path.name).exists()
+
+    store = TrajectoryStore.from_url((tmp_path / "objects").as_uri())
+    registry = LocalRegistry(tmp_path / "registry.sqlite")
+
+    def whole_read(p: Path) -> None:
+        raise AssertionError(f"{p} was read whole: a closed file's record comes from its summary")
+
+    monkeypatch.setattr(spool_module, "read_trajectory", whole_read)
+    [result] = Uploader(spool, store, registry).run_once()
+    assert result.outcome == "registered" and result.record is not None
+    assert result.record.status == "ended" and result.record.reason == "test over" and not result.record.truncated
+    assert result.record.ticks == outcome.ticks == 30

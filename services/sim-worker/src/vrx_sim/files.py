@@ -6,10 +6,15 @@ import os
 from pathlib import Path
 
 
-def fsync_directory(directory: Path) -> None:
-    """Make new or renamed directory entries durable too: a fsynced file in an unsynced directory can vanish."""
-    fd = os.open(directory, os.O_RDONLY)
+def fsync_path(path: Path) -> None:
+    """fsync a closed file's contents, or a directory's entries (a fsynced file in an unsynced directory can
+    vanish: new or renamed entries need their directory synced too)."""
+    fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+fsync_file = fsync_path
+fsync_directory = fsync_path

@@ -21,6 +21,7 @@ from vrx_sim.control.ik import IKSolver
 from vrx_sim.control.inputs import InputGate
 from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError
+from vrx_sim.files import fsync_file
 from vrx_sim.physics import clear_warnings, step_checked
 from vrx_sim.recording import TrajectoryWriter
 from vrx_sim.world import World
@@ -82,6 +83,7 @@ class SimSession:
         campaign_id: str = "",
         flush_interval_ticks: int = 50,
         on_closed: Callable[[Path], object] | None = None,
+        finisher: Callable[[Callable[[], None]], object] | None = None,
     ) -> None:
         self.world = world
         self.mode = mode
@@ -90,6 +92,10 @@ class SimSession:
         self.out_dir = out_dir
         self.flush_interval_ticks = flush_interval_ticks
         self.on_closed = on_closed  # e.g. the spool's commit: a closed file is ready for upload
+        # Runs the slow end of closing a file (its fsync, then on_closed) elsewhere, e.g. on a worker's background
+        # thread: an fsync of a 12 MB file stalls for tens of ms, which a 100 Hz tick thread cannot. None: inline.
+        # The file itself is complete (outcome, summary, footer) when end_episode returns, either way.
+        self.finisher = finisher
         self.model = world.model
         self.data = mujoco.MjData(world.model)
         self.task = world.new_task()
@@ -236,9 +242,19 @@ class SimSession:
         )
         self._event(kind, reason)
         if self.writer is not None:
-            self.writer.close(self.outcome)
+            self.writer.close(self.outcome, durable=self.finisher is None)
             self.writer = None
-            self._closed()
+            if self.finisher is None:
+                self._closed()
+            else:
+                path = self.path
+                assert path is not None
+
+                def finish() -> None:
+                    fsync_file(path)
+                    self._closed(path)
+
+                self.finisher(finish)
         return self.outcome
 
     def abort(self) -> None:
@@ -250,9 +266,10 @@ class SimSession:
         self.outcome = EpisodeOutcome.interrupted(self.tick_count, self.episode_time, reason="aborted")
 
     # ---- internals ---------------------------------------------------------------------------------------
-    def _closed(self) -> None:
-        if self.on_closed is not None and self.path is not None:
-            self.on_closed(self.path)
+    def _closed(self, path: Path | None = None) -> None:
+        path = path or self.path
+        if self.on_closed is not None and path is not None:
+            self.on_closed(path)
 
     def _apply(self, cmd: Command) -> None:
         ix, robot = self.world.index, self.world.robot

@@ -354,3 +354,20 @@ def _matrix_builder(
         return out
 
     return matrix
+
+
+def read_summary(path: Path) -> tuple[EpisodeHeader, EpisodeOutcome] | None:
+    """Header and outcome of a cleanly closed trajectory, from its summary section alone (a few kB read: no
+    chunk, attachment or model is decoded); None for a file without a usable summary or without an outcome
+    (cut short, interrupted): read those with read_trajectory."""
+    from mcap.reader import SeekingReader
+
+    try:
+        with path.open("rb") as f:
+            found = {m.name: m.metadata for m in SeekingReader(f).iter_metadata()}
+        return (
+            EpisodeHeader.from_metadata(found[trajectory.METADATA_EPISODE]),
+            EpisodeOutcome.from_metadata(found[trajectory.METADATA_OUTCOME]),
+        )
+    except (McapError, KeyError, ValueError, struct.error):
+        return None

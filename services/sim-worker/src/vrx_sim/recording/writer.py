@@ -341,8 +341,9 @@ class TrajectoryWriter:
             counts[channel_id] = counts.get(channel_id, 0) + len(flat) // 2
             stats.message_count += len(flat) // 2
 
-    def close(self, outcome: EpisodeOutcome) -> None:
-        """Writes the outcome after the last chunk, then the summary and footer, and makes the file durable.
+    def close(self, outcome: EpisodeOutcome, durable: bool = True) -> None:
+        """Writes the outcome after the last chunk, then the summary and footer, and makes the file durable
+        (``durable=False`` leaves the fsync to the caller, e.g. off a real-time thread: files.fsync_file).
 
         The chunk in progress is closed first so that a file holding the outcome record holds every tick.
         """
@@ -354,7 +355,8 @@ class TrajectoryWriter:
             self._writer.add_metadata(trajectory.METADATA_OUTCOME, outcome.to_metadata())
             self._writer.finish()  # type: ignore[no-untyped-call]
             self._file.flush()
-            os.fsync(self._file.fileno())
+            if durable:
+                os.fsync(self._file.fileno())
         finally:
             self._file.close()
 

@@ -22,7 +22,7 @@ import re
 from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any
 
-from vrx_schemas.trajectory import STATUS_INTERRUPTED
+from vrx_schemas.trajectory import STATUS_INTERRUPTED, EpisodeHeader, EpisodeOutcome
 
 if TYPE_CHECKING:
     from vrx_sim.recording.reader import Trajectory
@@ -135,7 +135,15 @@ class TrajectoryRecord:
     @classmethod
     def from_trajectory(cls, traj: Trajectory, *, sha256: str, size_bytes: int) -> TrajectoryRecord:
         """The record of a file that was read with read_trajectory; the object key follows from its header."""
-        h, out = traj.header, traj.effective_outcome
+        return cls.from_parts(
+            traj.header, traj.effective_outcome, truncated=traj.truncated, sha256=sha256, size_bytes=size_bytes
+        )
+
+    @classmethod
+    def from_parts(
+        cls, h: EpisodeHeader, out: EpisodeOutcome, *, truncated: bool, sha256: str, size_bytes: int
+    ) -> TrajectoryRecord:
+        """The record of a file with header `h` and (effective) outcome `out`."""
         return cls(
             episode_id=h.episode_id,
             campaign_id=h.campaign_id,
@@ -153,5 +161,5 @@ class TrajectoryRecord:
             sha256=sha256,
             size_bytes=size_bytes,
             object_key=trajectory_key(h.campaign_id, h.task, h.episode_id),
-            truncated=traj.truncated,
+            truncated=truncated,
         )

@@ -250,7 +250,13 @@ class TrajectoryStore:
             raise StoreUnavailableError(f"get of {key!r} from {self!r} failed: {exc}") from exc
 
     def content_sha256(self, key: str) -> tuple[str, int]:
-        """sha256 and size of the stored bytes, streamed."""
+        """sha256 and size of the stored bytes, streamed (on the local folder store, hashed from the object's file:
+        the same bytes, without a Python loop over the stream's blocks)."""
+        if isinstance(self.store, LocalStore) and self.store.prefix is not None:
+            try:
+                return file_sha256(Path(self.store.prefix) / key)
+            except OSError as exc:
+                raise StoreUnavailableError(f"reading {key!r} from {self!r} failed: {exc}") from exc
         digest = hashlib.sha256()
         size = 0
         try:

@@ -150,11 +150,11 @@ def run_load_bench(
             "VRX_WORKER_DRAIN_TIMEOUT_S": "5",
             "VRX_SIM_DATA_DIR": str(root / f"worker{i}"),
         }
-        procs.append(
-            subprocess.Popen(
-                [sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        (root / f"worker{i}").mkdir(parents=True, exist_ok=True)
+        with (root / f"worker{i}" / "worker.log").open("wb") as log_file:  # JSON logs, tick stats included
+            procs.append(
+                subprocess.Popen([sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=log_file, stderr=log_file)
             )
-        )
     session: zenoh.Session | None = None
     echo_port = _free_port()
     echo = zenoh.open(ZenohSettings(connect=[], listen=[f"tcp/127.0.0.1:{echo_port}"]).config())

@@ -2,15 +2,22 @@
 
 Threads and who owns what:
 
-- the tick thread (one) owns every SimSession: it drains inputs into them (offer_input), ticks them, renders and
-  publishes their states, and executes control requests. Nothing else calls into a session that is ticking.
-- Zenoh's threads run the callbacks: they parse bytes and hand the results over through lock-free queues
-  (queue.SimpleQueue): operator inputs to the session's inbox, control requests to the tick thread's command
-  queue. Malformed bytes are counted and dropped there. The load queryable answers from counters directly.
-- one preparation thread does what would stall a tick: declaring and undeclaring a session's Zenoh entities,
-  compiling a (robot, task) world the process has not compiled yet, and creating a SimSession and starting its
-  episode (which writes the trajectory header and the 12 MB model attachment). A session being prepared is
-  marked pending by the tick thread, which leaves it alone until the result comes back on the command queue.
+- the tick thread (one) owns every SimSession: it drains each session's inputs from its Zenoh ring channel,
+  parses them (malformed bytes are counted and dropped) and offers them (offer_input), ticks the sessions, renders
+  their states, and executes control requests. Nothing else calls into a session that is ticking. Inputs wait in
+  Zenoh's own (native) ring buffer rather than in a Python callback, so Zenoh's threads do not take the GIL once
+  per input (72 Hz per operator) from the tick thread; the ring keeps the newest INBOX_LIMIT inputs of a session
+  whose ticks stall.
+- the sending thread makes the Zenoh calls the tick thread would wait on: every state and event put, then the
+  undeclaring of a closed session's entities, from one FIFO (so a session's states, its outcome event and its
+  undeclaring keep their order).
+- Zenoh's threads run the callbacks of the rare messages: control requests go to the tick thread's command queue
+  (queue.SimpleQueue); the load queryable answers from counters directly.
+- one preparation thread does what would stall a tick: declaring a session's Zenoh entities, compiling a (robot,
+  task) world the process has not compiled yet, creating a SimSession and starting its episode (which writes the
+  trajectory header and the 12 MB model attachment), and the end of closing an episode's file (its fsync, tens of
+  ms, and the spool commit). A session being prepared is marked pending by the tick thread, which leaves it alone
+  until the result comes back on the command queue.
 
 Per hosted session (keys from vrx_schemas.keys): a subscriber on session_input (OperatorInput), a publisher on
 session_state (SessionState every tick of a running episode, and the initial state at start), a queryable on
@@ -26,13 +33,14 @@ and stops the tick thread; wait() returns once that is done.
 
 from __future__ import annotations
 
+import functools
 import logging
 import queue
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -84,22 +92,19 @@ class HostedSession:
 
     session_id: str
     operator_id: str
-    inbox: queue.SimpleQueue[input_pb2.OperatorInput] = field(default_factory=queue.SimpleQueue)
     sim: SimSession | None = None
     pending: bool = False  # the preparation thread holds it (start/reset in progress): the tick thread waits
     closed: bool = False
     last_start: StartParams | None = None
     episode_id: str = ""
     last_activity_ns: int = 0  # monotonic; any input or control request
-    # counters written by Zenoh callbacks (under _lock) and by the tick thread
+    # counters (the tick thread writes them)
     received: int = 0
     malformed: int = 0
-    overflow: int = 0
     offered: int = 0
     accepted: int = 0
     states: int = 0
-    _lock: threading.Lock = field(default_factory=threading.Lock)
-    subscriber: Any = None
+    subscriber: Any = None  # a ring channel of input samples, drained by the tick thread
     state_pub: Any = None
     events_pub: Any = None
     control_q: Any = None
@@ -112,7 +117,6 @@ class HostedSession:
         return {
             "received": self.received,
             "malformed": self.malformed,
-            "overflow": self.overflow,
             "offered": self.offered,
             "accepted": self.accepted,
             "states": self.states,
@@ -195,6 +199,9 @@ class WorkerRuntime:
         self._ticking: list[HostedSession] = []  # tick thread only
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
         self._prep = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-prep")
+        # Zenoh calls for the sending thread (puts, undeclares), in the order the tick thread made them; None stops it
+        self._outgoing: queue.SimpleQueue[Callable[[], object] | None] = queue.SimpleQueue()
+        self._sender: threading.Thread | None = None
         self._scenes: set[str] = set()
         self._draining = False
         self._drain_deadline_ns: int | None = None
@@ -203,10 +210,8 @@ class WorkerRuntime:
         self._thread: threading.Thread | None = None
         self._token: Any = None
         self._worker_entities: list[Any] = []
-        self._count_lock = threading.Lock()
-        self.inputs_received = 0  # every session, since start (Zenoh callbacks, under _count_lock)
+        self.inputs_received = 0  # every session, since start (tick thread)
         self.malformed_inputs = 0
-        self.io_ns = 0  # Zenoh callback time (parse + hand-over) of inputs, off the tick thread
         self.episodes_started = 0
         self.episodes_ended = 0
 
@@ -226,6 +231,8 @@ class WorkerRuntime:
             robot, task = scene.split("/")
             self._prep.submit(self._preload, robot, task)
         self.scheduler.start()
+        self._sender = threading.Thread(target=self._send_loop, name=f"vrx-send-{wid}", daemon=True)
+        self._sender.start()
         self._thread = threading.Thread(target=self._run, name=f"vrx-tick-{wid}", daemon=True)
         self._thread.start()
         self._token = z.liveliness().declare_token(keys.worker_liveliness(wid))
@@ -282,21 +289,6 @@ class WorkerRuntime:
             draining=self._draining,
         )
 
-    def io_overhead_us(self) -> dict[str, float]:
-        """Mean per session-tick of the Zenoh side of a tick (inputs handed in, state rendered and published),
-        plus the callback time spent per received input off the tick thread."""
-        st = self.scheduler.stats()
-        s = st.stages_us
-        with self._count_lock:
-            received, io_ns = self.inputs_received - self.malformed_inputs, self.io_ns
-        return {
-            "inputs_us": s.get("inputs", 0.0),
-            "render_us": s.get("render", 0.0),
-            "publish_us": s.get("publish", 0.0),
-            "per_tick_us": s.get("inputs", 0.0) + s.get("render", 0.0) + s.get("publish", 0.0),
-            "callback_us_per_input": io_ns / max(received, 1) / 1e3,
-        }
-
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------
     def _on_load(self, query: zenoh.Query) -> None:
         # On its own key, not the query's: a wildcard query (every worker's load) gets one distinct reply each.
@@ -339,37 +331,6 @@ class WorkerRuntime:
             return
         self._commands.put(_Close(hosted, "session closed", query))
 
-    def _on_input(self, hosted: HostedSession, sample: zenoh.Sample) -> None:
-        t0 = time.perf_counter_ns()
-        hosted.last_activity_ns = self.clock()
-        try:
-            msg = input_pb2.OperatorInput.FromString(sample.payload.to_bytes())
-        except Exception as exc:  # DecodeError and anything a garbled buffer raises: count, drop, carry on
-            with hosted._lock:
-                hosted.received += 1
-                hosted.malformed += 1
-                first = hosted.malformed == 1
-            with self._count_lock:
-                self.inputs_received += 1
-                self.malformed_inputs += 1
-            if first:
-                log.warning(
-                    "malformed operator input dropped (further ones are only counted)",
-                    extra={"session_id": hosted.session_id, "error": str(exc), "bytes": len(sample.payload)},
-                )
-            return
-        with hosted._lock:
-            hosted.received += 1
-            overflow = hosted.inbox.qsize() >= INBOX_LIMIT
-            if overflow:
-                hosted.overflow += 1
-        if not overflow:
-            hosted.inbox.put(msg)
-        dt = time.perf_counter_ns() - t0
-        with self._count_lock:
-            self.inputs_received += 1
-            self.io_ns += dt
-
     def _on_control(self, hosted: HostedSession, query: zenoh.Query) -> None:
         hosted.last_activity_ns = self.clock()
         payload = query.payload
@@ -405,9 +366,9 @@ class WorkerRuntime:
     def _declare(self, hosted: HostedSession, query: zenoh.Query) -> None:
         z, sid = self.zenoh, hosted.session_id
         try:
-            hosted.state_pub = z.declare_publisher(keys.session_state(sid), express=True)
+            hosted.state_pub = z.declare_publisher(keys.session_state(sid))
             hosted.events_pub = z.declare_publisher(keys.session_events(sid))
-            hosted.subscriber = z.declare_subscriber(keys.session_input(sid), lambda s: self._on_input(hosted, s))
+            hosted.subscriber = z.declare_subscriber(keys.session_input(sid), zenoh.handlers.RingChannel(INBOX_LIMIT))
             hosted.control_q = z.declare_queryable(keys.session_control(sid), lambda q: self._on_control(hosted, q))
         except Exception as exc:
             log.exception("could not declare the session's entities", extra={"session_id": sid})
@@ -444,6 +405,7 @@ class WorkerRuntime:
                     campaign_id=params.campaign_id,
                     flush_interval_ticks=self.settings.flush_interval_ticks,
                     on_closed=self.spool.commit if self.spool else None,
+                    finisher=self._finish_file,
                 )
             sim.campaign_id = params.campaign_id
             sim.start_episode(params.seed)
@@ -455,6 +417,37 @@ class WorkerRuntime:
             self._commands.put(_Prepared(hosted, seq, query, None, f"start: internal error: {exc}"))
             return
         self._commands.put(_Prepared(hosted, seq, query, sim))
+
+    def _finish_file(self, finish: Callable[[], None]) -> None:
+        """Runs the end of an episode file's closing (fsync, spool commit) on the preparation thread, before any
+        later start of the same session; inline once that thread is shut down (the runtime is stopping)."""
+
+        def logged() -> None:
+            try:
+                finish()
+            except Exception:
+                log.exception("closing a trajectory file failed")
+
+        try:
+            self._prep.submit(logged)
+        except RuntimeError:
+            logged()
+
+    # ---- sending thread --------------------------------------------------------------------------------------
+    def _send(self, publisher: Any, payload: bytes) -> None:
+        """Hands a state or event to the sending thread (a Zenoh put from the tick thread took 40-75 us at the
+        median and up to milliseconds under load, against ~1 us here). One FIFO keeps every session's states,
+        events and finally the undeclaring of its entities in the order the tick thread made them."""
+        if publisher is not None:
+            self._outgoing.put(functools.partial(publisher.put, payload))
+
+    def _send_loop(self) -> None:
+        outgoing = self._outgoing
+        while (call := outgoing.get()) is not None:
+            try:
+                call()
+            except Exception:  # e.g. a put on a publisher that is gone: nobody listens any more
+                log.debug("a Zenoh call of the sending thread failed", exc_info=True)
 
     # ---- tick thread ---------------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -477,20 +470,41 @@ class WorkerRuntime:
         if info.index % self._stats_every == 0 and info.index and self._ticking:
             log.info("tick stats", extra={"sessions": len(self._ticking), **self.scheduler.stats().to_json()})
 
+    def _inputs(self, hosted: HostedSession) -> list[input_pb2.OperatorInput]:
+        """The inputs that arrived since the last tick, parsed; malformed ones are counted and dropped."""
+        subscriber = hosted.subscriber
+        if subscriber is None:
+            return []
+        out: list[input_pb2.OperatorInput] = []
+        before = hosted.received
+        while (sample := subscriber.try_recv()) is not None:
+            hosted.received += 1
+            try:
+                out.append(input_pb2.OperatorInput.FromString(sample.payload.to_bytes()))
+            except Exception as exc:  # DecodeError and anything a garbled buffer raises: count, drop, carry on
+                hosted.malformed += 1
+                self.malformed_inputs += 1
+                if hosted.malformed == 1:
+                    log.warning(
+                        "malformed operator input dropped (further ones are only counted)",
+                        extra={"session_id": hosted.session_id, "error": str(exc), "bytes": len(sample.payload)},
+                    )
+        if hosted.received > before:
+            hosted.last_activity_ns = self.clock()
+            self.inputs_received += hosted.received - before
+        return out
+
     def _tick_session(self, hosted: HostedSession) -> None:
         sim = hosted.sim
-        inbox = hosted.inbox
-        if sim is None or hosted.pending or not sim.active:
-            while not inbox.empty():  # between episodes: the headset streams on, nothing to apply it to
-                inbox.get_nowait()
-            return
         clock, sched = time.perf_counter_ns, self.scheduler
         t0 = clock()
-        offered = accepted = 0
-        while not inbox.empty():
-            offered += 1
-            accepted += sim.offer_input(inbox.get_nowait())
-        hosted.offered += offered
+        inputs = self._inputs(hosted)
+        if sim is None or hosted.pending or not sim.active:
+            return  # between episodes: the headset streams on, nothing to apply them to
+        accepted = 0
+        for msg in inputs:
+            accepted += sim.offer_input(msg)
+        hosted.offered += len(inputs)
         hosted.accepted += accepted
         t1 = clock()
         tm = sim.timings
@@ -506,7 +520,7 @@ class WorkerRuntime:
         t2 = clock()
         state = session_state(sim, result)
         t3 = clock()
-        hosted.state_pub.put(state.SerializeToString())
+        self._send(hosted.state_pub, state.SerializeToString())
         hosted.states += 1
         t4 = clock()
         sched.add_stage("inputs", t1 - t0)
@@ -600,11 +614,10 @@ class WorkerRuntime:
             _reply(cmd.query, cmd.seq, False, "session closed" if hosted.closed else f"{DRAINING}: no new episodes")
             return
         hosted.episode_id = header.episode_id
-        while not hosted.inbox.empty():  # inputs sent before the start belong to no episode
-            hosted.inbox.get_nowait()
+        self._inputs(hosted)  # inputs sent before the start belong to no episode
         self.episodes_started += 1
         self._publish_event(hosted, episode_pb2.EVENT_KIND_STARTED, f"task={header.task} seed={header.seed}")
-        hosted.state_pub.put(session_state(sim, None).SerializeToString())  # tick 0: the scene before input
+        self._send(hosted.state_pub, session_state(sim, None).SerializeToString())  # tick 0: before any input
         _reply(cmd.query, cmd.seq, True, episode_id=header.episode_id)
         log.info(
             "episode started",
@@ -623,7 +636,7 @@ class WorkerRuntime:
         tick, t = (sim.tick_count, sim.episode_time) if sim is not None else (0, 0.0)
         ev = episode_pb2.EpisodeEvent(tick=tick, time=t, kind=kind, detail=detail)  # type: ignore[arg-type]
         if hosted.events_pub is not None:
-            hosted.events_pub.put(ev.SerializeToString())
+            self._send(hosted.events_pub, ev.SerializeToString())
 
     def _publish_outcome(self, hosted: HostedSession) -> None:
         sim = hosted.sim
@@ -662,7 +675,7 @@ class WorkerRuntime:
             self._ticking.remove(hosted)
         with self._lock:
             self.sessions.pop(hosted.session_id, None)
-        self._prep.submit(self._undeclare, hosted)
+        self._outgoing.put(functools.partial(self._undeclare, hosted))  # after its last event went out
         _reply(query, 0, True, episode_id=hosted.episode_id)
         log.info("session closed", extra={"session_id": hosted.session_id, "reason": reason, **hosted.counters()})
 
@@ -719,4 +732,7 @@ class WorkerRuntime:
             st = self.scheduler.stats()
             log.info("worker stopped", extra={"worker_id": self.worker_id, **st.to_json()})
         finally:
+            self._outgoing.put(None)
+            if self._sender is not None:
+                self._sender.join(5.0)
             self._stopped.set()
