@@ -96,6 +96,30 @@ def test_scheduler_counts_late_ticks_and_catches_up_without_skipping() -> None:
     assert st.max_lateness_ms == pytest.approx(25.0)  # tick 6: due at 60 ms, started at 85
 
 
+def test_idle_ticks_do_not_catch_up_and_are_never_late() -> None:
+    clock = FakeClock()
+    sched = DeadlineScheduler(period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep)
+    sched.start()
+    infos: list[TickInfo] = []
+
+    def tick(info: TickInfo) -> None:
+        infos.append(info)
+        clock.now += 100_000_000 if info.index == 2 else 1_000_000  # tick 2 stalls 100 ms (a scene compiling)
+
+    for _ in range(6):  # idle: no session runs
+        sched.run_once(tick, working=False)
+    # after the stall the idle loop starts again from now: no burst of 10 overdue empty ticks, none late
+    assert infos[3].started_ns == infos[2].started_ns + 100_000_000 and infos[3].lateness_ns == 0
+    assert [i.late for i in infos] == [False] * 6
+    for _ in range(4):  # sessions run: a 100 ms stall now makes the following ticks late, and they catch up
+        sched.run_once(tick, working=True)
+    st = sched.stats(clock.now)
+    assert st.ticks == 10 and st.working_ticks == 4 and st.late_ticks == 0 and st.late_pct == 0.0
+    clock.now += 35_000_000
+    sched.run_once(tick, working=True)
+    assert infos[-1].late and sched.stats(clock.now).late_pct == pytest.approx(20.0)  # 1 of 5 working ticks
+
+
 def test_scheduler_reports_backlog_and_stage_timings() -> None:
     sched = DeadlineScheduler(period_s=0.01, clock=lambda: 0, stages=("physics",))
     sched.start(0)

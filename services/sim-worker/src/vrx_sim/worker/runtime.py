@@ -452,11 +452,15 @@ class WorkerRuntime:
     # ---- tick thread ---------------------------------------------------------------------------------------
     def _run(self) -> None:
         try:
-            self.scheduler.run(self._tick, self._drained)
+            self.scheduler.run(self._tick, self._drained, self._working)
         except Exception:
             log.exception("tick loop failed: ending every episode")
         finally:
             self._finish()
+
+    def _working(self) -> bool:
+        """Whether the next tick simulates anything (an episode is running): only those ticks can be late."""
+        return any(h.running for h in self._ticking)
 
     def _tick(self, info: TickInfo) -> None:
         clock, sched = time.perf_counter_ns, self.scheduler

@@ -6,6 +6,11 @@ that starts more than `tolerance` after its deadline is counted late; when the l
 GC pause, a loaded machine), the due ticks run back to back until it has caught up: ticks are never skipped,
 so simulated time and wall time stay equal and every input is applied in the tick it was due.
 
+A tick with no work (the caller says so: no session running) is idle: nothing is simulated in it, so an idle tick
+that finds the loop behind does not make it catch up (the deadlines are re-anchored at that moment), and idle
+ticks are neither counted late nor counted in the late percentage (which is the share of working ticks that
+started late: what operators see).
+
 The logic is separate from time: the clock (integer nanoseconds) and the sleep are passed in, so tests drive
 the scheduler with a fake clock and production uses time.perf_counter_ns and time.sleep.
 """
@@ -43,7 +48,8 @@ class SchedulerStats:
 
     ticks: int
     late_ticks: int
-    late_pct: float
+    late_pct: float  # of working ticks
+    working_ticks: int
     tick_rate_hz: float  # measured from the tick starts of the last rate window (one second)
     backlog: int  # ticks due now and not yet run (0 when on time)
     max_backlog: int  # the most ticks that were overdue behind a starting tick (0: never more than one late)
@@ -82,6 +88,7 @@ class DeadlineScheduler:
         self.t0_ns: int | None = None
         self.next_deadline_ns = 0
         self.ticks = 0
+        self.working_ticks = 0
         self.late_ticks = 0
         self.max_backlog = 0
         self.max_lateness_ns = 0
@@ -113,15 +120,19 @@ class DeadlineScheduler:
             return 0
         return (now_ns - self.next_deadline_ns) // self.period_ns + 1
 
-    def begin(self, now_ns: int) -> TickInfo:
+    def begin(self, now_ns: int, working: bool = True) -> TickInfo:
         """Account for the start of the next tick at now_ns and advance the deadline by exactly one period.
 
-        Called early (before the deadline) it still runs the tick: the caller decides when to wait."""
+        Called early (before the deadline) it still runs the tick: the caller decides when to wait. An idle tick
+        (working=False) that is behind re-anchors the deadlines at now_ns instead of catching up."""
         if self.t0_ns is None:
             self.start(now_ns)
+        if not working and now_ns - self.next_deadline_ns > self.tolerance_ns:
+            self.next_deadline_ns = now_ns
         deadline = self.next_deadline_ns
         lateness = now_ns - deadline
-        late = lateness > self.tolerance_ns
+        late = working and lateness > self.tolerance_ns
+        self.working_ticks += working
         if late:
             self.late_ticks += 1
             self.max_backlog = max(self.max_backlog, self.backlog(now_ns) - 1)
@@ -159,7 +170,8 @@ class DeadlineScheduler:
         return SchedulerStats(
             ticks=n,
             late_ticks=self.late_ticks,
-            late_pct=100.0 * self.late_ticks / n if n else 0.0,
+            late_pct=100.0 * self.late_ticks / self.working_ticks if self.working_ticks else 0.0,
+            working_ticks=self.working_ticks,
             tick_rate_hz=self.tick_rate_hz,
             backlog=self.backlog(now) if self.started else 0,
             max_backlog=self.max_backlog,
@@ -170,20 +182,22 @@ class DeadlineScheduler:
         )
 
     # ---- with time ------------------------------------------------------------------------------------------
-    def run_once(self, tick: Callable[[TickInfo], object]) -> TickInfo:
-        """Wait for the next deadline (not at all when behind), then run one tick."""
+    def run_once(self, tick: Callable[[TickInfo], object], working: bool = True) -> TickInfo:
+        """Wait for the next deadline (not at all when behind), then run one tick (idle: see begin)."""
         if self.t0_ns is None:
             self.start()
         now = self.clock()
         while (wait := self.wait_ns(now)) > 0:
             self.sleep(wait / NS_PER_S)
             now = self.clock()
-        info = self.begin(now)
+        info = self.begin(now, working)
         tick(info)
         self.end(info, self.clock())
         return info
 
-    def run(self, tick: Callable[[TickInfo], object], stop: Callable[[], bool]) -> None:
-        """Run ticks until stop() is true (checked before each tick)."""
+    def run(
+        self, tick: Callable[[TickInfo], object], stop: Callable[[], bool], working: Callable[[], bool] = lambda: True
+    ) -> None:
+        """Run ticks until stop() is true (checked before each tick); working() says whether the next one has work."""
         while not stop():
-            self.run_once(tick)
+            self.run_once(tick, working())
