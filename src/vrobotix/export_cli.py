@@ -59,7 +59,7 @@ def export(
     from vrx_replay.exporters import ExportError
     from vrx_replay.pipeline import ReplayConfig
     from vrx_schemas.tasks import assign_split
-    from vrx_sim.recording import TrajectoryError, read_trajectory
+    from vrx_sim.recording import TrajectoryError, read_summary, read_trajectory
     from vrx_sim.storage.store import open_store
 
     width, height = _size(size)
@@ -69,18 +69,23 @@ def export(
     members: list[Member] = []
     skipped = 0
     for path in files:
-        try:
-            traj = read_trajectory(path)
-        except TrajectoryError as exc:
-            console.print(f"[yellow]skipping {path}: {exc}[/]")
+        # A closed file's summary names its episode and outcome (~1 ms); only files cut short are read whole here.
+        # Each member is read whole once, by its replay.
+        summary = read_summary(path)
+        if summary is None:
+            try:
+                traj = read_trajectory(path)
+            except TrajectoryError as exc:
+                console.print(f"[yellow]skipping {path}: {exc}[/]")
+                skipped += 1
+                continue
+            summary = traj.header, traj.effective_outcome
+            del traj
+        header, outcome = summary
+        if not include_failed and not outcome.success:
             skipped += 1
             continue
-        if not include_failed and not traj.effective_outcome.success:
-            skipped += 1
-            continue
-        episode_id = traj.header.episode_id
-        members.append(Member(episode_id, path, assign_split(episode_id, seed, validation)))
-        del traj
+        members.append(Member(header.episode_id, path, assign_split(header.episode_id, seed, validation)))
     if not members:
         console.print(f"[red]no episode of {dataset} to export[/] ({skipped} skipped; --include-failed exports all)")
         raise typer.Exit(2)
