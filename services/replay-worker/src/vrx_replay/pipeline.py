@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import hashlib
 import math
 import os
 import queue
@@ -141,7 +140,7 @@ def load(path: Path, fps: float) -> Source:
         raise ReplayError(f"{path}: the trajectory holds no recorded tick; nothing to replay")
     if not traj.model_mjb:
         raise ReplayError(f"{path}: the file was cut before its model attachment; it cannot be replayed")
-    if hashlib.sha256(traj.model_mjb).hexdigest() != traj.header.model_sha256:
+    if not traj.model_intact:
         raise ReplayError(f"{path}: the carried model does not hash to the header's model_sha256; file corrupted")
     try:
         robot = load_description(traj.header.robot)

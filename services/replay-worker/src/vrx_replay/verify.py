@@ -11,7 +11,6 @@ The paper's metrics are computed from the file as well, for the API's listing.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,7 +68,7 @@ def verify_trajectory(traj: Trajectory, *, resim: bool = True) -> VerifyReport:
                 "message": "the file carries no model (truncated before its attachments)",
             }
         )
-    elif hashlib.sha256(traj.model_mjb).hexdigest() != traj.header.model_sha256:
+    elif not traj.model_intact:
         problems.append(
             {
                 "code": "model",

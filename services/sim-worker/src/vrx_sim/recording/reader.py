@@ -16,6 +16,7 @@ A file whose footer is intact but whose records do not frame up to it is corrupt
 
 from __future__ import annotations
 
+import hashlib
 import struct
 import zlib
 from collections.abc import Callable
@@ -78,6 +79,11 @@ class Trajectory:
     statuses: list[state_pb2.TaskStatus] = field(repr=False)
     inputs: list[input_pb2.OperatorInput] = field(repr=False)
     events: list[episode_pb2.EpisodeEvent] = field(repr=False)
+
+    @property
+    def model_intact(self) -> bool:
+        """The carried model hashes to the header's model_sha256: it is the model the episode ran on."""
+        return hashlib.sha256(self.model_mjb).hexdigest() == self.header.model_sha256
 
     @property
     def interrupted(self) -> bool:
