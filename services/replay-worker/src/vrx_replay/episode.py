@@ -96,6 +96,24 @@ class EpisodeData:
     def __len__(self) -> int:
         return int(self.timestamps.shape[0])
 
+    def metadata(self, split: str) -> dict[str, Any]:
+        """What every exporter records of the episode next to its data (scalars only)."""
+        return {
+            "episode_id": self.episode_id,
+            "campaign_id": self.campaign_id,
+            "operator_id": self.operator_id,
+            "robot": self.robot,
+            "task": self.task,
+            "instruction": self.instruction,
+            "control_mode": self.control_mode,
+            "seed": self.seed,
+            "success": self.success,
+            "interrupted": self.interrupted,
+            "fps": self.fps,
+            "source_hz": self.source_hz,
+            "split": split,
+        }
+
     @property
     def duration_s(self) -> float:
         return float(self.timestamps[-1]) if len(self) else 0.0

@@ -154,19 +154,7 @@ def demo_attrs(episode: EpisodeData, split: str) -> dict[str, Any]:
     return {
         "num_samples": len(episode),
         "model_file": episode_model_file(episode),
-        "episode_id": episode.episode_id,
-        "campaign_id": episode.campaign_id,
-        "operator_id": episode.operator_id,
-        "robot": episode.robot,
-        "task": episode.task,
-        "instruction": episode.instruction,
-        "control_mode": episode.control_mode,
-        "seed": episode.seed,
-        "success": episode.success,
-        "interrupted": episode.interrupted,
-        "fps": episode.fps,
-        "source_hz": episode.source_hz,
-        "split": split,
+        **episode.metadata(split),
         "header": json.dumps(episode.header, sort_keys=True, default=str),
     }
 
