@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import os
 import signal
@@ -281,6 +282,7 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     assert len(traj.inputs) > 0.5 * report.inputs_sent  # applied inputs are recorded (the newest per tick)
     st = worker.runtime.stats()
     assert st.ticks > 300 and st.stages_us["publish"] > 0
+    assert gc.get_freeze_count() > 10_000  # the session's long-lived objects are out of the collector's way
 
 
 def test_malformed_input_is_counted_and_the_session_carries_on(make_worker: Callable[..., Worker]) -> None:

@@ -34,6 +34,7 @@ and stops the tick thread; wait() returns once that is done.
 from __future__ import annotations
 
 import functools
+import gc
 import logging
 import queue
 import threading
@@ -360,6 +361,10 @@ class WorkerRuntime:
             new = scene not in self._scenes
             self._scenes.add(scene)
         if new:
+            # Everything loaded so far (modules, the compiled world) lives as long as the process: into the
+            # collector's permanent generation, so that a full collection no longer scans it (it stopped every
+            # thread, the tick thread too, for ~70 ms). Sessions are not frozen: a frozen cycle is never freed.
+            gc.freeze()
             log.info("scene compiled", extra={"scene": scene, "seconds": round(time.perf_counter() - t0, 3)})
         return world
 
