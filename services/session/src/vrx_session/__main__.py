@@ -7,6 +7,7 @@ the worker sessions stay up, so clients that reconnect to the restarted service 
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import signal
 import sys
@@ -21,6 +22,7 @@ log = logging.getLogger("vrx_session")
 async def serve(settings: SessionSettings) -> None:
     app = build(settings)
     await app.start()
+    gc.freeze()  # what start-up loaded lives as long as the process: full collections no longer stall the gateway
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -10,6 +10,7 @@ latency is input sent -> state received through gateway and Zenoh both ways.
 from __future__ import annotations
 
 import asyncio
+import gc
 import statistics
 import tempfile
 import time
@@ -127,6 +128,7 @@ def run_gateway_load_bench(
             await sampler
             return out
 
+        gc.freeze()  # as the Zenoh benchmark: the set-up stays, full collections would stall the headsets' timing
         reports, errors = asyncio.run(main())
         done = True
         loads = _loads(observer)

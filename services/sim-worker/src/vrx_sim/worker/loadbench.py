@@ -8,6 +8,7 @@ in the same run as the baseline. Workers are then drained, so their trajectories
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -194,6 +195,7 @@ def run_load_bench(
                     errors[0] += 1
 
         threads = [threading.Thread(target=operator, args=(k,), daemon=True) for k in range(operators)]
+        gc.freeze()  # the set-up (recordings, imports) stays: full collections would stall the headsets' timing
         for t in threads:
             t.start()
         rates: list[float] = []  # sampled once a second while the operators play: the rate they experience
