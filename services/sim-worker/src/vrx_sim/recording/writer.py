@@ -42,7 +42,7 @@ import zstandard
 from google.protobuf.message import Message as ProtoMessage
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Channel, ChunkIndex, Schema, Statistics
+from mcap.records import AttachmentIndex, Channel, ChunkIndex, Schema, Statistics
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -103,17 +103,24 @@ class _WriterIndexes:
 
     statistics: Statistics
     chunk_indexes: list[ChunkIndex]
+    attachment_indexes: list[AttachmentIndex]
 
     @staticmethod
     def of(writer: Writer) -> _WriterIndexes:
         statistics = getattr(writer, "_Writer__statistics", None)
         chunk_indexes = getattr(writer, "_Writer__chunk_indices", None)
-        if not isinstance(statistics, Statistics) or not isinstance(chunk_indexes, list):
+        attachment_indexes = getattr(writer, "_Writer__attachment_indexes", None)
+        if (
+            not isinstance(statistics, Statistics)
+            or not isinstance(chunk_indexes, list)
+            or not isinstance(attachment_indexes, list)
+        ):
             raise ImportError(
-                f"vrx_sim.recording hands its chunks to mcap.writer.Writer through the private attributes "
-                f"__statistics and __chunk_indices, which mcap {mcap.__version__} does not have as expected"
+                f"vrx_sim.recording hands its chunks and attachments to mcap.writer.Writer through the private "
+                f"attributes __statistics, __chunk_indices and __attachment_indexes, which mcap "
+                f"{mcap.__version__} does not have as expected"
             )
-        return _WriterIndexes(statistics, chunk_indexes)
+        return _WriterIndexes(statistics, chunk_indexes, attachment_indexes)
 
 
 _WriterIndexes.of(Writer(io.BytesIO()))  # fail at import, not in the middle of an episode
@@ -201,9 +208,7 @@ class TrajectoryWriter:
             self._chunk = _Chunk(definitions.end())  # type: ignore[no-untyped-call]
             self._writer.add_metadata(trajectory.METADATA_EPISODE, header.to_metadata())
             now = time.time_ns()
-            self._writer.add_attachment(
-                now, now, trajectory.ATTACHMENT_MODEL_MJB, trajectory.MEDIA_MJB, bytes(model_mjb_zst)
-            )
+            self._add_attachment(now, trajectory.ATTACHMENT_MODEL_MJB, trajectory.MEDIA_MJB, model_mjb_zst)
             self._writer.add_attachment(
                 now, now, trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, model_xml.encode()
             )
@@ -375,6 +380,33 @@ class TrajectoryWriter:
             pass
         finally:
             self._file.close()
+
+    def _add_attachment(self, time_ns: int, name: str, media_type: str, data: bytes) -> None:
+        """What ``Writer.add_attachment(time_ns, time_ns, name, media_type, data)`` writes, byte for byte, without
+        its copies of the data: mcap builds the record in memory (four copies of the 12 MB model, all holding
+        the GIL for ~10 ms, which a worker's tick thread waits out); here the data goes to the file as it is and
+        its CRC is computed without the GIL."""
+        self._writer.flush()  # type: ignore[no-untyped-call]  # what the writer buffered goes first
+        offset = self._file.tell()
+        head = RecordBuilder()
+        head.write8(time_ns)
+        head.write8(time_ns)
+        head.write_prefixed_string(name)
+        head.write_prefixed_string(media_type)
+        head.write8(len(data))
+        fields = head.end()  # type: ignore[no-untyped-call]
+        crc = zlib.crc32(data, zlib.crc32(fields))
+        length = len(fields) + len(data) + 4
+        self._file.write(bytes([Opcode.ATTACHMENT]) + _U64.pack(length) + fields)
+        self._file.write(data)
+        self._file.write(struct.pack("<I", crc))
+        self._indexes.statistics.attachment_count += 1
+        self._indexes.attachment_indexes.append(
+            AttachmentIndex(
+                offset=offset, length=9 + length, create_time=time_ns, log_time=time_ns, data_size=len(data),
+                name=name, media_type=media_type,
+            )
+        )  # fmt: skip
 
     def _sync(self) -> None:
         self._writer.flush()  # type: ignore[no-untyped-call]
