@@ -10,7 +10,7 @@ Threads and who owns what:
   whose ticks stall.
 - the sending thread makes the Zenoh calls the tick thread would wait on: every state and event put, then the
   undeclaring of a closed session's entities, from one FIFO (so a session's states, its outcome event and its
-  undeclaring keep their order).
+  undeclaring keep their order), handed over as one list per tick (one GIL hand-over per tick).
 - Zenoh's threads run the callbacks of the rare messages: control requests go to the tick thread's command queue
   (queue.SimpleQueue); the load queryable answers from counters directly.
 - one preparation thread does what would stall a tick: declaring a session's Zenoh entities, compiling a (robot,
@@ -200,8 +200,10 @@ class WorkerRuntime:
         self._ticking: list[HostedSession] = []  # tick thread only
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
         self._prep = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-prep")
-        # Zenoh calls for the sending thread (puts, undeclares), in the order the tick thread made them; None stops it
-        self._outgoing: queue.SimpleQueue[Callable[[], object] | None] = queue.SimpleQueue()
+        # Zenoh calls for the sending thread (puts, undeclares), one list per tick in the order the tick thread made
+        # them; None stops it. _batch collects the current tick's (tick thread only).
+        self._outgoing: queue.SimpleQueue[list[Callable[[], object]] | None] = queue.SimpleQueue()
+        self._batch: list[Callable[[], object]] = []
         self._sender: threading.Thread | None = None
         self._scenes: set[str] = set()
         self._draining = False
@@ -440,19 +442,29 @@ class WorkerRuntime:
 
     # ---- sending thread --------------------------------------------------------------------------------------
     def _send(self, publisher: Any, payload: bytes) -> None:
-        """Hands a state or event to the sending thread (a Zenoh put from the tick thread took 40-75 us at the
-        median and up to milliseconds under load, against ~1 us here). One FIFO keeps every session's states,
-        events and finally the undeclaring of its entities in the order the tick thread made them."""
+        """Queues a state or event for the sending thread (a Zenoh put from the tick thread took 40-75 us at the
+        median and up to milliseconds under load). One FIFO keeps every session's states, events and finally the
+        undeclaring of its entities in the order the tick thread made them; the tick's calls go over as one
+        list at its end, so the two threads trade the GIL once per tick, not once per session."""
         if publisher is not None:
-            self._outgoing.put(functools.partial(publisher.put, payload))
+            self._batch.append(functools.partial(publisher.put, payload))
+
+    def _flush_sends(self) -> None:
+        """Hands the tick's queued calls over. Once per tick: handing them over sooner (every 1 ms) made both
+        threads trade the GIL often enough to slow every stage of the tick by ~30 % (14 operators: 21 % late
+        ticks instead of 5 %), for no gain in latency."""
+        if self._batch:
+            self._outgoing.put(self._batch)
+            self._batch = []
 
     def _send_loop(self) -> None:
         outgoing = self._outgoing
-        while (call := outgoing.get()) is not None:
-            try:
-                call()
-            except Exception:  # e.g. a put on a publisher that is gone: nobody listens any more
-                log.debug("a Zenoh call of the sending thread failed", exc_info=True)
+        while (batch := outgoing.get()) is not None:
+            for call in batch:
+                try:
+                    call()
+                except Exception:  # e.g. a put on a publisher that is gone: nobody listens any more
+                    log.debug("a Zenoh call of the sending thread failed", exc_info=True)
 
     # ---- tick thread ---------------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -476,6 +488,7 @@ class WorkerRuntime:
             self._tick_session(hosted)
         if info.index % self.physics.tick_hz == 0:
             self._reap_idle()
+        self._flush_sends()
         if info.index % self._stats_every == 0 and info.index and self._ticking:
             log.info("tick stats", extra={"sessions": len(self._ticking), **self.scheduler.stats().to_json()})
 
@@ -684,7 +697,7 @@ class WorkerRuntime:
             self._ticking.remove(hosted)
         with self._lock:
             self.sessions.pop(hosted.session_id, None)
-        self._outgoing.put(functools.partial(self._undeclare, hosted))  # after its last event went out
+        self._batch.append(functools.partial(self._undeclare, hosted))  # after its last event went out
         _reply(query, 0, True, episode_id=hosted.episode_id)
         log.info("session closed", extra={"session_id": hosted.session_id, "reason": reason, **hosted.counters()})
 
@@ -741,6 +754,7 @@ class WorkerRuntime:
             st = self.scheduler.stats()
             log.info("worker stopped", extra={"worker_id": self.worker_id, **st.to_json()})
         finally:
+            self._flush_sends()
             self._outgoing.put(None)
             if self._sender is not None:
                 self._sender.join(5.0)
