@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import shutil
 import statistics
 import tempfile
 import time
@@ -138,14 +139,17 @@ def run_gateway_load_bench(
         for s in (observer, echo):
             if s is not None:
                 s.close()  # type: ignore[no-untyped-call]
-    return LoadBenchResult.summarize(
-        operators=operators,
-        workers=workers,
-        seconds=seconds,
-        rates=rates,
-        loads=loads,
-        reports=reports,
-        rtt_us=rtt,
-        registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
-        client_errors=errors,
-    )
+    try:
+        return LoadBenchResult.summarize(
+            operators=operators,
+            workers=workers,
+            seconds=seconds,
+            rates=rates,
+            loads=loads,
+            reports=reports,
+            rtt_us=rtt,
+            registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
+            client_errors=errors,
+        )
+    finally:
+        shutil.rmtree(root, ignore_errors=True)  # the run's data folder: ~12 MB of trajectory per episode

@@ -3,7 +3,8 @@
 Workers run as real processes (python -m vrx_sim.worker), each listening on its own loopback port; the fake
 headsets (HeadsetClient, scripted operators at 72 Hz) run in this process, one thread each, and play episodes
 back to back for the given time. The bare Zenoh round trip (a queryable echo on the same network) is measured
-in the same run as the baseline. Workers are then drained, so their trajectories are uploaded and registered.
+in the same run as the baseline. Workers are then drained, so their trajectories are uploaded and registered;
+the run's folder (trajectories, worker logs) is removed once they are counted.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import gc
 import math
 import os
+import shutil
 import signal
 import socket
 import statistics
@@ -217,14 +219,17 @@ def run_load_bench(
             session.close()  # type: ignore[no-untyped-call]
         echo_queryable.undeclare()  # type: ignore[no-untyped-call]
         echo.close()  # type: ignore[no-untyped-call]
-    return LoadBenchResult.summarize(
-        operators=operators,
-        workers=workers,
-        seconds=seconds,
-        rates=rates,
-        loads=loads,
-        reports=reports,
-        rtt_us=rtt,
-        registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
-        client_errors=errors[0],
-    )
+    try:
+        return LoadBenchResult.summarize(
+            operators=operators,
+            workers=workers,
+            seconds=seconds,
+            rates=rates,
+            loads=loads,
+            reports=reports,
+            rtt_us=rtt,
+            registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
+            client_errors=errors[0],
+        )
+    finally:
+        shutil.rmtree(root, ignore_errors=True)  # the run's trajectories: ~12 MB per episode
