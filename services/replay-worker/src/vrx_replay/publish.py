@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from obstore.exceptions import BaseError, NotFoundError
 from obstore.store import ObjectStore
 
 from vrx_replay.errors import ReplayError
+from vrx_sim.files import fsync_path
 
 MANIFEST = "MANIFEST.json"
 MANIFEST_VERSION = 1
@@ -145,15 +145,7 @@ def _fsync_local(store: ObjectStore, keys: list[str]) -> None:
     folders = set()
     for key in keys:
         path = Path(str(root)) / key
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        fsync_path(path)
         folders.add(path.parent)
     for folder in folders:
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        fsync_path(folder)

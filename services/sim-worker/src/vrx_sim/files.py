@@ -14,7 +14,3 @@ def fsync_path(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
-fsync_file = fsync_path
-fsync_directory = fsync_path

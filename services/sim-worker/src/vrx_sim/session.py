@@ -21,7 +21,7 @@ from vrx_sim.control.ik import IKSolver
 from vrx_sim.control.inputs import InputGate
 from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError
-from vrx_sim.files import fsync_file
+from vrx_sim.files import fsync_path
 from vrx_sim.physics import clear_warnings, step_checked
 from vrx_sim.recording import TrajectoryWriter
 from vrx_sim.world import World
@@ -251,7 +251,7 @@ class SimSession:
                 assert path is not None
 
                 def finish() -> None:
-                    fsync_file(path)
+                    fsync_path(path)
                     self._closed(path)
 
                 self.finisher(finish)

@@ -50,7 +50,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
-from vrx_sim.files import fsync_directory
+from vrx_sim.files import fsync_path
 
 # Message classes of the channels, by topic; must match trajectory.CHANNELS (checked at import).
 _MESSAGE_TYPES: dict[str, type[ProtoMessage]] = {
@@ -213,7 +213,7 @@ class TrajectoryWriter:
                 now, now, trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, model_xml.encode()
             )
             self._sync()
-            fsync_directory(self.path.parent)
+            fsync_path(self.path.parent)
         except BaseException:
             # Nothing was recorded yet: remove the stub so that a retry can create the file again.
             self._closed = True
@@ -348,7 +348,7 @@ class TrajectoryWriter:
 
     def close(self, outcome: EpisodeOutcome, durable: bool = True) -> None:
         """Writes the outcome after the last chunk, then the summary and footer, and makes the file durable
-        (``durable=False`` leaves the fsync to the caller, e.g. off a real-time thread: files.fsync_file).
+        (``durable=False`` leaves the fsync to the caller, e.g. off a real-time thread: files.fsync_path).
 
         The chunk in progress is closed first so that a file holding the outcome record holds every tick.
         """

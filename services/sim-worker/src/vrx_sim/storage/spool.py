@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vrx_sim.errors import VrxSimError
-from vrx_sim.files import fsync_directory
+from vrx_sim.files import fsync_path
 from vrx_sim.recording.reader import read_summary, read_trajectory
 from vrx_sim.storage.layout import TRAJECTORY_SUFFIX, TrajectoryRecord
 from vrx_sim.storage.registry import RegistrationConflictError, TrajectoryRegistry, UnavailableError
@@ -129,7 +129,7 @@ def _write_atomic(path: Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     tmp.replace(path)
-    fsync_directory(path.parent)
+    fsync_path(path.parent)
 
 
 class Spool:
@@ -178,7 +178,7 @@ class Spool:
         if target.exists():
             raise SpoolError(f"{target} already exists: a trajectory of that name awaits upload")
         path.rename(target)
-        fsync_directory(self.ready_dir)
+        fsync_path(self.ready_dir)
         return target
 
     # ---- startup ----------------------------------------------------------------------------------------
@@ -203,7 +203,7 @@ class Spool:
                 report.quarantined.append(Quarantined(self.quarantine(path, reason, RECORDING), reason))
                 continue
             path.rename(target)
-            fsync_directory(self.ready_dir)
+            fsync_path(self.ready_dir)
             self.save_state(state)
             report.recovered.append(target)
             log.info("recovered %s from a stopped worker", target)
@@ -260,11 +260,11 @@ class Spool:
                 state_path.replace(self.done_dir / state_path.name)
             target = self.done_dir / name
             path.replace(target)
-            fsync_directory(self.ready_dir)
+            fsync_path(self.ready_dir)
             return target
         state_path.unlink(missing_ok=True)
         path.unlink()
-        fsync_directory(self.ready_dir)
+        fsync_path(self.ready_dir)
         return None
 
     def quarantine(self, path: Path, reason: str, source: str = READY, state: ItemState | None = None) -> Path:
@@ -284,7 +284,7 @@ class Spool:
         shutil.move(path, target)
         if source == READY:
             self.state_path(path.name).unlink(missing_ok=True)
-        fsync_directory(path.parent)
+        fsync_path(path.parent)
         return target
 
 

@@ -22,6 +22,7 @@ tens of MB.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ from obstore.exceptions import AlreadyExistsError, BaseError
 from obstore.store import LocalStore, MemoryStore, S3Store
 
 from vrx_sim.errors import VrxSimError
+from vrx_sim.files import fsync_path
 from vrx_sim.storage import layout
 
 if TYPE_CHECKING:
@@ -168,20 +170,9 @@ class TrajectoryStore:
         if not isinstance(self.store, LocalStore) or self.store.prefix is None:
             return
         for name in (key, layout.checksum_sidecar_key(key)):
-            path = Path(self.store.prefix) / name
-            try:
-                fd = os.open(path, os.O_RDONLY)
-            except FileNotFoundError:
-                continue
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-        directory = os.open((Path(self.store.prefix) / key).parent, os.O_RDONLY)
-        try:
-            os.fsync(directory)
-        finally:
-            os.close(directory)
+            with contextlib.suppress(FileNotFoundError):
+                fsync_path(Path(self.store.prefix) / name)
+        fsync_path((Path(self.store.prefix) / key).parent)
 
     def _put(self, key: str, path: Path, sha256: str) -> bool:
         attributes = {layout.CHECKSUM_ATTRIBUTE: sha256, "Content-Type": layout.CONTENT_TYPE}
