@@ -59,7 +59,7 @@ def export(
     from vrx_replay.exporters import ExportError
     from vrx_replay.pipeline import ReplayConfig
     from vrx_schemas.tasks import assign_split
-    from vrx_sim.recording import TrajectoryError, read_summary, read_trajectory
+    from vrx_sim.recording import TrajectoryError, read_outline
     from vrx_sim.storage.store import open_store
 
     width, height = _size(size)
@@ -71,17 +71,12 @@ def export(
     for path in files:
         # A closed file's summary names its episode and outcome (~1 ms); only files cut short are read whole here.
         # Each member is read whole once, by its replay.
-        summary = read_summary(path)
-        if summary is None:
-            try:
-                traj = read_trajectory(path)
-            except TrajectoryError as exc:
-                console.print(f"[yellow]skipping {path}: {exc}[/]")
-                skipped += 1
-                continue
-            summary = traj.header, traj.effective_outcome
-            del traj
-        header, outcome = summary
+        try:
+            header, outcome, _ = read_outline(path)
+        except TrajectoryError as exc:
+            console.print(f"[yellow]skipping {path}: {exc}[/]")
+            skipped += 1
+            continue
         if not include_failed and not outcome.success:
             skipped += 1
             continue

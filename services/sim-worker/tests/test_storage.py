@@ -25,6 +25,7 @@ import pytest
 
 from vrx_sim.collect import collect, scripted_operator
 from vrx_sim.recording import read_trajectory
+from vrx_sim.recording import reader as reader_module
 from vrx_sim.session import SimSession
 from vrx_sim.storage import (
     LocalRegistry,
@@ -46,7 +47,6 @@ from vrx_sim.storage import (
     open_store,
     trajectory_key,
 )
-from vrx_sim.storage import spool as spool_module
 from vrx_sim.storage.spool import iter_quarantined
 from vrx_sim.world import shared_world
 
@@ -605,7 +605,7 @@ def test_a_finisher_commits_the_closed_file_later_and_the_upload_reads_only_its_
     def whole_read(p: Path) -> None:
         raise AssertionError(f"{p} was read whole: a closed file's record comes from its summary")
 
-    monkeypatch.setattr(spool_module, "read_trajectory", whole_read)
+    monkeypatch.setattr(reader_module, "read_trajectory", whole_read)
     [result] = Uploader(spool, store, registry).run_once()
     assert result.outcome == "registered" and result.record is not None
     assert result.record.status == "ended" and result.record.reason == "test over" and not result.record.truncated

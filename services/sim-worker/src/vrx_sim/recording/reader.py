@@ -377,3 +377,14 @@ def read_summary(path: Path) -> tuple[EpisodeHeader, EpisodeOutcome] | None:
         )
     except (McapError, KeyError, ValueError, struct.error):
         return None
+
+
+def read_outline(path: Path) -> tuple[EpisodeHeader, EpisodeOutcome, bool]:
+    """Header, effective outcome and whether the file is truncated: from the summary when the file was closed
+    cleanly (~1 ms), else by reading it whole (read_trajectory: an interrupted file's outcome follows from its last
+    tick). Raises TrajectoryError for a file that is not a readable trajectory."""
+    summary = read_summary(path)
+    if summary is not None:
+        return (*summary, False)
+    traj = read_trajectory(path)
+    return traj.header, traj.effective_outcome, traj.truncated

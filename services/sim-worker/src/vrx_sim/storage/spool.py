@@ -41,7 +41,7 @@ from typing import Any, Literal
 
 from vrx_sim.errors import VrxSimError
 from vrx_sim.files import fsync_path
-from vrx_sim.recording.reader import read_summary, read_trajectory
+from vrx_sim.recording.reader import read_outline, read_trajectory
 from vrx_sim.storage.layout import TRAJECTORY_SUFFIX, TrajectoryRecord
 from vrx_sim.storage.registry import RegistrationConflictError, TrajectoryRegistry, UnavailableError
 from vrx_sim.storage.store import (
@@ -401,11 +401,10 @@ class Uploader:
             try:
                 # A cleanly closed file's summary holds its header and outcome (~1 ms); only a file cut short is
                 # read whole (~100 ms of Python on a worker's tick-thread GIL).
-                summary = read_summary(path)
-                if summary is not None:
-                    fresh = TrajectoryRecord.from_parts(*summary, truncated=False, sha256=sha256, size_bytes=size)
-                else:
-                    fresh = TrajectoryRecord.from_trajectory(read_trajectory(path), sha256=sha256, size_bytes=size)
+                header, outcome, truncated = read_outline(path)
+                fresh = TrajectoryRecord.from_parts(
+                    header, outcome, truncated=truncated, sha256=sha256, size_bytes=size
+                )
             except ValueError as exc:  # TrajectoryError, or a header that makes no object key
                 raise _Permanent(str(exc)) from exc
             state.sha256, state.size_bytes, state.record = sha256, size, fresh.to_dict()
