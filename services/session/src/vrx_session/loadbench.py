@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
-import shutil
 import statistics
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,7 +23,7 @@ from vrx_session.auth import LocalTokens
 from vrx_session.client import GatewayClient
 from vrx_session.stack import UpStack, free_port, wait_for
 from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs, record_inputs
-from vrx_sim.worker.loadbench import RTT_KEY, LoadBenchResult
+from vrx_sim.worker.loadbench import RTT_KEY, LoadBenchResult, run_folder
 from vrx_sim.worker.settings import ZenohSettings
 
 INPUT_KINDS = ("scripted", "recorded")
@@ -89,7 +87,13 @@ def run_gateway_load_bench(
     if inputs not in INPUT_KINDS:
         raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
     recordings = recordings_for(task, min(operators, 8)) if inputs == "recorded" else []
-    root = Path(tempfile.mkdtemp(prefix="vrx-gwload-"))
+    with run_folder("vrx-gwload-") as root:
+        return _gateway_run(root, operators, seconds, workers, task, recordings)
+
+
+def _gateway_run(
+    root: Path, operators: int, seconds: float, workers: int, task: str, recordings: list[RecordedInputs]
+) -> LoadBenchResult:
     stack = UpStack(
         root,
         workers=workers,
@@ -139,17 +143,14 @@ def run_gateway_load_bench(
         for s in (observer, echo):
             if s is not None:
                 s.close()  # type: ignore[no-untyped-call]
-    try:
-        return LoadBenchResult.summarize(
-            operators=operators,
-            workers=workers,
-            seconds=seconds,
-            rates=rates,
-            loads=loads,
-            reports=reports,
-            rtt_us=rtt,
-            registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
-            client_errors=errors,
-        )
-    finally:
-        shutil.rmtree(root, ignore_errors=True)  # the run's data folder: ~12 MB of trajectory per episode
+    return LoadBenchResult.summarize(
+        operators=operators,
+        workers=workers,
+        seconds=seconds,
+        rates=rates,
+        loads=loads,
+        reports=reports,
+        rtt_us=rtt,
+        registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
+        client_errors=errors,
+    )

@@ -4,7 +4,7 @@ Workers run as real processes (python -m vrx_sim.worker), each listening on its 
 headsets (HeadsetClient, scripted operators at 72 Hz) run in this process, one thread each, and play episodes
 back to back for the given time. The bare Zenoh round trip (a queryable echo on the same network) is measured
 in the same run as the baseline. Workers are then drained, so their trajectories are uploaded and registered;
-the run's folder (trajectories, worker logs) is removed once they are counted.
+the run's folder (trajectories, worker logs) is removed once they are counted (see run_folder).
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,7 +32,7 @@ import zenoh
 from vrx.v1 import worker_pb2
 from vrx_schemas import keys
 from vrx_sim.storage import LocalRegistry
-from vrx_sim.worker.client import ClientError, EpisodeReport, HeadsetClient, record_inputs
+from vrx_sim.worker.client import ClientError, EpisodeReport, HeadsetClient, RecordedInputs, record_inputs
 from vrx_sim.worker.settings import ZenohSettings
 
 RTT_KEY = "vrx/bench/echo"
@@ -131,6 +132,19 @@ def _load(session: zenoh.Session, worker_id: str) -> worker_pb2.WorkerLoad | Non
     return None
 
 
+@contextmanager
+def run_folder(prefix: str) -> Iterator[Path]:
+    """A scratch folder for one benchmark run: removed once the run succeeded (its trajectories take ~12 MB per
+    episode), kept and named in the error when it failed (the worker logs are in it)."""
+    root = Path(tempfile.mkdtemp(prefix=prefix))
+    try:
+        yield root
+    except BaseException as exc:
+        exc.add_note(f"the run's folder (worker logs, trajectories) is kept: {root}")
+        raise
+    shutil.rmtree(root, ignore_errors=True)
+
+
 def run_load_bench(
     operators: int = 8, seconds: float = 20.0, workers: int = 2, task: str = "push", inputs: str = "scripted"
 ) -> LoadBenchResult:
@@ -139,7 +153,13 @@ def run_load_bench(
     if inputs not in INPUT_KINDS:
         raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
     recordings = [record_inputs(task, seed) for seed in range(min(operators, 8))] if inputs == "recorded" else []
-    root = Path(tempfile.mkdtemp(prefix="vrx-load-"))
+    with run_folder("vrx-load-") as root:
+        return _zenoh_run(root, operators, seconds, workers, task, recordings)
+
+
+def _zenoh_run(
+    root: Path, operators: int, seconds: float, workers: int, task: str, recordings: list[RecordedInputs]
+) -> LoadBenchResult:
     ports = [_free_port() for _ in range(workers)]
     capacity = -(-operators // workers) + 1
     procs = []
@@ -219,17 +239,14 @@ def run_load_bench(
             session.close()  # type: ignore[no-untyped-call]
         echo_queryable.undeclare()  # type: ignore[no-untyped-call]
         echo.close()  # type: ignore[no-untyped-call]
-    try:
-        return LoadBenchResult.summarize(
-            operators=operators,
-            workers=workers,
-            seconds=seconds,
-            rates=rates,
-            loads=loads,
-            reports=reports,
-            rtt_us=rtt,
-            registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
-            client_errors=errors[0],
-        )
-    finally:
-        shutil.rmtree(root, ignore_errors=True)  # the run's trajectories: ~12 MB per episode
+    return LoadBenchResult.summarize(
+        operators=operators,
+        workers=workers,
+        seconds=seconds,
+        rates=rates,
+        loads=loads,
+        reports=reports,
+        rtt_us=rtt,
+        registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
+        client_errors=errors[0],
+    )
