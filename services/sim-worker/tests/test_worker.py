@@ -261,6 +261,7 @@ def wait_for(what: str, cond: Callable[[], object], timeout_s: float = WAIT_S) -
 
 
 def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[..., Worker]) -> None:
+    gc.unfreeze()  # what other tests froze in this process: the freeze below must be the worker's
     worker = make_worker(capacity=2)
     with worker.client() as client:
         report = client.run_episode("push", seed=3, max_wall_s=40.0)
@@ -282,7 +283,7 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     assert len(traj.inputs) > 0.5 * report.inputs_sent  # applied inputs are recorded (the newest per tick)
     st = worker.runtime.stats()
     assert st.ticks > 300 and st.stages_us["publish"] > 0
-    assert gc.get_freeze_count() > 10_000  # the session's long-lived objects are out of the collector's way
+    assert gc.get_freeze_count() > 10_000  # what the worker loaded (modules, the world) is out of the collector's way
 
 
 def test_malformed_input_is_counted_and_the_session_carries_on(make_worker: Callable[..., Worker]) -> None:
