@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import signal
 import struct
@@ -215,31 +216,38 @@ def wire(message: object) -> bytes:
     return message.SerializeToString(deterministic=True)
 
 
-def outcome_record_end(path: Path) -> int:
+def metadata_record_end(path: Path, name: str = trajectory.METADATA_OUTCOME) -> int:
     with path.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
-    (index,) = [m for m in summary.metadata_indexes if m.name == trajectory.METADATA_OUTCOME]
+    (index,) = [m for m in summary.metadata_indexes if m.name == name]
     return int(index.offset + index.length)
 
 
 def test_truncated_file_yields_a_prefix_of_the_ticks(episode: tuple[Path, Recorded], tmp_path: Path) -> None:
     path, rec = episode
     data = path.read_bytes()
-    outcome_end = outcome_record_end(path)
+    outcome_end = metadata_record_end(path)
+    header_end = metadata_record_end(path, trajectory.METADATA_EPISODE)
     cuts = [int(len(data) * 0.6), int(len(data) * 0.9), len(data) - 1, outcome_end - 1, outcome_end]
     cuts += list(range(600, len(data), 1_733))  # arbitrary bytes through attachments, chunks and summary
+    cuts += [header_end - 1, header_end]
     recovered = []
     for cut in cuts:
         cut_path = tmp_path / f"cut-{cut}.mcap"
         cut_path.write_bytes(data[:cut])
+        if cut < header_end:
+            # Cut in the file's start (model attachments, then the episode header), which the writer makes
+            # durable before the first tick: only a writer killed while starting leaves this, with no tick in it.
+            with pytest.raises(TrajectoryError, match=r"lacks the episode header .*the file is cut before it"):
+                read_trajectory(cut_path)
+            continue
         traj = read_trajectory(cut_path)
         assert traj.truncated, cut
         # The outcome survives exactly when its record (written after the last chunk) is complete.
         assert traj.outcome == (OUTCOME if cut >= outcome_end else None), cut
         assert traj.header == HEADER
-        # A cut inside the model attachments leaves them empty (only before the first tick is written).
-        assert (traj.model_mjb, traj.model_xml) == (MODEL_MJB, MODEL_XML) or len(traj) == 0
+        assert (traj.model_mjb, traj.model_xml) == (MODEL_MJB, MODEL_XML)
         recovered.append(assert_prefix(traj, rec))
     assert recovered[2] == TICKS  # cut in the footer: every tick is still there
     assert 0 < recovered[0] < recovered[1] <= TICKS
@@ -421,6 +429,27 @@ def test_summary_gives_header_and_outcome_of_closed_files_only(episode: tuple[Pa
         assert read_summary(path) is None, path.name  # read those whole: read_trajectory
 
 
+def test_closed_writer_knows_its_files_checksum_and_an_aborted_one_does_not(tmp_path: Path) -> None:
+    """The digest is taken as the bytes go out (from the shared start on), so it must be the file's exactly:
+    the uploader takes it instead of reading the file again."""
+    rng = np.random.default_rng(3)
+    for i, close in enumerate((True, True, False)):  # the later files start from the cached shared start
+        path = tmp_path / f"{i}.mcap"
+        writer = TrajectoryWriter(path, HEADER, MODEL_MJB_ZST, MODEL_XML, flush_interval_ticks=7)
+        for t in range(40):
+            writer.write_tick(T0_NS + t, *make_tick(t, rng), make_input(t, rng) if t % 2 else None)
+        writer.write_event(T0_NS + 40, episode_pb2.EpisodeEvent(tick=40, detail="done"))
+        assert writer.digest is None
+        if close:
+            writer.close(OUTCOME, durable=False)
+            data = path.read_bytes()
+            assert writer.digest == (hashlib.sha256(data).hexdigest(), len(data))
+            assert len(read_trajectory(path)) == 40
+        else:
+            writer.abort()
+            assert writer.digest is None
+
+
 def test_close_without_fsync_still_leaves_a_complete_file(tmp_path: Path) -> None:
     path = tmp_path / "fast.mcap"
     rng = np.random.default_rng(1)
@@ -459,7 +488,7 @@ def test_writer_refuses_to_overwrite_or_write_after_close(episode: tuple[Path, R
 
 def test_writer_that_fails_to_start_leaves_no_stub(tmp_path: Path) -> None:
     path = tmp_path / "stub.mcap"
-    with pytest.raises(AttributeError):
+    with pytest.raises(TypeError, match="XML"):
         TrajectoryWriter(path, HEADER, MODEL_MJB, None)  # type: ignore[arg-type]
     assert not path.exists()
 
@@ -568,9 +597,9 @@ def reference_episode(
             data = build_file_descriptor_set(cls).SerializeToString()
             schema_id = writer.register_schema(name=cls.DESCRIPTOR.full_name, encoding="protobuf", data=data)
             ids[topic] = writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_id)
-        writer.add_metadata(trajectory.METADATA_EPISODE, HEADER.to_metadata())
         writer.add_attachment(T0_NS, T0_NS, trajectory.ATTACHMENT_MODEL_MJB, trajectory.MEDIA_MJB, MODEL_MJB_ZST)
         writer.add_attachment(T0_NS, T0_NS, trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, MODEL_XML.encode())
+        writer.add_metadata(trajectory.METADATA_EPISODE, HEADER.to_metadata())
         writer.flush()  # type: ignore[no-untyped-call]
         ticks = 0
         for kind, log_time, messages in script:
@@ -617,6 +646,7 @@ def test_file_is_byte_for_byte_what_mcap_add_message_writes(
         state, status = make_tick(i, rng)
         script.append(("tick", log_time, [state, status] + ([make_input(i, rng)] if i % 4 else [])))
     monkeypatch.setattr(recording_writer, "time", SimpleNamespace(time_ns=lambda: T0_NS))
+    monkeypatch.setattr(recording_writer, "_PREFIXES", {})  # the shared start is built again, at T0_NS
     writer = TrajectoryWriter(
         tmp_path / "fast.mcap", HEADER, MODEL_MJB_ZST, MODEL_XML, interval, compression=compression
     )

@@ -6,6 +6,7 @@ The registries and stores that fail on purpose are test doubles of interfaces th
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -47,6 +48,8 @@ from vrx_sim.storage import (
     open_store,
     trajectory_key,
 )
+from vrx_sim.storage import spool as spool_module
+from vrx_sim.storage import store as store_module
 from vrx_sim.storage.spool import iter_quarantined
 from vrx_sim.world import shared_world
 
@@ -605,8 +608,37 @@ def test_a_finisher_commits_the_closed_file_later_and_the_upload_reads_only_its_
     def whole_read(p: Path) -> None:
         raise AssertionError(f"{p} was read whole: a closed file's record comes from its summary")
 
+    def hashed(p: Path) -> None:
+        raise AssertionError(f"{p} was hashed again: its writer hashed it as it wrote it, and the object is a link")
+
     monkeypatch.setattr(reader_module, "read_trajectory", whole_read)
+    monkeypatch.setattr(spool_module, "file_sha256", hashed)
+    monkeypatch.setattr(store_module, "file_sha256", hashed)
     [result] = Uploader(spool, store, registry).run_once()
     assert result.outcome == "registered" and result.record is not None
     assert result.record.status == "ended" and result.record.reason == "test over" and not result.record.truncated
     assert result.record.ticks == outcome.ticks == 30
+    stored = store.read(result.record.object_key)
+    assert (hashlib.sha256(stored).hexdigest(), len(stored)) == (result.record.sha256, result.record.size_bytes)
+
+
+def test_folder_store_links_a_file_of_its_file_system_and_copies_one_from_another(
+    tmp_path: Path, episodes: Episodes, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    store = TrajectoryStore.from_url((tmp_path / "objects").as_uri())
+    src = tmp_path / "a.mcap"
+    shutil.copyfile(episodes.complete[0], src)
+    sha = sha256_of(src)
+    linked = store.upload("trajectories/t/a.mcap", src, sha)
+    assert linked.created and src.samefile(tmp_path / "objects/trajectories/t/a.mcap")
+    again = store.upload("trajectories/t/a.mcap", src, sha)
+    assert not again.created and again.sha256 == sha  # the same content at the key: a no-op
+
+    def cross_device(a: object, b: object) -> None:
+        raise OSError(errno.EXDEV, "Invalid cross-device link")
+
+    monkeypatch.setattr(os, "link", cross_device)
+    copied = store.upload("trajectories/t/b.mcap", src, sha)
+    target = tmp_path / "objects/trajectories/t/b.mcap"
+    assert copied.created and not src.samefile(target) and target.read_bytes() == src.read_bytes()
+    assert store.recorded_sha256("trajectories/t/b.mcap") == sha

@@ -1,9 +1,11 @@
-"""File-system durability shared by the recorder and the spool."""
+"""File-system durability and checksums shared by the recorder, the spool and the object store."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+
+FileDigest = tuple[str, int]  # (sha256 hex, size in bytes) of a file's contents
 
 
 def fsync_path(path: Path) -> None:

@@ -21,7 +21,7 @@ from vrx_sim.control.ik import IKSolver
 from vrx_sim.control.inputs import InputGate
 from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError
-from vrx_sim.files import fsync_path
+from vrx_sim.files import FileDigest, fsync_path
 from vrx_sim.physics import clear_warnings, step_checked
 from vrx_sim.recording import TrajectoryWriter
 from vrx_sim.world import World
@@ -82,7 +82,7 @@ class SimSession:
         out_dir: Path | None = None,
         campaign_id: str = "",
         flush_interval_ticks: int = 50,
-        on_closed: Callable[[Path], object] | None = None,
+        on_closed: Callable[[Path, FileDigest | None], object] | None = None,
         finisher: Callable[[Callable[[], None]], object] | None = None,
     ) -> None:
         self.world = world
@@ -91,7 +91,9 @@ class SimSession:
         self.campaign_id = campaign_id
         self.out_dir = out_dir
         self.flush_interval_ticks = flush_interval_ticks
-        self.on_closed = on_closed  # e.g. the spool's commit: a closed file is ready for upload
+        # e.g. the spool's commit: a closed file is ready for upload. It gets the file's checksum where the
+        # recorder knows it (a closed file), so that nobody reads 12 MB again to learn it; None for an aborted one.
+        self.on_closed = on_closed
         # Runs the slow end of closing a file (its fsync, then on_closed) elsewhere, e.g. on a worker's background
         # thread: an fsync of a 12 MB file stalls for tens of ms, which a 100 Hz tick thread cannot. None: inline.
         # The file itself is complete (outcome, summary, footer) when end_episode returns, either way.
@@ -243,16 +245,17 @@ class SimSession:
         self._event(kind, reason)
         if self.writer is not None:
             self.writer.close(self.outcome, durable=self.finisher is None)
+            digest = self.writer.digest
             self.writer = None
             if self.finisher is None:
-                self._closed()
+                self._closed(digest=digest)
             else:
                 path = self.path
                 assert path is not None
 
                 def finish() -> None:
                     fsync_path(path)
-                    self._closed(path)
+                    self._closed(path, digest)
 
                 self.finisher(finish)
         return self.outcome
@@ -266,10 +269,10 @@ class SimSession:
         self.outcome = EpisodeOutcome.interrupted(self.tick_count, self.episode_time, reason="aborted")
 
     # ---- internals ---------------------------------------------------------------------------------------
-    def _closed(self, path: Path | None = None) -> None:
+    def _closed(self, path: Path | None = None, digest: FileDigest | None = None) -> None:
         path = path or self.path
         if self.on_closed is not None and path is not None:
-            self.on_closed(path)
+            self.on_closed(path, digest)
 
     def _apply(self, cmd: Command) -> None:
         ix, robot = self.world.index, self.world.robot

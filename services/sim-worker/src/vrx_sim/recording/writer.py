@@ -7,12 +7,16 @@ Why it is shaped like this:
   record header and two appends to the chunk in progress (a ``bytearray``), plus one extend of a flat list
   of index entries. It does not go through ``mcap.writer.Writer.add_message``, whose pure-Python record
   framing costs about 4 µs per message; no lookups, clock reads or syscalls happen per message.
-* The file is still a plain MCAP file, byte for byte what ``Writer.add_message`` would have produced (a test
-  holds the two side by side): the ``mcap`` writer still writes the header, schemas, channels, metadata,
-  attachments, summary and footer. Only the Chunk and MessageIndex records are built here (``_Chunk`` and
-  ``_close_chunk``); each closed chunk's ChunkIndex and statistics are handed to the writer (see
-  ``_WriterIndexes``) so that the summary ``Writer.finish`` writes lists every chunk and counts every
-  message. The one difference: a chunk that outgrows ``_MAX_CHUNK_BYTES`` (never at 50-tick chunks) is cut
+* The file is still a plain MCAP file, byte for byte what ``Writer.add_attachment`` and ``Writer.add_message``
+  would have produced (a test holds the two side by side): the ``mcap`` writer still writes the header,
+  metadata, summary and footer. The Attachment, Chunk and MessageIndex records are built here
+  (``_model_prefix``, ``_Chunk`` and ``_close_chunk``); each closed chunk's ChunkIndex and statistics are
+  handed to the writer (see ``_WriterIndexes``) so that the summary ``Writer.finish`` writes lists every
+  chunk and counts every message.
+* Every file of one model starts with the same bytes: magic, header and the model attachments (12 MB), built
+  once per model with their CRCs and the sha256 state after them. The rest of the file goes through a running
+  sha256 as it is written, so a closed writer knows its file's checksum (``digest``) and the upload does not
+  read the file again to learn it. The one difference: a chunk that outgrows ``_MAX_CHUNK_BYTES`` (never at 50-tick chunks) is cut
   after the tick that crossed it, where mcap would cut after the message, so a tick never straddles chunks.
 * Crash safety comes from closing a chunk every ``flush_interval_ticks`` ticks and handing it to the OS.
   The OS page cache survives a SIGKILL of the process, so a killed worker loses at most the chunk in
@@ -25,6 +29,7 @@ Why it is shaped like this:
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 import struct
@@ -34,7 +39,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO
+from typing import IO, cast
 
 import lz4.frame  # type: ignore[import-untyped]
 import mcap
@@ -126,6 +131,101 @@ class _WriterIndexes:
 _WriterIndexes.of(Writer(io.BytesIO()))  # fail at import, not in the middle of an episode
 
 
+@dataclass(frozen=True)
+class _ModelPrefix:
+    """The start every episode file of one model shares: magic, Header, and the two model attachments (the
+    compiled model, 12 MB, and its XML), with the sha256 state after them and their summary index entries."""
+
+    pieces: tuple[bytes, ...]
+    sha256: hashlib._Hash
+    attachment_indexes: tuple[AttachmentIndex, ...]
+
+
+# Prefixes by the identity of the model bytes they hold (kept referenced here, so an id is never reused while
+# cached). A process records a handful of worlds; the cap only bounds a process that records many models.
+_PREFIXES: dict[tuple[int, int], tuple[bytes, str, _ModelPrefix]] = {}
+_PREFIX_CACHE_SIZE = 16
+
+
+def _model_prefix(model_mjb_zst: bytes, model_xml: str) -> _ModelPrefix:
+    """The shared start of episode files of this model, built once per model (its CRCs and hash are ~60 ms of
+    work on 12 MB, which every episode start used to repeat)."""
+    key = (id(model_mjb_zst), id(model_xml))
+    cached = _PREFIXES.get(key)
+    if cached is not None and cached[0] is model_mjb_zst and cached[1] is model_xml:
+        return cached[2]
+    if not isinstance(model_mjb_zst, bytes) or not isinstance(model_xml, str):
+        raise TypeError(
+            f"the model attachments are bytes (compressed MJB) and str (XML), got "
+            f"{type(model_mjb_zst).__name__} and {type(model_xml).__name__}"
+        )
+    start = io.BytesIO()
+    writer = Writer(start)
+    writer.start(profile=trajectory.PROFILE, library=_LIBRARY)
+    writer.flush()  # type: ignore[no-untyped-call]
+    pieces = [start.getvalue()]
+    offset = len(pieces[0])
+    now = time.time_ns()
+    indexes = []
+    for name, media_type, data in (
+        (trajectory.ATTACHMENT_MODEL_MJB, trajectory.MEDIA_MJB, model_mjb_zst),
+        (trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, model_xml.encode()),
+    ):
+        # The Attachment record as Writer.add_attachment(now, now, name, media_type, data) frames it, without its
+        # four in-memory copies of the data.
+        head = RecordBuilder()
+        head.write8(now)
+        head.write8(now)
+        head.write_prefixed_string(name)
+        head.write_prefixed_string(media_type)
+        head.write8(len(data))
+        fields = head.end()  # type: ignore[no-untyped-call]
+        length = len(fields) + len(data) + 4
+        pieces += [bytes([Opcode.ATTACHMENT]) + _U64.pack(length) + fields, data]
+        pieces.append(struct.pack("<I", zlib.crc32(data, zlib.crc32(fields))))
+        indexes.append(
+            AttachmentIndex(
+                offset=offset, length=9 + length, create_time=now, log_time=now, data_size=len(data),
+                name=name, media_type=media_type,
+            )
+        )  # fmt: skip
+        offset += 9 + length
+    digest = hashlib.sha256()
+    for piece in pieces:
+        digest.update(piece)
+    prefix = _ModelPrefix(tuple(pieces), digest, tuple(indexes))
+    if len(_PREFIXES) >= _PREFIX_CACHE_SIZE:
+        _PREFIXES.pop(next(iter(_PREFIXES)))
+    _PREFIXES[key] = (model_mjb_zst, model_xml, prefix)
+    return prefix
+
+
+class _HashingFile:
+    """The episode file as the mcap writer and the chunk writer see it: what they write also updates the file's
+    running sha256 (hashlib releases the GIL on blocks this size; ~0.1 ms per chunk)."""
+
+    def __init__(self, raw: IO[bytes], digest: hashlib._Hash) -> None:
+        self._raw = raw
+        self._digest = digest
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        self._digest.update(data)
+        return self._raw.write(data)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def flush(self) -> None:
+        self._raw.flush()
+
+    def fileno(self) -> int:
+        return self._raw.fileno()
+
+    def digest(self) -> tuple[str, int]:
+        """(sha256 hex, size) of everything written."""
+        return self._digest.hexdigest(), self._raw.tell()
+
+
 class _Chunk:
     """The chunk in progress: framed Message records and the message index entries that locate them.
 
@@ -188,17 +288,27 @@ class TrajectoryWriter:
         self._ticks = 0
         self._compression_name, self._compress = _COMPRESSORS[compression]
         self._closed = True  # until the file exists: __del__ must not touch what was never opened
-        self._file: IO[bytes] = self.path.open("xb")
+        prefix = _model_prefix(model_mjb_zst, model_xml)
+        self._raw: IO[bytes] = self.path.open("xb")
         self._closed = False
+        self.digest: tuple[str, int] | None = None  # (sha256, size) of the file, once closed
         try:
+            # The file opens with the part every episode of this model shares (magic, header, the model
+            # attachments: 12 MB), written as it is, its sha256 taken over from the shared part; everything after
+            # goes through the file's running hash, so a closed file's checksum costs nothing to know.
+            for piece in prefix.pieces:
+                self._raw.write(piece)
+            self._file = _HashingFile(self._raw, prefix.sha256.copy())
             # The writer's own chunking stays on, so that the summary carries chunk indexes, but it never sees a
             # message, so it never writes a chunk: the Schema and Channel records it keeps for its first chunk
             # are written by _close_chunk instead (a copy in _Chunk's prefix). Chunks go straight to self._file,
             # which the writer also writes to directly; its own record buffer is empty between its calls, so the
             # records interleave as they would have. Its data-section CRC (off by default) would not cover them.
-            self._writer = Writer(self._file, chunk_size=_MAX_CHUNK_BYTES, compression=compression)
+            # Its start() (magic and header) is in the shared part, and so are the attachments it indexes.
+            self._writer = Writer(cast(IO[bytes], self._file), chunk_size=_MAX_CHUNK_BYTES, compression=compression)
             self._indexes = _WriterIndexes.of(self._writer)
-            self._writer.start(profile=trajectory.PROFILE, library=_LIBRARY)
+            self._indexes.attachment_indexes.extend(prefix.attachment_indexes)
+            self._indexes.statistics.attachment_count += len(prefix.attachment_indexes)
             definitions = RecordBuilder()  # the same records, for the first chunk built here
             ids = {topic: self._register(topic, cls, definitions) for topic, cls in _MESSAGE_TYPES.items()}
             self._state_id = ids[trajectory.TOPIC_SIM_STATE]
@@ -207,17 +317,12 @@ class TrajectoryWriter:
             self._event_id = ids[trajectory.TOPIC_EVENTS]
             self._chunk = _Chunk(definitions.end())  # type: ignore[no-untyped-call]
             self._writer.add_metadata(trajectory.METADATA_EPISODE, header.to_metadata())
-            now = time.time_ns()
-            self._add_attachment(now, trajectory.ATTACHMENT_MODEL_MJB, trajectory.MEDIA_MJB, model_mjb_zst)
-            self._writer.add_attachment(
-                now, now, trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, model_xml.encode()
-            )
             self._sync()
             fsync_path(self.path.parent)
         except BaseException:
             # Nothing was recorded yet: remove the stub so that a retry can create the file again.
             self._closed = True
-            self._file.close()
+            self._raw.close()
             self.path.unlink(missing_ok=True)
             raise
 
@@ -362,8 +467,9 @@ class TrajectoryWriter:
             self._file.flush()
             if durable:
                 os.fsync(self._file.fileno())
+            self.digest = self._file.digest()
         finally:
-            self._file.close()
+            self._raw.close()
 
     def abort(self) -> None:
         """Stops without outcome or summary: the file reads back as interrupted (``truncated``, no outcome).
@@ -379,34 +485,7 @@ class TrajectoryWriter:
         except (OSError, ValueError):
             pass
         finally:
-            self._file.close()
-
-    def _add_attachment(self, time_ns: int, name: str, media_type: str, data: bytes) -> None:
-        """What ``Writer.add_attachment(time_ns, time_ns, name, media_type, data)`` writes, byte for byte, without
-        its copies of the data: mcap builds the record in memory (four copies of the 12 MB model, all holding
-        the GIL for ~10 ms, which a worker's tick thread waits out); here the data goes to the file as it is and
-        its CRC is computed without the GIL."""
-        self._writer.flush()  # type: ignore[no-untyped-call]  # what the writer buffered goes first
-        offset = self._file.tell()
-        head = RecordBuilder()
-        head.write8(time_ns)
-        head.write8(time_ns)
-        head.write_prefixed_string(name)
-        head.write_prefixed_string(media_type)
-        head.write8(len(data))
-        fields = head.end()  # type: ignore[no-untyped-call]
-        crc = zlib.crc32(data, zlib.crc32(fields))
-        length = len(fields) + len(data) + 4
-        self._file.write(bytes([Opcode.ATTACHMENT]) + _U64.pack(length) + fields)
-        self._file.write(data)
-        self._file.write(struct.pack("<I", crc))
-        self._indexes.statistics.attachment_count += 1
-        self._indexes.attachment_indexes.append(
-            AttachmentIndex(
-                offset=offset, length=9 + length, create_time=time_ns, log_time=time_ns, data_size=len(data),
-                name=name, media_type=media_type,
-            )
-        )  # fmt: skip
+            self._raw.close()
 
     def _sync(self) -> None:
         self._writer.flush()  # type: ignore[no-untyped-call]

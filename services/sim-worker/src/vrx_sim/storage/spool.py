@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vrx_sim.errors import VrxSimError
-from vrx_sim.files import fsync_path
+from vrx_sim.files import FileDigest, fsync_path
 from vrx_sim.recording.reader import read_outline, read_trajectory
 from vrx_sim.storage.layout import TRAJECTORY_SUFFIX, TrajectoryRecord
 from vrx_sim.storage.registry import RegistrationConflictError, TrajectoryRegistry, UnavailableError
@@ -167,8 +167,12 @@ class Spool:
             name += TRAJECTORY_SUFFIX
         return self.recording_dir / name
 
-    def commit(self, path: Path) -> Path:
-        """Moves a closed file (ended or aborted) from recording/ to ready/ (one atomic rename); the new path."""
+    def commit(self, path: Path, digest: FileDigest | None = None) -> Path:
+        """Moves a closed file (ended or aborted) from recording/ to ready/ (one atomic rename); the new path.
+
+        `digest` is the file's (sha256, size) where its writer knows it: it goes into the item's state first, so
+        the uploader need not read the file again to learn it (a stop between the two leaves a state that
+        recovery drops, with the file still in recording/)."""
         path = Path(path)
         if path.resolve().parent != self.recording_dir.resolve():
             raise SpoolError(f"{path} is not in the spool's recording folder {self.recording_dir}")
@@ -177,6 +181,8 @@ class Spool:
         target = self.ready_dir / path.name
         if target.exists():
             raise SpoolError(f"{target} already exists: a trajectory of that name awaits upload")
+        if digest is not None:
+            self.save_state(ItemState(name=path.name, sha256=digest[0], size_bytes=digest[1]))
         path.rename(target)
         fsync_path(self.ready_dir)
         return target
@@ -397,7 +403,10 @@ class Uploader:
     def _steps(self, path: Path, state: ItemState) -> Iterator[str]:
         """The item's remaining steps, each yielded once done (the caller saves the state after each)."""
         if state.record is None or state.sha256 is None:
-            sha256, size = file_sha256(path)
+            if state.sha256 is not None and state.size_bytes == path.stat().st_size:
+                sha256, size = state.sha256, state.size_bytes  # as its writer hashed it while writing
+            else:
+                sha256, size = file_sha256(path)
             try:
                 # A cleanly closed file's summary holds its header and outcome (~1 ms); only a file cut short is
                 # read whole (~100 ms of Python on a worker's tick-thread GIL).

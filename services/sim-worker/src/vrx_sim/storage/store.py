@@ -14,7 +14,9 @@ Uploads (``TrajectoryStore.upload``) never overwrite: the put is conditional (cr
 of two writers of a key exactly one wins, and a key that already holds an object is compared by content
 checksum: the same content is a no-op success (a retried or resumed upload), other content is
 ``ObjectConflictError``, naming the key. After a put the object's size and recorded checksum are read back; on
-the local and in-memory stores, where it is cheap, the stored bytes are hashed again as well.
+the local and in-memory stores, where it is cheap, the stored bytes are hashed again as well. On the local folder
+store a file on the same file system is not copied but hard-linked (create only, like the put): the object is
+then the very file that was hashed, so there is nothing to read back.
 
 A put is single-part (a conditional put cannot be multipart), which bounds an object to 5 GB on S3: episodes are
 tens of MB.
@@ -23,6 +25,7 @@ tens of MB.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import os
 from dataclasses import dataclass
@@ -153,16 +156,48 @@ class TrajectoryStore:
         else:
             size = Path(path).stat().st_size
         layout.check_sha256(sha256)
-        created = self._put(key, path, sha256)
+        linked = self._link(key, path)
+        created = self._put(key, path, sha256) if linked is None else linked
         if not created:
             found, found_size = self._stored_checksum(key)
             if found != sha256 or found_size != size:
                 raise ObjectConflictError(key, sha256, found)
         if not self.checksum_in_attributes:
             self._write_sidecar(key, sha256, fresh=created)
-        self._verify(key, sha256, size)
+        self._verify(key, sha256, size, same_file=linked is not None and self._is_linked(key, path))
         self._make_durable(key)
         return UploadResult(key, sha256, size, created)
+
+    def _local_path(self, key: str) -> Path | None:
+        if isinstance(self.store, LocalStore) and self.store.prefix is not None:
+            return Path(self.store.prefix) / key
+        return None
+
+    def _link(self, key: str, path: Path) -> bool | None:
+        """On the local folder store, the object becomes a hard link to the file where both are on one file
+        system (the embedded default: spool and objects in one data folder): no 12 MB copy, and no read-back,
+        since the object is the very bytes hashed. True: linked; False: the key exists already; None: not
+        linkable here (other store, other file system), so the caller copies."""
+        target = self._local_path(key)
+        if target is None:
+            return None
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.link(path, target)
+        except FileExistsError:
+            return False
+        except OSError as exc:
+            if exc.errno in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP, errno.EOPNOTSUPP):
+                return None
+            raise StoreUnavailableError(f"linking {key!r} into {self!r} failed: {exc}") from exc
+        return True
+
+    def _is_linked(self, key: str, path: Path) -> bool:
+        target = self._local_path(key)
+        try:
+            return target is not None and Path(path).samefile(target)
+        except OSError:
+            return False
 
     def _make_durable(self, key: str) -> None:
         """On the local folder store, fsyncs the object and its sidecar (obstore does not): the spool deletes its
@@ -204,15 +239,16 @@ class TrajectoryStore:
         except (BaseError, OSError) as exc:
             raise StoreUnavailableError(f"put of {sidecar!r} to {self!r} failed: {exc}") from exc
 
-    def _verify(self, key: str, sha256: str, size: int) -> None:
-        """Reads back the size and the recorded checksum, and on local stores hashes the stored bytes again."""
+    def _verify(self, key: str, sha256: str, size: int, *, same_file: bool = False) -> None:
+        """Reads back the size and the recorded checksum, and on local stores hashes the stored bytes again
+        (unless the object is the uploaded file itself, a hard link)."""
         found_size = self.size(key)
         if found_size != size:
             raise UploadVerificationError(f"object {key!r} reads back {found_size} bytes, the file has {size}")
         recorded = self.recorded_sha256(key)
         if recorded != sha256:
             raise UploadVerificationError(f"object {key!r} has checksum {recorded} recorded, the file has {sha256}")
-        if self.verify_content and (found := self.content_sha256(key)[0]) != sha256:
+        if self.verify_content and not same_file and (found := self.content_sha256(key)[0]) != sha256:
             raise UploadVerificationError(f"object {key!r} reads back with sha256 {found}, the file has {sha256}")
 
     # ---- reading ----------------------------------------------------------------------------------------
@@ -243,9 +279,10 @@ class TrajectoryStore:
     def content_sha256(self, key: str) -> tuple[str, int]:
         """sha256 and size of the stored bytes, streamed (on the local folder store, hashed from the object's file:
         the same bytes, without a Python loop over the stream's blocks)."""
-        if isinstance(self.store, LocalStore) and self.store.prefix is not None:
+        local = self._local_path(key)
+        if local is not None:
             try:
-                return file_sha256(Path(self.store.prefix) / key)
+                return file_sha256(local)
             except OSError as exc:
                 raise StoreUnavailableError(f"reading {key!r} from {self!r} failed: {exc}") from exc
         digest = hashlib.sha256()
