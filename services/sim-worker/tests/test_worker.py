@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -27,7 +28,7 @@ from vrx_sim.recording import read_trajectory
 from vrx_sim.session import SimSession
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
-from vrx_sim.worker import protocol
+from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker.client import ClientError, HeadsetClient, RemoteScene
 from vrx_sim.worker.render import body_poses, session_state
 from vrx_sim.worker.runtime import WorkerRuntime
@@ -119,6 +120,62 @@ def test_idle_ticks_do_not_catch_up_and_are_never_late() -> None:
     clock.now += 35_000_000
     sched.run_once(tick, working=True)
     assert infos[-1].late and sched.stats(clock.now).late_pct == pytest.approx(20.0)  # 1 of 5 working ticks
+
+
+def test_spinning_scheduler_yields_between_working_ticks_and_sleeps_between_idle_ones() -> None:
+    clock = FakeClock()
+    yields: list[int] = []
+    sleeps: list[float] = []
+
+    def yield_cpu() -> None:
+        yields.append(clock.now)
+        clock.now += 100_000  # a yield that found nothing else to run returns at once (here: 0.1 ms)
+
+    def sleep(seconds: float) -> None:
+        sleeps.append(seconds)
+        clock.sleep(seconds)
+
+    sched = DeadlineScheduler(period_s=0.01, clock=clock, sleep=sleep, spin=True, yield_cpu=yield_cpu)
+    sched.start()
+    infos: list[TickInfo] = []
+
+    def tick(info: TickInfo) -> None:
+        infos.append(info)
+        clock.now += 4_000_000
+
+    for _ in range(3):
+        sched.run_once(tick, working=True)
+    assert sleeps == [] and len(yields) == 2 * 60  # 6 ms to each next deadline, in 0.1 ms yields
+    assert [i.lateness_ns for i in infos] == [0, 0, 0]
+    for _ in range(2):
+        sched.run_once(tick, working=False)
+    assert len(yields) == 120 and sleeps == [pytest.approx(0.006)] * 2  # idle: nothing to keep the CPU for
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="no SCHED_BATCH on this OS")
+@pytest.mark.parametrize("batch_helpers", [True, False])
+def test_the_tick_thread_leaves_the_batch_policy_its_process_gives_every_thread(
+    make_worker: Callable[..., Worker], batch_helpers: bool
+) -> None:
+    """As the worker process does (vrx_sim.worker.__main__): it starts SCHED_BATCH, and its threads inherit it."""
+    started: list[WorkerRuntime] = []
+
+    def start() -> None:
+        before = cpu.background_thread()
+        try:
+            started.append(make_worker(batch_helpers=batch_helpers).runtime)
+        finally:
+            cpu.set_thread_policy(before)
+
+    starter = threading.Thread(target=start)
+    starter.start()
+    starter.join()
+    (runtime,) = started
+    wait_for("ticks", lambda: runtime.scheduler.ticks > 5)  # the tick thread sets its policy before its first
+    tick, send = runtime._thread, runtime._sender
+    assert tick is not None and tick.native_id is not None and send is not None and send.native_id is not None
+    assert cpu.policy_of_thread(send.native_id) == os.SCHED_BATCH
+    assert cpu.policy_of_thread(tick.native_id) == (os.SCHED_OTHER if batch_helpers else os.SCHED_BATCH)
 
 
 def test_scheduler_reports_backlog_and_stage_timings() -> None:
@@ -410,6 +467,13 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(tmp_path: Path) 
             started = client.start("push", seed=2)
             assert started.ok, started.error
             wait_for("a state", lambda: (st := client.latest_state()) is not None and st.tick > 20, 30)
+            if hasattr(os, "SCHED_BATCH"):  # the process's threads are batch (vrx_sim.worker.cpu): Zenoh's too
+                zenoh_threads = [
+                    int(t.name) for t in Path(f"/proc/{proc.pid}/task").iterdir()
+                    if (t / "comm").read_text().startswith(("tx-", "rx-", "net-", "acc-", "app-"))
+                ]  # fmt: skip
+                assert zenoh_threads
+                assert {cpu.policy_of_thread(tid) for tid in zenoh_threads} == {os.SCHED_BATCH}
             ended = client.end("test over")
             assert ended.ok, ended.error
         proc.send_signal(signal.SIGTERM)

@@ -22,6 +22,7 @@ from vrx_schemas import keys
 from vrx_session.auth import LocalTokens
 from vrx_session.client import GatewayClient
 from vrx_session.stack import UpStack, free_port, wait_for
+from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs, record_inputs
 from vrx_sim.worker.loadbench import RTT_KEY, LoadBenchResult, run_folder
 from vrx_sim.worker.settings import ZenohSettings
@@ -106,7 +107,9 @@ def _gateway_run(
     stack.start()
     observer: zenoh.Session | None = None
     echo: zenoh.Session | None = None
+    policy: int | None = None
     try:
+        policy = cpu.background_thread()  # the headsets stand in for machines elsewhere, as in the Zenoh benchmark
         observer = zenoh.open(ZenohSettings(connect=[stack.endpoint], listen=["tcp/127.0.0.1:0"]).config())
         echo = zenoh.open(ZenohSettings(connect=[stack.endpoint], listen=["tcp/127.0.0.1:0"]).config())
         echo_q = echo.declare_queryable(RTT_KEY, lambda q: q.reply(RTT_KEY, b"x"))
@@ -139,6 +142,7 @@ def _gateway_run(
         loads = _loads(observer)
         echo_q.undeclare()  # type: ignore[no-untyped-call]
     finally:
+        cpu.set_thread_policy(policy)
         stack.stop()
         for s in (observer, echo):
             if s is not None:

@@ -12,12 +12,13 @@ Why it is shaped like this:
   metadata, summary and footer. The Attachment, Chunk and MessageIndex records are built here
   (``_model_prefix``, ``_Chunk`` and ``_close_chunk``); each closed chunk's ChunkIndex and statistics are
   handed to the writer (see ``_WriterIndexes``) so that the summary ``Writer.finish`` writes lists every
-  chunk and counts every message.
+  chunk and counts every message. The one difference: a chunk that outgrows ``_MAX_CHUNK_BYTES`` (never at
+  50-tick chunks) is cut after the tick that crossed it, where mcap would cut after the message, so a tick
+  never straddles chunks.
 * Every file of one model starts with the same bytes: magic, header and the model attachments (12 MB), built
   once per model with their CRCs and the sha256 state after them. The rest of the file goes through a running
   sha256 as it is written, so a closed writer knows its file's checksum (``digest``) and the upload does not
-  read the file again to learn it. The one difference: a chunk that outgrows ``_MAX_CHUNK_BYTES`` (never at 50-tick chunks) is cut
-  after the tick that crossed it, where mcap would cut after the message, so a tick never straddles chunks.
+  read the file again to learn it.
 * Crash safety comes from closing a chunk every ``flush_interval_ticks`` ticks and handing it to the OS.
   The OS page cache survives a SIGKILL of the process, so a killed worker loses at most the chunk in
   progress (0.5 s at the default of 50 ticks at 100 Hz) and readers recover every earlier chunk. An fsync

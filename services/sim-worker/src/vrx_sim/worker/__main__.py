@@ -22,7 +22,7 @@ from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry, Spool, TrajectoryStore, Uploader, default_store_url
 from vrx_sim.storage.http_registry import HttpRegistry
 from vrx_sim.storage.registry import TrajectoryRegistry
-from vrx_sim.worker import logs
+from vrx_sim.worker import cpu, logs
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
 
@@ -33,6 +33,8 @@ UPLOAD_DRAIN_S = 10.0
 def main() -> int:
     worker_settings = WorkerSettings()
     logs.configure(worker_settings.log_level)
+    if worker_settings.batch_helpers:
+        cpu.background_thread()  # before any thread starts: they all inherit it; the tick thread leaves it
     sim_settings = SimWorkerSettings()
     zenoh_settings = ZenohSettings()
     # Spool first: files a killed predecessor left behind become interrupted trajectories before any session.

@@ -32,6 +32,7 @@ import zenoh
 from vrx.v1 import worker_pb2
 from vrx_schemas import keys
 from vrx_sim.storage import LocalRegistry
+from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, HeadsetClient, RecordedInputs, record_inputs
 from vrx_sim.worker.settings import ZenohSettings
 
@@ -179,6 +180,10 @@ def _zenoh_run(
                 subprocess.Popen([sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=log_file, stderr=log_file)
             )
     session: zenoh.Session | None = None
+    # The headsets stand in for machines elsewhere: from here this process's threads (the headsets' and Zenoh's,
+    # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
+    # vrx_sim.worker.cpu). The workers started above set their own policies.
+    policy = cpu.background_thread()
     echo_port = _free_port()
     echo = zenoh.open(ZenohSettings(connect=[], listen=[f"tcp/127.0.0.1:{echo_port}"]).config())
     echo_queryable = echo.declare_queryable(RTT_KEY, lambda q: q.reply(RTT_KEY, b"x"))
@@ -237,6 +242,7 @@ def _zenoh_run(
                 p.kill()
         if session is not None:
             session.close()  # type: ignore[no-untyped-call]
+        cpu.set_thread_policy(policy)
         echo_queryable.undeclare()  # type: ignore[no-untyped-call]
         echo.close()  # type: ignore[no-untyped-call]
     return LoadBenchResult.summarize(

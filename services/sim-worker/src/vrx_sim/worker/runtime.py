@@ -55,7 +55,7 @@ from vrx_sim.session import SimSession
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
-from vrx_sim.worker import protocol
+from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker.render import session_state
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, SchedulerStats, TickInfo
 from vrx_sim.worker.settings import WorkerSettings
@@ -194,6 +194,7 @@ class WorkerRuntime:
             clock=clock,
             sleep=sleep,
             stages=STAGES,
+            spin=self.worker_settings.spin_wait,
         )
         self.sessions: dict[str, HostedSession] = {}  # registry, under _lock (reserved on open, removed on close)
         self._lock = threading.Lock()
@@ -468,6 +469,8 @@ class WorkerRuntime:
 
     # ---- tick thread ---------------------------------------------------------------------------------------
     def _run(self) -> None:
+        if self.worker_settings.batch_helpers:
+            cpu.deadline_thread()
         try:
             self.scheduler.run(self._tick, self._drained, self._working)
         except Exception:

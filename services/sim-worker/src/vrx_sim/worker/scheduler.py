@@ -17,6 +17,7 @@ the scheduler with a fake clock and production uses time.perf_counter_ns and tim
 
 from __future__ import annotations
 
+import os
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -77,6 +78,8 @@ class DeadlineScheduler:
         sleep: Sleep = time.sleep,
         rate_window_s: float = 1.0,
         stages: Iterable[str] = (),
+        spin: bool = False,
+        yield_cpu: Callable[[], None] = os.sched_yield,
     ) -> None:
         if period_s <= 0:
             raise ValueError(f"period must be positive, not {period_s}")
@@ -85,6 +88,11 @@ class DeadlineScheduler:
         self.clock = clock
         self.sleep = sleep
         self.rate_window_ns = round(rate_window_s * NS_PER_S)
+        # Between working ticks, yield the CPU in a loop instead of sleeping: a virtual CPU that goes idle is
+        # halted, and the tick after it runs on cold caches (measured here: 20 paced sessions cost 1.2-1.7x the
+        # CPU per tick of the same sessions run back to back). Idle ticks (no episode running) still sleep.
+        self.spin = spin
+        self.yield_cpu = yield_cpu
         self.t0_ns: int | None = None
         self.next_deadline_ns = 0
         self.ticks = 0
@@ -187,8 +195,12 @@ class DeadlineScheduler:
         if self.t0_ns is None:
             self.start()
         now = self.clock()
+        spin = self.spin and working
         while (wait := self.wait_ns(now)) > 0:
-            self.sleep(wait / NS_PER_S)
+            if spin:
+                self.yield_cpu()  # releases the GIL: the worker's other threads run meanwhile
+            else:
+                self.sleep(wait / NS_PER_S)
             now = self.clock()
         info = self.begin(now, working)
         tick(info)

@@ -75,6 +75,17 @@ class WorkerSettings(BaseSettings):
         120.0, gt=0.0, description="A session without input or control for this long is ended and closed."
     )
     late_tolerance_ms: float = Field(1.0, ge=0.0, description="A tick starting later than its deadline + this is late.")
+    batch_helpers: bool = Field(
+        True,
+        description="Every thread of the worker but the tick thread runs SCHED_BATCH, so that none preempts a "
+        "tick when it wakes (see vrx_sim.worker.cpu); false: all SCHED_OTHER.",
+    )
+    spin_wait: bool = Field(
+        True,
+        description="While episodes run, wait for the next tick yielding the CPU in a loop instead of sleeping "
+        "(a halted virtual CPU comes back with cold caches: each tick then costs up to 1.7x the CPU). The worker "
+        "then holds its core while it has sessions; false: sleep, for machines shared with other work.",
+    )
     preload: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="'robot/task' scenes compiled at start (comma-separated), e.g. panda/push."
     )

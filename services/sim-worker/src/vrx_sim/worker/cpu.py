@@ -1,0 +1,59 @@
+"""How a worker's threads share the CPU: the tick thread has deadlines, every other thread yields to it.
+
+Under Linux's fair scheduler a thread that wakes up preempts the one running. A worker's Zenoh threads wake once
+per operator input, its preparation and upload threads and anything else on the machine (fake headsets in the
+load benchmark) wake as they please; at 40 operators on 2 cores each tick thread was preempted ~2000 times a
+second, in the middle of its sessions, and each time went on with cold caches: a session tick cost 2.4x the CPU
+of the same code running alone (596 us against 250 us per session tick, stage by stage).
+
+A thread under SCHED_BATCH never preempts on waking: it runs when the tick thread sleeps, or at the scheduler's
+tick. The worker's process starts SCHED_BATCH (every thread it starts inherits it: Zenoh's, the uploader, the
+preparation thread), and the tick thread alone goes back to SCHED_OTHER. No privilege is needed for either, and
+a batch thread is not starved (unlike a real-time tick thread, which starved Zenoh's I/O threads here:
+p99 latency 243 ms, 477 states dropped at 40 operators). Where the policies do not exist (not Linux) nothing
+changes.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+log = logging.getLogger(__name__)
+
+
+def set_thread_policy(policy: int | None) -> bool:
+    """The calling thread runs under `policy` (an os.SCHED_* value) from now on; None or no such OS call: no-op."""
+    setter = getattr(os, "sched_setscheduler", None)
+    if policy is None or setter is None:
+        return False
+    try:
+        setter(0, policy, os.sched_param(0))
+    except OSError as exc:  # e.g. a sandbox that forbids it: the thread keeps its policy
+        log.warning("could not set the CPU policy %s: %s", policy, exc)
+        return False
+    return True
+
+
+def background_thread() -> int | None:
+    """The calling thread, and every thread it starts from now on, runs SCHED_BATCH: it never preempts the tick
+    thread on waking. Returns the policy it had (for set_thread_policy), None where nothing changed."""
+    before = policy_of_thread(0)
+    batch = getattr(os, "SCHED_BATCH", None)
+    return before if batch is not None and set_thread_policy(batch) else None
+
+
+def deadline_thread() -> bool:
+    """The calling thread runs SCHED_OTHER again (it preempts batch threads when it wakes for its deadline)."""
+    return set_thread_policy(getattr(os, "SCHED_OTHER", None))
+
+
+def policy_of_thread(tid: int) -> int | None:
+    """The scheduling policy of a thread (os.SCHED_*; 0: the calling thread), None where it cannot be read."""
+    getter = getattr(os, "sched_getscheduler", None)
+    if getter is None:
+        return None
+    try:
+        return int(getter(tid))
+    except OSError:
+        return None
