@@ -152,6 +152,25 @@ def test_spinning_scheduler_yields_between_working_ticks_and_sleeps_between_idle
     assert len(yields) == 120 and sleeps == [pytest.approx(0.006)] * 2  # idle: nothing to keep the CPU for
 
 
+@pytest.mark.parametrize(("sessions", "flushed_after"), [(3, [3]), (4, [2, 4]), (7, [4, 7]), (20, [10, 20])])
+def test_a_tick_hands_its_states_over_midway_and_at_its_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sessions: int, flushed_after: list[int]
+) -> None:
+    """The first half's states go out while the second half ticks (below 4 sessions, once at the end)."""
+    zs = zenoh.open(ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"]).config())
+    try:
+        runtime = WorkerRuntime(SimWorkerSettings(data_dir=tmp_path), zs, "midway", capacity=sessions)
+        ticked: list[object] = []
+        flushes: list[int] = []
+        monkeypatch.setattr(runtime, "_tick_session", ticked.append)
+        monkeypatch.setattr(runtime, "_flush_sends", lambda: flushes.append(len(ticked)))
+        runtime._ticking = [object() for _ in range(sessions)]  # type: ignore[misc]
+        runtime._tick(TickInfo(1, 0, 0, False))
+        assert ticked == runtime._ticking and flushes == flushed_after
+    finally:
+        zs.close()  # type: ignore[no-untyped-call]
+
+
 @pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="no SCHED_BATCH on this OS")
 @pytest.mark.parametrize("batch_helpers", [True, False])
 def test_the_tick_thread_leaves_the_batch_policy_its_process_gives_every_thread(

@@ -66,6 +66,7 @@ log = logging.getLogger("vrx_sim.worker")
 INBOX_LIMIT = 256  # inputs waiting for one session's next tick beyond this are dropped (a stalled tick thread)
 DRAINING = "worker draining"
 STAGES = ("commands", "inputs", "control", "physics", "task", "record", "render", "publish")
+MIDWAY_FLUSH_MIN_SESSIONS = 4  # from this many sessions on, the states also go out halfway through a tick
 
 
 def check_scene(robot: str, task: str) -> str | None:
@@ -443,17 +444,19 @@ class WorkerRuntime:
 
     # ---- sending thread --------------------------------------------------------------------------------------
     def _send(self, publisher: Any, payload: bytes) -> None:
-        """Queues a state or event for the sending thread (a Zenoh put from the tick thread took 40-75 us at the
-        median and up to milliseconds under load). One FIFO keeps every session's states, events and finally the
-        undeclaring of its entities in the order the tick thread made them; the tick's calls go over as one
-        list at its end, so the two threads trade the GIL once per tick, not once per session."""
+        """Queues a state or event for the sending thread. An express put from the tick thread took 40-75 us at
+        the median and up to milliseconds under load; a batched (non-express) put takes ~4 us alone, but putting
+        the states on the tick thread at 20 operators cut p99 latency to 14-16 ms while late ticks went from 5 %
+        to 16-29 %, so they stay here. One FIFO keeps every session's states, events and finally the undeclaring
+        of its entities in the order the tick thread made them; the calls go over as one list twice per tick
+        (see _flush_sends), so the two threads rarely trade the GIL."""
         if publisher is not None:
             self._batch.append(functools.partial(publisher.put, payload))
 
     def _flush_sends(self) -> None:
-        """Hands the tick's queued calls over. Once per tick: handing them over sooner (every 1 ms) made both
-        threads trade the GIL often enough to slow every stage of the tick by ~30 % (14 operators: 21 % late
-        ticks instead of 5 %), for no gain in latency."""
+        """Hands the tick's queued calls over: midway through the sessions and at the end of the tick. Handing
+        them over much more often (every 1 ms) made both threads trade the GIL often enough to slow every stage
+        of the tick by ~30 % (14 operators: 21 % late ticks instead of 5 %)."""
         if self._batch:
             self._outgoing.put(self._batch)
             self._batch = []
@@ -487,8 +490,14 @@ class WorkerRuntime:
         t0 = clock()
         self._process_commands()
         sched.add_stage("commands", clock() - t0)
-        for hosted in self._ticking:
+        ticking = self._ticking
+        # The states of the first half go out while the second half ticks: a state no longer waits for the whole
+        # round (20 operators: p50 input-to-state 9.2-9.6 -> 8.5 ms, p99 26-28 -> 21-23 ms, late ticks as before).
+        midway = (len(ticking) - 1) // 2 if len(ticking) >= MIDWAY_FLUSH_MIN_SESSIONS else -1
+        for k, hosted in enumerate(ticking):
             self._tick_session(hosted)
+            if k == midway:
+                self._flush_sends()
         if info.index % self.physics.tick_hz == 0:
             self._reap_idle()
         self._flush_sends()
