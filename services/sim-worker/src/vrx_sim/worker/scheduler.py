@@ -69,6 +69,9 @@ class SchedulerStats:
         return out
 
 
+_YIELD_CPU: Callable[[], None] = getattr(os, "sched_yield", lambda: time.sleep(0))  # releases the GIL either way
+
+
 class DeadlineScheduler:
     def __init__(
         self,
@@ -79,7 +82,7 @@ class DeadlineScheduler:
         rate_window_s: float = 1.0,
         stages: Iterable[str] = (),
         spin: bool = False,
-        yield_cpu: Callable[[], None] = os.sched_yield,
+        yield_cpu: Callable[[], None] = _YIELD_CPU,
     ) -> None:
         if period_s <= 0:
             raise ValueError(f"period must be positive, not {period_s}")
