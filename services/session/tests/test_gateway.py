@@ -124,6 +124,36 @@ def test_bad_inputs_are_rejected_and_counted_while_sessions_carry_on(
     assert rejected(service, limits.MALFORMED) == 2
 
 
+def test_an_input_racing_its_sessions_undeclared_publisher_is_rejected_and_the_connection_carries_on(
+    service: Any, make_worker: Callable[..., Any]
+) -> None:
+    """When a worker is lost, the service undeclares the session's input publisher on another thread; an input
+    the event loop puts in that moment used to raise out of the connection handler, and the operator's connection
+    (and the WORKER_LOST notice on its way) went with it."""
+    make_worker(service.zenoh_endpoint, "gw-race")
+    wait_for("the worker to be live", lambda: service.app.service.directory.is_live("gw-race"), WAIT_S)
+    token = service.tokens.add("op-race")
+
+    async def scenario() -> None:
+        async with GatewayClient(service.url, token, timeout_s=WAIT_S) as a:
+            assigned = await a.open_session("push")
+            assert (await a.start("push", seed=1)).ok
+            binding = service.app.service.bindings[assigned.session_id]
+            binding.input_pub.undeclare()  # where a detach on another thread has got to
+            ws = a.ws
+            assert ws is not None and await a.send(good_input(1))
+            for _ in range(int(WAIT_S * 10)):
+                if any(n.detail.startswith(limits.NO_SESSION) for n in a.moves.notices):
+                    break
+                await asyncio.sleep(0.1)
+            assert any(n.detail.startswith(limits.NO_SESSION) for n in a.moves.notices)
+            assert (await a.end("test over")).ok  # the same connection still carries control
+            assert a.ws is ws and ws.close_code is None
+
+    asyncio.run(scenario())
+    assert rejected(service, limits.NO_SESSION) >= 1
+
+
 def test_input_floods_are_dropped_then_the_connection_is_closed(service: Any, make_worker: Callable[..., Any]) -> None:
     make_worker(service.zenoh_endpoint, "gw-rate")
     wait_for("the worker to be live", lambda: service.app.service.directory.is_live("gw-rate"), WAIT_S)

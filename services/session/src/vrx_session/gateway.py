@@ -23,6 +23,7 @@ from http import HTTPStatus
 from typing import Any
 
 import websockets
+import zenoh
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
@@ -264,14 +265,21 @@ class Gateway:
             kind = msg.WhichOneof("body")
             if kind == "input":
                 binding = conn.binding
-                if binding is None or binding.input_pub is None:
+                pub = binding.input_pub if binding is not None else None
+                if pub is None:
                     self._reject(conn, limits.NO_SESSION, seen, "open a session first")
                     continue
                 reason = check.admit(msg.input)
                 if reason is not None:
                     self._reject(conn, reason, seen, f"seq {msg.input.seq}")
                     continue
-                binding.input_pub.put(msg.input.SerializeToString())
+                try:
+                    pub.put(msg.input.SerializeToString())
+                except zenoh.ZError:
+                    # Its worker was lost just now: the service undeclared the session's publisher on another
+                    # thread. The connection carries on; the WORKER_LOST notice and the new session follow.
+                    self._reject(conn, limits.NO_SESSION, seen, "the session's worker is gone")
+                    continue
                 pub_count.inc()
             elif kind == "control":
                 binding = conn.binding
