@@ -178,7 +178,10 @@ class SessionService:
             z.declare_subscriber(keys.session_state(session_id), on_state),
             z.declare_subscriber(keys.session_events(session_id), on_event),
         ]
-        binding.input_pub = z.declare_publisher(keys.session_input(session_id), express=True)
+        # Not express: an express put cost this event loop ~36 us per input (a third of its time at 20 operators),
+        # a batched one ~4 us; Zenoh still sends it at once when nothing else waits (late ticks at 20 operators
+        # through the gateway: 33-43 % -> 24 %, p99 32-41 -> 27-30 ms).
+        binding.input_pub = z.declare_publisher(keys.session_input(session_id))
         return binding
 
     def _register(self, binding: Binding) -> None:

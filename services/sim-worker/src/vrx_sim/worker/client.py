@@ -233,7 +233,7 @@ class HeadsetClient:
             z.declare_subscriber(keys.session_state(sid), self._on_state),
             z.declare_subscriber(keys.session_events(sid), self._on_event),
         ]
-        self._pub = z.declare_publisher(keys.session_input(sid), express=True)
+        self._pub = z.declare_publisher(keys.session_input(sid))  # not express, as the gateway's (vrx_session.service)
         reply = self._query(protocol.session_selector(self.worker_id, "open", sid, self.operator_id), None)
         if not reply.ok:
             self._undeclare()
