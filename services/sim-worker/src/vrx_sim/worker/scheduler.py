@@ -91,9 +91,10 @@ class DeadlineScheduler:
         self.clock = clock
         self.sleep = sleep
         self.rate_window_ns = round(rate_window_s * NS_PER_S)
-        # Between working ticks, yield the CPU in a loop instead of sleeping: a virtual CPU that goes idle is
-        # halted, and the tick after it runs on cold caches (measured here: 20 paced sessions cost 1.2-1.7x the
-        # CPU per tick of the same sessions run back to back). Idle ticks (no episode running) still sleep.
+        # Between working ticks, yield the CPU in a loop instead of sleeping: on the virtual machines measured
+        # here a tick after a pause costs more than back to back, least after yielding (one session every 10 ms:
+        # 220 us back to back, 423 yielding, 515 spinning in Python, 562 sleeping; five: 243, 213, 308, 341).
+        # Idle ticks (no episode running) still sleep.
         self.spin = spin
         self.yield_cpu = yield_cpu
         self.t0_ns: int | None = None

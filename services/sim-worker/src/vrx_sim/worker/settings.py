@@ -83,7 +83,8 @@ class WorkerSettings(BaseSettings):
     spin_wait: bool = Field(
         True,
         description="While episodes run, wait for the next tick yielding the CPU in a loop instead of sleeping "
-        "(a halted virtual CPU comes back with cold caches: each tick then costs up to 1.7x the CPU). The worker "
+        "(after sleeping, a tick cost up to 2.5x its CPU on the virtual machines measured, after yielding "
+        "1.9x at most). The worker "
         "then holds its core while it has sessions; false: sleep, for machines shared with other work.",
     )
     preload: Annotated[list[str], NoDecode] = Field(
