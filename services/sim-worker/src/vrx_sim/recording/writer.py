@@ -98,8 +98,9 @@ _COMPRESSORS: dict[CompressionType, tuple[bytes, Callable[[bytes | bytearray], b
 
 @dataclass(frozen=True)
 class _WriterIndexes:
-    """The two pieces of ``mcap.writer.Writer`` state that ``Writer.finish()`` writes the summary from and
-    that ``Writer.add_message`` would otherwise keep: the statistics and the ChunkIndex list.
+    """The pieces of ``mcap.writer.Writer`` state that ``Writer.finish()`` writes the summary from and that
+    ``Writer.add_message`` and ``Writer.add_attachment`` would otherwise keep: the statistics, the ChunkIndex list
+    and the AttachmentIndex list.
 
     ``Writer`` has no public way to add a chunk built elsewhere, so they are reached through its (name-mangled)
     private attributes. Their names and types are checked when this module is imported, against a probe

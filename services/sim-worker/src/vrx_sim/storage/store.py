@@ -202,12 +202,13 @@ class TrajectoryStore:
     def _make_durable(self, key: str) -> None:
         """On the local folder store, fsyncs the object and its sidecar (obstore does not): the spool deletes its
         copy once the trajectory is registered, so the object must survive a power loss by then."""
-        if not isinstance(self.store, LocalStore) or self.store.prefix is None:
+        target, sidecar = self._local_path(key), self._local_path(layout.checksum_sidecar_key(key))
+        if target is None or sidecar is None:
             return
-        for name in (key, layout.checksum_sidecar_key(key)):
+        for path in (target, sidecar):
             with contextlib.suppress(FileNotFoundError):
-                fsync_path(Path(self.store.prefix) / name)
-        fsync_path((Path(self.store.prefix) / key).parent)
+                fsync_path(path)
+        fsync_path(target.parent)
 
     def _put(self, key: str, path: Path, sha256: str) -> bool:
         attributes = {layout.CHECKSUM_ATTRIBUTE: sha256, "Content-Type": layout.CONTENT_TYPE}
