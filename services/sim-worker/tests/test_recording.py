@@ -688,3 +688,40 @@ def test_an_oversized_chunk_is_cut_between_ticks(tmp_path: Path, monkeypatch: py
         for _, _, message in reader.iter_messages():
             counts[message.sequence] += 1
         assert counts == [3] * 100 == [summary.statistics.message_count // 100] * 100
+
+
+@pytest.mark.parametrize("scene", ["stack", "mocap"])
+def test_state_encoder_writes_the_bytes_serialize_to_string_writes(scene: str) -> None:
+    """Ticks 0 and beyond 2^7, 2^14, 2^35; time +0.0, -0.0 and any; NaN; models with and without mocap and act."""
+    import mujoco
+
+    from vrx_sim.recording.states import SimStateEncoder
+    from vrx_sim.world import shared_world
+
+    if scene == "stack":
+        model = shared_world("panda", "stack").model
+    else:
+        model = mujoco.MjModel.from_xml_string(
+            '<mujoco><worldbody><body mocap="true"/><body mocap="true"/><body><joint name="j"/><geom size=".1"/></body>'
+            '</worldbody><actuator><general joint="j" dyntype="filter" dynprm="0.1"/></actuator></mujoco>'
+        )
+        assert model.nmocap == 2 and model.na == 1
+    data = mujoco.MjData(model)
+    encoder = SimStateEncoder(model)
+    rng = np.random.default_rng(0)
+    for tick, t in [(0, 0.0), (1, -0.0), (127, 0.37), (128, 1e-300), (20_000, 12.5), (2**35 + 3, float("nan"))]:
+        for name in ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat"):
+            getattr(data, name)[...] = rng.normal(size=getattr(data, name).shape)
+        data.qvel[0] = float("nan")
+        data.time = t
+        expected = state_pb2.SimState(
+            tick=tick,
+            time=data.time,
+            qpos=data.qpos.tolist(),
+            qvel=data.qvel.tolist(),
+            act=data.act.tolist(),
+            ctrl=data.ctrl.tolist(),
+            mocap_pos=data.mocap_pos.ravel().tolist(),
+            mocap_quat=data.mocap_quat.ravel().tolist(),
+        ).SerializeToString()
+        assert encoder.encode(tick, data) == expected

@@ -162,7 +162,9 @@ def test_a_tick_hands_its_states_over_midway_and_at_its_end(
         runtime = WorkerRuntime(SimWorkerSettings(data_dir=tmp_path), zs, "midway", capacity=sessions)
         ticked: list[object] = []
         flushes: list[int] = []
-        monkeypatch.setattr(runtime, "_tick_session", ticked.append)
+        monkeypatch.setattr(runtime, "_take_inputs", lambda _hosted: True)
+        monkeypatch.setattr(runtime, "_controls", lambda running: [None] * len(running))
+        monkeypatch.setattr(runtime, "_tick_session", lambda hosted, _arm_q: ticked.append(hosted))
         monkeypatch.setattr(runtime, "_flush_sends", lambda: flushes.append(len(ticked)))
         runtime._ticking = [object() for _ in range(sessions)]  # type: ignore[misc]
         runtime._tick(TickInfo(1, 0, 0, False))
@@ -385,6 +387,29 @@ def test_malformed_input_is_counted_and_the_session_carries_on(make_worker: Call
     traj = read_trajectory(path)
     assert traj.outcome is not None and traj.outcome.status == "ended" and traj.outcome.reason == "test over"
     assert [m.seq for m in traj.inputs] == [1, 2, 3]
+
+
+def test_a_session_whose_control_raises_fails_alone_and_the_others_tick_on(make_worker: Callable[..., Worker]) -> None:
+    """The sessions' IK steps are solved as one stack; a bug in one session's part ends its episode only."""
+    worker = make_worker()
+    with worker.client() as broken, worker.client() as fine:
+        assert broken.start("push", seed=1).ok and fine.start("push", seed=2).ok
+        sim = worker.runtime.sessions[broken.session_id].sim
+        assert sim is not None
+
+        def plan(_inp: object) -> None:
+            raise RuntimeError("mapping bug")
+
+        sim.mapping.plan = plan  # type: ignore[method-assign]
+        outcome = broken.wait_outcome(timeout_s=WAIT_S)
+        assert outcome is not None and outcome.kind == episode_pb2.EVENT_KIND_FAILED
+        assert outcome.detail == "internal error: mapping bug"
+        state = fine.wait_state(lambda _s: True, timeout_s=WAIT_S)
+        assert state is not None
+        later = fine.wait_state(lambda s: s.tick > state.tick + 50, timeout_s=WAIT_S)
+        assert later is not None and later.phase_name
+        other = worker.runtime.sessions[fine.session_id].sim
+        assert other is not None and other.active
 
 
 def test_control_errors_name_what_is_wrong(make_worker: Callable[..., Worker]) -> None:

@@ -1,7 +1,8 @@
 """Benchmark of the simulation core: the full session tick against the bare MuJoCo step of the same scene.
 
-Both are measured in the same run, on the same states: N sessions tick round-robin (as a worker process runs
-them) for a window of ticks, with scripted operators feeding inputs (their own cost is not counted: people are
+Both are measured in the same run, on the same states: N sessions tick together (as a worker process
+runs them: their IK steps solved as one stack, then each one's physics, task and recording) for a window
+of ticks, with scripted operators feeding inputs (their own cost is not counted: people are
 not simulated in production); then the same N initial states are stepped with bare mj_step and the very
 controls the sessions applied, so contacts and solver work match tick for tick.
 """
@@ -17,7 +18,7 @@ import mujoco
 import numpy as np
 
 from vrx_sim.collect import scripted_operator
-from vrx_sim.session import SimSession, TickTimings
+from vrx_sim.session import SimSession, TickTimings, tick_many
 from vrx_sim.world import shared_world
 
 
@@ -65,16 +66,16 @@ def run_sim_bench(
         starts = [mujoco_state(s) for s, _ in runs]
         ctrls: list[list[np.ndarray]] = [[] for _ in runs]
         for _ in range(count):
-            for k, (s, op) in enumerate(runs):
-                if not s.active:
-                    continue
-                msg = op.act(s.tick_count * dt)
-                t0 = time.perf_counter_ns()
+            ticking = [(k, s) for k, (s, _) in enumerate(runs) if s.active]
+            inputs = [(s, runs[k][1].act(s.tick_count * dt)) for k, s in ticking]
+            t0 = time.perf_counter_ns()
+            for s, msg in inputs:
                 if msg is not None:
                     s.offer_input(msg)
-                s.tick()
-                spent += time.perf_counter_ns() - t0
-                if record:
+            tick_many([s for _, s in ticking])
+            spent += time.perf_counter_ns() - t0
+            if record:
+                for k, s in ticking:
                     ctrls[k].append(s.data.ctrl.copy())
         return spent, starts, ctrls
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,13 +17,14 @@ import numpy as np
 
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
-from vrx_sim.control.ik import IKSolver
+from vrx_sim.control.ik import IKProblem, IKSolver, solve_many
 from vrx_sim.control.inputs import InputGate
 from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError
 from vrx_sim.files import FileDigest, fsync_path
 from vrx_sim.physics import clear_warnings, step_checked
 from vrx_sim.recording import TrajectoryWriter
+from vrx_sim.recording.states import SimStateEncoder
 from vrx_sim.world import World
 
 SUCCESS_HOLD_S = 0.5  # the success condition must hold this long: a cube sliding through the zone is no success
@@ -118,6 +119,7 @@ class SimSession:
         self._phase = 0
         self.timings = TickTimings()
         self._recorded_seq = -1
+        self._state_encoder = SimStateEncoder(world.model)
 
     # ---- lifecycle ---------------------------------------------------------------------------------------
     @property
@@ -186,12 +188,19 @@ class SimSession:
             return False
 
     def tick(self) -> TickResult:
+        """One control tick: the newest input mapped (IK), physics, task logic, recording."""
+        return tick_many([self])[0]
+
+    def _plan(self) -> IKProblem | None:
         if not self.active:
             raise ConfigurationError("no episode is running: call start_episode first")
+        return self.mapping.plan(self.gate.latest)
+
+    def advance(self, arm_q: np.ndarray | None, control_ns: int = 0) -> TickResult:
+        """The rest of a tick once `control_many` solved its IK step: command, physics, task logic, recording."""
         clock = time.perf_counter_ns
         t0 = clock()
-        cmd = self.mapping.apply(self.gate.latest)
-        self._apply(cmd)
+        self._apply(self.mapping.command(arm_q))
         t1 = clock()
         try:
             step_checked(self.model, self.data, self.world.physics.substeps, self.tick_count + 1)
@@ -211,7 +220,7 @@ class SimSession:
         t4 = clock()
         tm = self.timings
         tm.ticks += 1
-        tm.control_ns += t1 - t0
+        tm.control_ns += control_ns + t1 - t0
         tm.physics_ns += t2 - t1
         tm.task_ns += t3 - t2
         tm.record_ns += t4 - t3
@@ -304,17 +313,7 @@ class SimSession:
     ) -> None:
         if self.writer is None:
             return
-        d = self.data
-        state = state_pb2.SimState(
-            tick=self.tick_count,
-            time=d.time,
-            qpos=d.qpos.tolist(),
-            qvel=d.qvel.tolist(),
-            act=d.act.tolist(),
-            ctrl=d.ctrl.tolist(),
-            mocap_pos=d.mocap_pos.ravel().tolist(),
-            mocap_quat=d.mocap_quat.ravel().tolist(),
-        )
+        state = self._state_encoder.encode(self.tick_count, self.data)
         status = state_pb2.TaskStatus(
             tick=self.tick_count,
             phase=phase,
@@ -328,3 +327,22 @@ class SimSession:
         if fresh is not None:
             self._recorded_seq = fresh.seq
         self.writer.write_tick(time.time_ns(), state, status, fresh)
+
+
+def control_many(sessions: Sequence[SimSession]) -> tuple[list[np.ndarray | None], int]:
+    """The first half of a tick of each session: inputs mapped, and the IK steps of all of them solved together
+    (`solve_many`: a few numpy calls for the whole stack instead of a few per session). Returns each session's
+    arm joints (None where IK does not drive the arm) and the nanoseconds this took per session; pass both to
+    each session's `advance`. Raises for a session with no episode running."""
+    clock = time.perf_counter_ns
+    t0 = clock()
+    plans = [s._plan() for s in sessions]
+    solved = iter(solve_many([p for p in plans if p is not None]))
+    out = [next(solved) if p is not None else None for p in plans]
+    return out, (clock() - t0) // max(len(sessions), 1)
+
+
+def tick_many(sessions: Sequence[SimSession]) -> list[TickResult]:
+    """One tick of each session, their IK solved together: the same as calling each one's tick(), faster."""
+    arm_qs, control_ns = control_many(sessions)
+    return [s.advance(q, control_ns) for s, q in zip(sessions, arm_qs, strict=True)]

@@ -7,6 +7,7 @@ QP has the robot's degrees of freedom only and the collision check sees only rob
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import daqp
@@ -224,6 +225,8 @@ class IKSolver:
                 )
             )
         self.infeasible = 0  # QPs without a solution (the arm then holds its command)
+        self.stacked_solves = 0  # steps that the stacked solve of solve_many answered (no bound binding)
+        self.qp_solves = 0  # steps daqp answered: near the table (clearance rows) or with a bound binding
         self.tasks = [self.ee, self.posture]
         # Preallocated work arrays of the objective and the bounds (see objective()).
         self._q_home = q_home
@@ -245,6 +248,10 @@ class IKSolver:
         self._arm_qmin = self._qmin[arm_v]
         self._arm_qmax = self._qmax[arm_v]
         self._step_dt = -1.0
+        # Hinge and slide joints only (a robot alone): qpos and qvel line up, and a step integrates as q + dq.
+        self._linear = bool(
+            np.isin(self.model.jnt_type, (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)).all()
+        )
         self._arm_step = np.zeros(len(arm_v))
         # The last solve: target position and rotation, q in, q out, the step's largest joint motion.
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None = None
@@ -295,6 +302,10 @@ class IKSolver:
 
     def solve(self, q_arm: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray, dt: float) -> np.ndarray:
         """Arm joint targets one step of dt towards the target pose, from the current arm joint angles."""
+        return solve_many([(self, q_arm, target_pos, target_rot, dt)])[0]
+
+    def _cached(self, q_arm: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray) -> np.ndarray | None:
+        """The last answer where it still holds: the same problem, or a converged arm on an unmoved target."""
         last = self._last
         if (  # bytes compares are 5x faster than np.array_equal here
             last is not None and last[0].tobytes() == target_pos.tobytes() and last[1].tobytes() == target_rot.tobytes()
@@ -304,16 +315,21 @@ class IKSolver:
                 return last[3]  # the same problem as last time: the same answer
             if q_bytes == last[3].tobytes() and last[4] < SETTLED_STEP_RAD:
                 return last[3]  # converged on an unmoved target: the step would be below SETTLED_STEP_RAD again
-        self._sync(q_arm)
-        q = self.configuration.data.qpos
-        near = self._site_xpos[2] - TABLE_TOP_Z < NEAR_TABLE_M
-        H, c = self.objective(target_pos, target_rot)
+        return None
+
+    def _bounds(self, q_arm: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per-dof bounds of the step: joint ranges (LIMIT_GAIN of the distance) and speeds; 0 for non-arm dofs."""
         if dt != self._step_dt:
             self._step_dt = dt
             self._arm_step = self._vmax[self._arm_v] * dt
         lower, upper = self._lower, self._upper
         lower[self._arm_v] = np.maximum(LIMIT_GAIN * (self._arm_qmin - q_arm), -self._arm_step)
         upper[self._arm_v] = np.minimum(LIMIT_GAIN * (self._arm_qmax - q_arm), self._arm_step)
+        return lower, upper
+
+    def _solve_qp(self, H: np.ndarray, c: np.ndarray, q_arm: np.ndarray, dt: float, near: bool) -> np.ndarray:
+        """The step with daqp: the bounds, and near the table the clearance rows (at the synced configuration)."""
+        lower, upper = self._bounds(q_arm, dt)
         G_rows: list[np.ndarray] = []
         h_rows: list[np.ndarray] = []
         for limit in self.near_limits if near else []:
@@ -331,10 +347,99 @@ class IKSolver:
         dq, _, exitflag, _ = daqp.solve(H, c, A, bupper, blower)
         if exitflag < 0:
             self.infeasible += 1
-            dq = np.zeros(self.model.nv)
-        q_next = q.copy()
-        mujoco.mj_integratePos(self.model, q_next, np.asarray(dq) / dt, dt)
-        q_out = q_next[self.arm_q]
-        step = float(np.abs(q_out - q_arm).max())
-        self._last = (target_pos.copy(), target_rot.copy(), q_arm.copy(), q_out, step)
-        return q_out
+            return np.zeros(self.model.nv)
+        return np.asarray(dq)
+
+
+IKProblem = tuple[IKSolver, np.ndarray, np.ndarray, np.ndarray, float]  # solver, q_arm, target pos, rot, dt
+
+
+def solve_many(problems: Sequence[IKProblem]) -> list[np.ndarray]:
+    """One IK step for each problem, the arithmetic shared across problems (e.g. every session of a worker).
+
+    Each problem is what `IKSolver.solve` takes, and each answer is what it returns: `solve` is this function
+    on one problem. Problems of solvers on the same IK model, with the same weights and dt, go through the
+    objective as one stack of arrays, so that a few numpy calls serve them all instead of a few per problem.
+    The step of each is the minimiser of its QP: the stacked solve of the free arm dofs where that lies within
+    the bounds (the QP's optimum then, as its objective is strictly convex), daqp where a bound binds or the
+    hand is near the table (clearance rows).
+    """
+    out: list[np.ndarray | None] = [None] * len(problems)
+    groups: dict[tuple[int, IKWeights, float], list[int]] = {}
+    for i, (solver, q_arm, pos, rot, dt) in enumerate(problems):
+        cached = solver._cached(q_arm, pos, rot)
+        if cached is not None:
+            out[i] = cached
+        else:
+            groups.setdefault((id(solver.model), solver.weights, dt), []).append(i)
+    for members in groups.values():
+        for i, q_out in zip(members, _solve_group([problems[i] for i in members]), strict=True):
+            out[i] = q_out
+    return out  # type: ignore[return-value]
+
+
+def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
+    first, dt = problems[0][0], problems[0][4]
+    if _native is None or not first._linear:  # pragma: no cover - mink without its compiled operations
+        return [_solve_one(*p) for p in problems]
+    n, model = len(problems), first.model
+    nv, arm_v = model.nv, first._arm_v
+    err, jlog, adjoint = np.empty((n, 6)), np.empty((n, 6, 6)), np.empty((n, 6, 6))
+    jac, q, q_arms = np.empty((n, 6, nv)), np.empty((n, nv)), np.empty((n, len(arm_v)))
+    near: list[bool] = []
+    for k, (solver, q_arm, pos, rot, _) in enumerate(problems):
+        solver._sync(q_arm)
+        data = solver.configuration.data
+        target, xmat = solver._target, solver._site_xmat
+        mujoco.mju_mat2Quat(solver._target_quat, rot.ravel())
+        solver._target_pos[:] = pos
+        frame = _native.xmat_xpos_to_wxyz_xyz(xmat, solver._site_xpos)
+        mujoco.mj_jacSite(model, data, jac[k, :3], jac[k, 3:], solver.site)
+        err[k] = _native.se3_rminus(target, frame)
+        jlog[k] = _native.se3_jlog(_native.se3_inverse_multiply(target, frame))
+        adjoint[k] = _native.se3_rotation_adjoint_from_xmat(xmat)
+        q[k] = data.qpos
+        q_arms[k] = q_arm
+        near.append(solver._site_xpos[2] - TABLE_TOP_Z < NEAR_TABLE_M and bool(solver.near_limits))
+    # The objective of IKSolver.objective, on the stack.
+    w_err = first._frame_err_coef * err
+    w_jac = (first._frame_jac_coef * jlog) @ (adjoint @ jac)
+    mu = first.ee.lm_damping * np.einsum("ki,ki->k", w_err, w_err)
+    H = w_jac.transpose(0, 2, 1) @ w_jac
+    H.reshape(n, nv * nv)[:, :: nv + 1] += first._diag_const + mu[:, None]
+    c = first._posture_coef * (q - first._q_home) - np.einsum("ki,kij->kj", w_err, w_jac)
+    # The free arm dofs (the others are bound to 0): H_aa dq = -c_a, kept where it lies within the bounds.
+    if dt != first._step_dt:
+        first._bounds(q_arms[0], dt)
+    arm_step = first._arm_step
+    lower = np.maximum(LIMIT_GAIN * (first._arm_qmin - q_arms), -arm_step)
+    upper = np.minimum(LIMIT_GAIN * (first._arm_qmax - q_arms), arm_step)
+    dq = np.linalg.solve(H[:, arm_v[:, None], arm_v], -c[:, arm_v, None])[:, :, 0]
+    inside = ((dq >= lower) & (dq <= upper)).all(axis=1)
+    q_out = q_arms + dq
+    for k, (solver, q_arm, *_rest) in enumerate(problems):
+        if near[k] or not inside[k]:
+            q_out[k] = q_arm + solver._solve_qp(H[k], c[k], q_arm, dt, near[k])[arm_v]
+            solver.qp_solves += 1
+        else:
+            solver.stacked_solves += 1
+    steps = np.abs(q_out - q_arms).max(axis=1)
+    results = list(q_out)
+    for k, (solver, q_arm, pos, rot, _) in enumerate(problems):
+        solver._last = (pos.copy(), rot.copy(), q_arm.copy(), results[k], float(steps[k]))
+    return results
+
+
+def _solve_one(
+    solver: IKSolver, q_arm: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray, dt: float
+) -> np.ndarray:  # pragma: no cover - mink without its compiled operations, or a robot with ball/free joints
+    solver._sync(q_arm)
+    q = solver.configuration.data.qpos
+    near = solver._site_xpos[2] - TABLE_TOP_Z < NEAR_TABLE_M
+    H, c = solver.objective(target_pos, target_rot)
+    dq = solver._solve_qp(H, c, q_arm, dt, near)
+    q_next = q.copy()
+    mujoco.mj_integratePos(solver.model, q_next, dq / dt, dt)
+    q_out = q_next[solver.arm_q]
+    solver._last = (target_pos.copy(), target_rot.copy(), q_arm.copy(), q_out, float(np.abs(q_out - q_arm).max()))
+    return q_out

@@ -21,7 +21,7 @@ import numpy as np
 from vrx.v1 import input_pb2
 from vrx_sim.control.filters import OneEuroFilter, QuaternionFilter
 from vrx_sim.control.geometry import axis_angle_mat, pose_arrays, quat_to_mat
-from vrx_sim.control.ik import IKSolver
+from vrx_sim.control.ik import IKProblem, IKSolver, solve_many
 from vrx_sim.errors import ConfigurationError
 from vrx_sim.robots.description import RobotDescription
 from vrx_sim.scene import TABLE_TOP_Z
@@ -198,6 +198,12 @@ class ControlMapping:
     # ---- per tick ----------------------------------------------------------------------------------------
     def apply(self, inp: input_pb2.OperatorInput | None) -> Command:
         """Map the newest input (None: nothing received yet) onto this tick's commands."""
+        problem = self.plan(inp)
+        return self.command(solve_many([problem])[0] if problem is not None else None)
+
+    def plan(self, inp: input_pb2.OperatorInput | None) -> IKProblem | None:
+        """The first half of `apply`: take the input into the targets and the gripper; the IK step to solve, if
+        the arm is IK's. Solve it (alone or with other sessions' steps, `solve_many`) and pass it to `command`."""
         if inp is not None:
             cfg = self.config
             self._frame_seq, self._frame_t = inp.seq, inp.stamp_ns * 1e-9
@@ -213,8 +219,14 @@ class ControlMapping:
             other = inp.left if self.config.hand == "right" else inp.right
             twist = other.thumbstick_x * HANDLE_SPEED * self.dt
             self.target_rot = self.target_rot @ axis_angle_mat(np.array([0.0, 0.0, 1.0]), -twist)
-        if self.ik is not None:
-            # Linearise around the commanded posture: smooth targets for position-controlled joints.
-            self.q_cmd = self.ik.solve(self.q_cmd, self.target_pos, self.target_rot, self.dt)
+        if self.ik is None:
+            return None
+        # Linearise around the commanded posture: smooth targets for position-controlled joints.
+        return (self.ik, self.q_cmd, self.target_pos, self.target_rot, self.dt)
+
+    def command(self, q_arm: np.ndarray | None) -> Command:
+        """The second half of `apply`: the solved arm joints (None where IK has no part) into the command."""
+        if q_arm is not None:
+            self.q_cmd = q_arm
         self.q_cmd = np.minimum(np.maximum(self.q_cmd, self.joint_low), self.joint_high)
         return Command(arm_q=self.q_cmd.copy(), gripper_open=self.gripper)

@@ -3,9 +3,9 @@
 Why it is shaped like this:
 
 * ``write_tick`` runs once per simulation tick for every session (30 sessions per CPU core), so it does
-  the bare minimum: three ``SerializeToString`` calls, and for each message one ``struct.pack`` of its
-  record header and two appends to the chunk in progress (a ``bytearray``), plus one extend of a flat list
-  of index entries. It does not go through ``mcap.writer.Writer.add_message``, whose pure-Python record
+  the bare minimum: the state comes serialised (``SimStateEncoder``), two ``SerializeToString`` calls, and
+  for each message one ``struct.pack`` of its record header and two appends to the chunk in progress (a
+  ``bytearray``), plus one extend of a flat list of index entries. It does not go through ``mcap.writer.Writer.add_message``, whose pure-Python record
   framing costs about 4 µs per message; no lookups, clock reads or syscalls happen per message.
 * The file is still a plain MCAP file, byte for byte what ``Writer.add_attachment`` and ``Writer.add_message``
   would have produced (a test holds the two side by side): the ``mcap`` writer still writes the header,
@@ -350,17 +350,18 @@ class TrajectoryWriter:
     def write_tick(
         self,
         log_time_ns: int,
-        state: state_pb2.SimState,
+        state: state_pb2.SimState | bytes,
         status: state_pb2.TaskStatus,
         operator_input: input_pb2.OperatorInput | None,
     ) -> None:
-        """Records one tick. Hot path: no lookups, allocations or syscalls beyond the minimum."""
+        """Records one tick. Hot path: no lookups, allocations or syscalls beyond the minimum. The state may come
+        serialised already (`SimStateEncoder`)."""
         if self._closed:
             raise RuntimeError(f"trajectory {self.path} is closed")
         chunk = self._chunk
         records = chunk.records
         seq = self._ticks & 0xFFFFFFFF
-        data = state.SerializeToString()
+        data = state if isinstance(state, bytes) else state.SerializeToString()
         at_state = len(records)
         records += _pack_message_header(
             _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._state_id, seq, log_time_ns, log_time_ns

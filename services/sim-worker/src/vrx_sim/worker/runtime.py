@@ -44,6 +44,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from vrx.v1 import episode_pb2, input_pb2, worker_pb2
@@ -51,7 +52,7 @@ from vrx_schemas import keys
 from vrx_sim.errors import VrxSimError
 from vrx_sim.robots.description import is_packaged, known_robots
 from vrx_sim.scene import PhysicsOptions
-from vrx_sim.session import SimSession
+from vrx_sim.session import SimSession, control_many
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
@@ -493,9 +494,14 @@ class WorkerRuntime:
         ticking = self._ticking
         # The states of the first half go out while the second half ticks: a state no longer waits for the whole
         # round (20 operators: p50 input-to-state 9.2-9.6 -> 8.5 ms, p99 26-28 -> 21-23 ms, late ticks as before).
-        midway = (len(ticking) - 1) // 2 if len(ticking) >= MIDWAY_FLUSH_MIN_SESSIONS else -1
-        for k, hosted in enumerate(ticking):
-            self._tick_session(hosted)
+        t1 = clock()
+        running = [h for h in ticking if self._take_inputs(h)]
+        if ticking:
+            sched.add_stage("inputs", clock() - t1, len(ticking))
+        arm_qs = self._controls(running)
+        midway = (len(running) - 1) // 2 if len(running) >= MIDWAY_FLUSH_MIN_SESSIONS else -1
+        for k, (hosted, arm_q) in enumerate(zip(running, arm_qs, strict=True)):
+            self._tick_session(hosted, arm_q)
             if k == midway:
                 self._flush_sends()
         if info.index % self.physics.tick_hz == 0:
@@ -528,23 +534,52 @@ class WorkerRuntime:
             self.inputs_received += hosted.received - before
         return out
 
-    def _tick_session(self, hosted: HostedSession) -> None:
+    def _take_inputs(self, hosted: HostedSession) -> bool:
+        """Drain the session's inputs into its gate; whether it has an episode to tick."""
         sim = hosted.sim
-        clock, sched = time.perf_counter_ns, self.scheduler
-        t0 = clock()
         inputs = self._inputs(hosted)
         if sim is None or hosted.pending or not sim.active:
-            return  # between episodes: the headset streams on, nothing to apply them to
+            return False  # between episodes: the headset streams on, nothing to apply them to
         accepted = 0
         for msg in inputs:
             accepted += sim.offer_input(msg)
         hosted.offered += len(inputs)
         hosted.accepted += accepted
-        t1 = clock()
+        return True
+
+    def _controls(self, running: list[HostedSession]) -> list[np.ndarray | BaseException | None]:
+        """The first half of the sessions' ticks, their IK steps solved as one stack (`control_many`). Should that
+        raise, each session is tried alone, so that a bug in one takes only its own episode down."""
+        sims = [h.sim for h in running if h.sim is not None]
+        if not sims:
+            return []
+        t0 = time.perf_counter_ns()
+        out: list[np.ndarray | BaseException | None]
+        try:
+            out = list(control_many(sims)[0])
+        except Exception:
+            out = []
+            for sim in sims:
+                try:
+                    out.append(control_many([sim])[0][0])
+                except Exception as exc:
+                    out.append(exc)
+        spent = time.perf_counter_ns() - t0
+        self.scheduler.add_stage("control", spent, len(sims))
+        for sim in sims:
+            sim.timings.control_ns += spent // len(sims)
+        return out
+
+    def _tick_session(self, hosted: HostedSession, arm_q: np.ndarray | BaseException | None) -> None:
+        sim = hosted.sim
+        assert sim is not None
+        clock, sched = time.perf_counter_ns, self.scheduler
         tm = sim.timings
         before = (tm.control_ns, tm.physics_ns, tm.task_ns, tm.record_ns)
         try:
-            result = sim.tick()
+            if isinstance(arm_q, BaseException):
+                raise arm_q
+            result = sim.advance(arm_q)
         except Exception as exc:  # a bug in one session must not take the others down
             log.exception("tick failed: episode ended", extra={"session_id": hosted.session_id})
             if sim.active:
@@ -557,8 +592,7 @@ class WorkerRuntime:
         self._send(hosted.state_pub, state.SerializeToString())
         hosted.states += 1
         t4 = clock()
-        sched.add_stage("inputs", t1 - t0)
-        sched.add_stage("control", tm.control_ns - before[0])
+        sched.add_stage("control", tm.control_ns - before[0], 0)  # the command, the rest of _controls' calls
         sched.add_stage("physics", tm.physics_ns - before[1])
         sched.add_stage("task", tm.task_ns - before[2])
         sched.add_stage("record", tm.record_ns - before[3])
