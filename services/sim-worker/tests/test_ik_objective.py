@@ -146,3 +146,28 @@ def test_table_clearance_rows_equal_minks_witness_point_jacobians(solver: IKSolv
         assert np.abs(got.h - h_ref).max(initial=0.0) <= 1e-12
         seen += len(h_ref)
     assert seen > 100
+
+
+def test_table_broadphase_keeps_every_pair_in_range_and_drops_pairs_high_above(solver: IKSolver) -> None:
+    limit = solver.near_limits[0]
+    assert isinstance(limit, TableClearance)
+    model, far = limit.model, limit.collision_detection_distance
+    q = np.asarray(solver.desc.home, dtype=float)
+    pos, rot = solver.ee_pose(q)
+    rng = np.random.default_rng(2)
+    dropped = 0
+    for _ in range(300):
+        goal = np.array([pos[0] + rng.uniform(-0.1, 0.1), pos[1] + rng.uniform(-0.1, 0.1), TABLE_TOP_Z + 0.06])
+        goal[2] += rng.uniform(-0.08, 0.0)
+        q = solver.solve(q, goal, rot, DT)
+        solver._sync(q)
+        data = solver.configuration.data
+        kept = set(limit._broadphase_survivors(data).tolist())
+        in_range = {
+            i
+            for i, (g1, g2) in enumerate(limit.geom_id_pairs)
+            if mujoco.mj_geomDistance(model, data, g1, g2, far, None) < far
+        }
+        assert in_range <= kept
+        dropped += len(limit.geom_id_pairs) - len(kept)
+    assert dropped > 300  # the hand's upper geoms are out of range most of the time

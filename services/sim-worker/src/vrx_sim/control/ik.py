@@ -114,10 +114,35 @@ class TableClearance(mink.CollisionAvoidanceLimit):
         self._static_sides = {
             side for side, s in ((1, self._slot1), (2, self._slot2)) if all(k not in self._moving for k in s.tolist())
         }
+        # Broadphase against one box welded to the world (the table): the box lies in the half-space below its
+        # top face, so a geom whose bounding sphere is farther above that face than the detection distance is
+        # out of range. mink's bounding-sphere test keeps every pair here (the table's sphere holds the arm).
+        boxes = {g1 if model.body_weldid[model.geom_bodyid[g1]] == 0 else g2 for g1, g2 in self._pair_list}
+        self._box = boxes.pop() if len(boxes) == 1 else -1
+        if self._box >= 0 and (
+            model.geom_type[self._box] != mujoco.mjtGeom.mjGEOM_BOX or model.body_weldid[model.geom_bodyid[self._box]]
+        ):
+            self._box = -1
+        self._box_other = np.array([g2 if g1 == self._box else g1 for g1, g2 in self._pair_list], dtype=int)
+        self._box_reach = model.geom_rbound[self._box_other] + collision_detection_distance
+        self._box_up: np.ndarray | None = None  # the box's top face: its normal, and the reach above it
+        self._all_pairs = np.arange(len(pairs))
         self._body_jac = np.zeros((len(bodies), 6, model.nv))  # per body: [J_p; J_r] at the body frame
         self._witness = np.zeros((len(pairs), 6))  # per pair: mj_geomDistance's fromto (point on g1, on g2)
         self._witness_rows = list(self._witness)
         self._dist = np.zeros(len(pairs))
+
+    def _broadphase_survivors(self, data: mujoco.MjData) -> np.ndarray:
+        if self._box < 0:
+            return super()._broadphase_survivors(data)  # type: ignore[no-any-return]
+        if self._box_up is None:  # the box is static: its pose is the same in every configuration
+            up = data.geom_xmat[self._box][2::3].copy()  # its local z axis in the world frame
+            self._box_up = up
+            self._box_reach = (
+                self._box_reach + float(up @ data.geom_xpos[self._box]) + self.model.geom_size[self._box, 2]
+            )
+        height = data.geom_xpos[self._box_other] @ self._box_up
+        return self._all_pairs[height <= self._box_reach]  # type: ignore[no-any-return]
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
         model, data = self.model, configuration.data
@@ -139,24 +164,27 @@ class TableClearance(mink.CollisionAvoidanceLimit):
         points = self._witness[rows]
         normal = points[:, 3:] - points[:, :3]
         length = np.sqrt(np.einsum("ij,ij->i", normal, normal))
-        degenerate = length < mujoco.mjMINVAL  # as mju_normalize3: coincident points give the x axis
-        normal /= np.where(degenerate, 1.0, length)[:, None]
-        normal[degenerate] = (1.0, 0.0, 0.0)
+        if length.min() < mujoco.mjMINVAL:  # as mju_normalize3: coincident points give the x axis
+            degenerate = length < mujoco.mjMINVAL
+            length[degenerate] = 1.0
+            normal[degenerate] = (1.0, 0.0, 0.0)
+        normal /= length[:, None]
+        d = dist[rows]
+        flip = np.where(d >= 0, -1.0, 1.0)  # a penetrating pair's row pushes it out
         body_pos = data.xpos[self._bodies]
-        G = np.zeros((len(rows), model.nv))
+        G: np.ndarray | None = None
         for side, slots, sign in ((1, self._slot1, -1.0), (2, self._slot2, 1.0)):
             if side in self._static_sides:
                 continue  # the table: on the world body, its points do not move
             slot = slots[rows]
-            coef = np.empty((len(rows), 6))
-            coef[:, :3] = normal
-            r = points[:, 3:] if side == 2 else points[:, :3]
-            r = r - body_pos[slot]
-            # (r x n), without np.cross (20 us on a few rows)
-            coef[:, 3:] = r[:, _YZX] * normal[:, _ZXY] - r[:, _ZXY] * normal[:, _YZX]
-            G += sign * np.einsum("ij,ijk->ik", coef, jac[slot])
-        d = dist[rows]
-        G *= np.where(d >= 0, -1.0, 1.0)[:, None]
+            r = (points[:, 3:] if side == 2 else points[:, :3]) - body_pos[slot]
+            # [n, r x n] (the cross product written out: np.cross costs 20 us on a few rows), signed
+            coef = np.concatenate((normal, r[:, _YZX] * normal[:, _ZXY] - r[:, _ZXY] * normal[:, _YZX]), axis=1)
+            coef *= (sign * flip)[:, None]
+            part = np.einsum("ij,ijk->ik", coef, jac[slot])
+            G = part if G is None else G + part
+        if G is None:  # pragma: no cover - both sides static: nothing IK could move
+            G = np.zeros((len(rows), model.nv))
         return mink.Constraint(G=G, h=self.gain * (d - self.minimum_distance_from_collisions))
 
 
