@@ -16,7 +16,7 @@ bench = typer.Typer(help="Benchmarks; each prints one JSON object as its last li
 def sim(
     task: Annotated[str, typer.Option(help="Task scene (stack: Panda + table + 6 cubes).")] = "stack",
     mode: Annotated[str, typer.Option(help="Control modality of the scripted operators.")] = "controller",
-    sessions: Annotated[int, typer.Option(min=1, help="Sessions ticked together in this process (as a worker ticks its sessions).")] = 30,
+    sessions: Annotated[int, typer.Option(min=1, help="Sessions ticked together, as a worker does.")] = 30,
     ticks: Annotated[int, typer.Option(min=10, help="Measured ticks per session.")] = 300,
 ) -> None:
     """Full session tick (mapping + IK + physics + task + recording) against bare mj_step of the same scene."""

@@ -5,8 +5,9 @@ Why it is shaped like this:
 * ``write_tick`` runs once per simulation tick for every session (30 sessions per CPU core), so it does
   the bare minimum: the state comes serialised (``SimStateEncoder``), two ``SerializeToString`` calls, and
   for each message one ``struct.pack`` of its record header and two appends to the chunk in progress (a
-  ``bytearray``), plus one extend of a flat list of index entries. It does not go through ``mcap.writer.Writer.add_message``, whose pure-Python record
-  framing costs about 4 µs per message; no lookups, clock reads or syscalls happen per message.
+  ``bytearray``), plus one extend of a flat list of index entries. It does not go through
+  ``mcap.writer.Writer.add_message``, whose pure-Python record framing costs about 4 µs per message; no
+  lookups, clock reads or syscalls happen per message.
 * The file is still a plain MCAP file, byte for byte what ``Writer.add_attachment`` and ``Writer.add_message``
   would have produced (a test holds the two side by side): the ``mcap`` writer still writes the header,
   metadata, summary and footer. The Attachment, Chunk and MessageIndex records are built here
