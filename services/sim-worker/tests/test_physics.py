@@ -48,6 +48,17 @@ def test_nan_control_raises_physics_error_naming_the_warning() -> None:
         step_checked(world.model, d, world.physics.substeps, tick=7)
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_qpos_after_the_step_raises_physics_error(bad: float) -> None:
+    """What the last substep's integration leaves is checked too (MuJoCo checks qpos at a step's start)."""
+    world = shared_world("panda", "place")
+    d = mujoco.MjData(world.model)
+    step_checked(world.model, d, 0, tick=4)  # zero substeps: only the checks run
+    d.qpos[3] = bad
+    with pytest.raises(PhysicsError, match="non-finite qpos"):
+        step_checked(world.model, d, 0, tick=5)
+
+
 def test_a_physics_failure_ends_the_episode_as_failed_and_never_records_the_reset(tmp_path: Path) -> None:
     session = SimSession(shared_world("panda", "place"), out_dir=tmp_path)
     session.start_episode(seed=1)

@@ -25,12 +25,12 @@ from vrx.v1 import episode_pb2, input_pb2, state_pb2, worker_pb2
 from vrx_schemas import keys
 from vrx_sim.collect import scripted_operator
 from vrx_sim.recording import read_trajectory
-from vrx_sim.session import SimSession
+from vrx_sim.session import SimSession, TickResult
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker.client import ClientError, HeadsetClient, RemoteScene
-from vrx_sim.worker.render import body_poses, session_state
+from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
@@ -263,6 +263,40 @@ def test_session_state_has_current_float32_poses_and_echoes_the_applied_input() 
     assert np.allclose(scene.tcp(), check.site_xpos[world.index.ee_site], atol=1e-5)
     assert np.allclose(scene.cube(), rendered.task.cube_pos(rendered.data), atol=1e-5)
     assert np.allclose(scene.target(), rendered.task.target)
+
+
+def test_session_state_bytes_are_what_serialize_to_string_writes_for_the_same_state() -> None:
+    world = shared_world("panda", "stack")
+    sim = SimSession(world)
+    sim.start_episode(4)
+
+    def reference(result: TickResult | None, stamp_ns: int) -> bytes:
+        mujoco.mj_kinematics(sim.model, sim.data)
+        phase = result.phase if result is not None else 0
+        inp = sim.gate.latest
+        state = state_pb2.SessionState(
+            tick=sim.tick_count,
+            sim_time=float(sim.data.time),
+            phase=phase,
+            phase_name=sim.task.phases[phase],
+            episode_time=sim.episode_time,
+            success=result is not None and result.success,
+            grasped=result is not None and result.grasped,
+            input_seq=inp.seq if inp is not None else 0,
+            input_stamp_ns=inp.stamp_ns if inp is not None else 0,
+            state_stamp_ns=stamp_ns,
+        )
+        state.body_pos.extend(sim.data.xpos.astype(np.float32).ravel().tolist())
+        state.body_quat.extend(sim.data.xquat.astype(np.float32).ravel().tolist())
+        return state.SerializeToString()
+
+    # the initial state (no result, no input, stamp 0), then ticks with inputs, negative stamps and outcomes
+    assert session_state_bytes(sim, None, 0) == reference(None, 0)
+    for i, stamp in enumerate([5, -3, 2**62, -(2**63)]):
+        sim.offer_input(input_pb2.OperatorInput(seq=i + 1, stamp_ns=stamp))
+        result = sim.tick()
+        for outcome in (result, TickResult(result.tick, 3, True, True, False), TickResult(0, 0, False, False, True)):
+            assert session_state_bytes(sim, outcome, stamp) == reference(outcome, stamp)
 
 
 # ---- a worker on loopback ---------------------------------------------------------------------------------------

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -20,6 +22,11 @@ FATAL_WARNINGS: dict[int, str] = {
 _FATAL = np.array(sorted(FATAL_WARNINGS))
 
 
+_FATAL_MASK = np.zeros(int(mujoco.mjtWarning.mjNWARNING), dtype=np.int32)
+_FATAL_MASK[_FATAL] = 1
+_count_nonzero, _add = np.count_nonzero, np.add.reduce  # the ndarray methods go through a Python wrapper
+
+
 def warning_counts(data: mujoco.MjData) -> np.ndarray:
     return np.asarray(data.warning.number)[_FATAL]
 
@@ -32,10 +39,11 @@ def clear_warnings(data: mujoco.MjData) -> None:
 def step_checked(model: mujoco.MjModel, data: mujoco.MjData, substeps: int, tick: int) -> None:
     """Advance one control tick; raise PhysicsError if any fatal warning fired during it."""
     mujoco.mj_step(model, data, substeps)
-    counts = warning_counts(data)
-    if counts.any():  # rare path: name every warning that fired
+    if _count_nonzero(data.warning.number * _FATAL_MASK):  # rare path: name every warning that fired
+        counts = warning_counts(data)
         fired = [FATAL_WARNINGS[int(w)] for w, c in zip(_FATAL, counts, strict=True) if c]
         clear_warnings(data)
         raise PhysicsError("; ".join(fired), tick=tick, time=float(data.time))
-    if not np.isfinite(data.qpos).all():
+    # A NaN or an infinity anywhere makes the sum non-finite (and so would values near 1e308: garbage too).
+    if not math.isfinite(_add(data.qpos)):
         raise PhysicsError("non-finite qpos", tick=tick, time=float(data.time))

@@ -74,6 +74,7 @@ IK_ARENA_BYTES = 1 << 20
 LIMIT_GAIN = 0.95  # fraction of the distance to a joint limit that one step may cover (as mink's default)
 _YZX, _ZXY = np.array([1, 2, 0]), np.array([2, 0, 1])
 _NO_ROWS = {n: np.zeros((0, n)) for n in range(1, 64)}
+_NO_LOWER = np.full(256, -1e30)  # the lower bounds of inequality rows (G dq <= h): none
 
 
 class TableClearance(mink.CollisionAvoidanceLimit):
@@ -365,11 +366,12 @@ class IKSolver:
             if cons.G is not None and cons.h is not None:
                 G_rows.append(cons.G)
                 h_rows.append(cons.h)
-        if G_rows:
-            A = np.vstack(G_rows)
-            h = np.minimum(np.concatenate(h_rows), 1e30)
-            bupper = np.concatenate([upper, h])
-            blower = np.concatenate([lower, np.full(h.shape[0], -1e30)])
+        if G_rows:  # one limit (the table) as a rule: its arrays as they are (np.vstack alone costs 5 us)
+            A = G_rows[0] if len(G_rows) == 1 else np.vstack(G_rows)
+            h = np.minimum(h_rows[0] if len(h_rows) == 1 else np.concatenate(h_rows), 1e30)
+            m = h.shape[0]
+            bupper = np.concatenate((upper, h))
+            blower = np.concatenate((lower, _NO_LOWER[:m] if m <= len(_NO_LOWER) else np.full(m, -1e30)))
         else:
             A, bupper, blower = _NO_ROWS[self.model.nv], upper, lower
         dq, _, exitflag, _ = daqp.solve(H, c, A, bupper, blower)

@@ -4,7 +4,7 @@
 |---|---|
 | `scheduler.py` | DeadlineScheduler: drift-free 100 Hz deadlines, late ticks, catch-up, tick rate, stage timings |
 | `cpu.py` | CPU policies: every thread but the tick thread SCHED_BATCH, so their wake-ups never preempt a tick |
-| `render.py` | SessionState (body poses after mj_kinematics, float32) from a session; poses back from a state |
+| `render.py` | SessionState (body poses after mj_kinematics, float32), serialised straight from MjData; poses back |
 | `protocol.py` | the worker-level keys (open/close a session) and the ControlMode <-> mode names |
 | `runtime.py` | WorkerRuntime: hosted sessions, their Zenoh input/state/control/events, load, liveliness, drain |
 | `settings.py` | WorkerSettings (VRX_WORKER_*), ZenohSettings (VRX_ZENOH_*), the Zenoh config they make |

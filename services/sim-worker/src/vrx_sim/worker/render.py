@@ -19,7 +19,75 @@ import mujoco
 import numpy as np
 
 from vrx.v1 import state_pb2
+from vrx_sim.protowire import (
+    WIRE_FIXED64,
+    WIRE_LEN,
+    WIRE_VARINT,
+    double_field,
+    packed_prefix,
+    string_field,
+    tag,
+    varint_field,
+)
 from vrx_sim.session import SimSession, TickResult
+
+
+class SessionStateEncoder:
+    """Serialises the SessionState of sessions on one model straight from MjData (`vrx_sim.protowire`): the
+    poses are two packed float32 fields, a list of 7 * nbody Python floats apiece when built as a message."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        f = state_pb2.SessionState.DESCRIPTOR.fields_by_name
+
+        def t(name: str, wire: int) -> bytes:
+            return tag(f[name].number, wire)
+
+        self._tick, self._sim_time = t("tick", WIRE_VARINT), t("sim_time", WIRE_FIXED64)
+        self._pos = packed_prefix(f["body_pos"].number, 3 * model.nbody, 4)
+        self._quat = packed_prefix(f["body_quat"].number, 4 * model.nbody, 4)
+        self._phase, self._phase_name = t("phase", WIRE_VARINT), t("phase_name", WIRE_LEN)
+        self._episode_time, self._success = t("episode_time", WIRE_FIXED64), t("success", WIRE_VARINT)
+        self._input_seq, self._input_stamp = t("input_seq", WIRE_VARINT), t("input_stamp_ns", WIRE_VARINT)
+        self._state_stamp, self._grasped = t("state_stamp_ns", WIRE_VARINT), t("grasped", WIRE_VARINT)
+        numbers = [f[n].number for n in state_pb2.SessionState.DESCRIPTOR.fields_by_name]
+        if numbers != list(range(1, 13)):  # encode() writes the fields in this order
+            raise RuntimeError("SessionState's fields changed: update SessionStateEncoder.encode")
+
+    def encode(self, sim: SimSession, result: TickResult | None, stamp_ns: int) -> bytes:
+        model, data = sim.model, sim.data
+        mujoco.mj_kinematics(model, data)
+        phase = result.phase if result is not None else 0
+        inp = sim.gate.latest  # the input the last tick applied (None: none yet this episode)
+        return b"".join(
+            (
+                varint_field(self._tick, sim.tick_count),
+                double_field(self._sim_time, data.time),
+                self._pos,
+                data.xpos.astype(np.float32).tobytes(),
+                self._quat,
+                data.xquat.astype(np.float32).tobytes(),
+                varint_field(self._phase, phase),
+                string_field(self._phase_name, sim.task.phases[phase]),
+                double_field(self._episode_time, sim.episode_time),
+                varint_field(self._success, result is not None and result.success),
+                varint_field(self._input_seq, inp.seq if inp is not None else 0),
+                varint_field(self._input_stamp, inp.stamp_ns if inp is not None else 0),
+                varint_field(self._state_stamp, stamp_ns),
+                varint_field(self._grasped, result is not None and result.grasped),
+            )
+        )
+
+
+_ENCODERS: dict[int, tuple[mujoco.MjModel, SessionStateEncoder]] = {}  # by model (held: its id stays its own)
+
+
+def session_state_bytes(sim: SimSession, result: TickResult | None = None, stamp_ns: int | None = None) -> bytes:
+    """The rendering state of the session's current tick, serialised. result: the tick's outcome (None: the
+    initial state, before any tick). stamp_ns: the worker clock at publication (default time.time_ns())."""
+    entry = _ENCODERS.get(id(sim.model))
+    if entry is None or entry[0] is not sim.model:
+        entry = _ENCODERS[id(sim.model)] = (sim.model, SessionStateEncoder(sim.model))
+    return entry[1].encode(sim, result, time.time_ns() if stamp_ns is None else stamp_ns)
 
 
 def session_state(
@@ -27,27 +95,8 @@ def session_state(
     result: TickResult | None = None,
     stamp_ns: int | None = None,
 ) -> state_pb2.SessionState:
-    """The rendering state of the session's current tick. result: the tick's outcome (None: the initial state,
-    before any tick). stamp_ns: the worker clock at publication (default time.time_ns())."""
-    model, data = sim.model, sim.data
-    mujoco.mj_kinematics(model, data)
-    phase = result.phase if result is not None else 0
-    inp = sim.gate.latest  # the input the last tick applied (None: none yet this episode)
-    state = state_pb2.SessionState(
-        tick=sim.tick_count,
-        sim_time=float(data.time),
-        phase=phase,
-        phase_name=sim.task.phases[phase],
-        episode_time=sim.episode_time,
-        success=bool(result.success) if result is not None else False,
-        grasped=bool(result.grasped) if result is not None else False,
-        input_seq=inp.seq if inp is not None else 0,
-        input_stamp_ns=inp.stamp_ns if inp is not None else 0,
-        state_stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns,
-    )
-    state.body_pos.extend(data.xpos.astype(np.float32).ravel().tolist())
-    state.body_quat.extend(data.xquat.astype(np.float32).ravel().tolist())
-    return state
+    """session_state_bytes as a message."""
+    return state_pb2.SessionState.FromString(session_state_bytes(sim, result, stamp_ns))
 
 
 def body_poses(state: state_pb2.SessionState, nbody: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -57,7 +57,7 @@ from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
 from vrx_sim.worker import cpu, protocol
-from vrx_sim.worker.render import session_state
+from vrx_sim.worker.render import session_state_bytes
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, SchedulerStats, TickInfo
 from vrx_sim.worker.settings import WorkerSettings
 from vrx_sim.world import World, shared_world
@@ -587,9 +587,9 @@ class WorkerRuntime:
             self._publish_outcome(hosted)
             return
         t2 = clock()
-        state = session_state(sim, result)
+        state = session_state_bytes(sim, result)
         t3 = clock()
-        self._send(hosted.state_pub, state.SerializeToString())
+        self._send(hosted.state_pub, state)
         hosted.states += 1
         t4 = clock()
         sched.add_stage("control", tm.control_ns - before[0], 0)  # the command, the rest of _controls' calls
@@ -685,7 +685,7 @@ class WorkerRuntime:
         self._inputs(hosted)  # inputs sent before the start belong to no episode
         self.episodes_started += 1
         self._publish_event(hosted, episode_pb2.EVENT_KIND_STARTED, f"task={header.task} seed={header.seed}")
-        self._send(hosted.state_pub, session_state(sim, None).SerializeToString())  # tick 0: before any input
+        self._send(hosted.state_pub, session_state_bytes(sim, None))  # tick 0: before any input
         _reply(cmd.query, cmd.seq, True, episode_id=header.episode_id)
         log.info(
             "episode started",
