@@ -84,6 +84,7 @@ def test_bench_sim_prints_its_own_baseline_and_the_ratio() -> None:
     for key in ("raw_tick_us", "session_tick_us", "ratio", "sessions_per_core"):
         assert float(result[key]) > 0, key  # type: ignore[arg-type]
     assert abs(float(result["ratio"]) - float(result["session_tick_us"]) / float(result["raw_tick_us"])) < 0.02  # type: ignore[arg-type]
+    assert result["lockstep"] is True  # the baseline stepped the sessions' very states, bodies asleep included
 
 
 def test_defaults_come_from_vrx_sim_settings(tmp_path: Path) -> None:

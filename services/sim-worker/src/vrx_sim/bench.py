@@ -1,14 +1,15 @@
 """Benchmark of the simulation core: the full session tick against the bare MuJoCo step of the same scene.
 
-Both are measured in the same run, on the same states: N sessions tick together (as a worker process
-runs them: their IK steps solved as one stack, then each one's physics, task and recording) for a window
-of ticks, with scripted operators feeding inputs (their own cost is not counted: people are
-not simulated in production); then the same N initial states are stepped with bare mj_step and the very
-controls the sessions applied, so contacts and solver work match tick for tick.
-"""
+Both are measured in the same run, on the same states: N sessions tick together (as a worker process runs
+them: their IK steps solved as one stack, then each one's physics, task and recording) for a window of ticks,
+with scripted operators feeding inputs (their own cost is not counted: people are not simulated in
+production); after each round of ticks, N bare MjData that started from the sessions' states step once with
+the very controls the sessions applied, so contacts and solver work match tick for tick, and a machine whose
+speed drifts during the run (shared machines do, by 2x) drifts both sides of the ratio alike."""
 
 from __future__ import annotations
 
+import copy
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -36,6 +37,7 @@ class SimBenchResult:
     physics_us: float
     task_us: float
     record_us: float
+    lockstep: bool = True  # the bare steps ended in the sessions' states (the baseline did the same physics)
 
     def to_json(self) -> dict[str, object]:
         return {k: round(v, 2) if isinstance(v, float) else v for k, v in asdict(self).items()}
@@ -61,12 +63,21 @@ def run_sim_bench(
         runs.append((s, op))
     dt = 1.0 / world.physics.tick_hz
 
-    def round_robin(count: int, record: bool) -> tuple[int, list[np.ndarray], list[list[np.ndarray]]]:
-        spent = 0
-        starts = [mujoco_state(s) for s, _ in runs]
-        ctrls: list[list[np.ndarray]] = [[] for _ in runs]
+    # Bare MuJoCo in lockstep: one MjData per session, from the session's state when measuring starts, stepped
+    # with the controls the session applied, right after each round of session ticks. Contacts and solver work
+    # then match tick for tick, and a machine that slows down mid-run slows both sides alike.
+    # The copies are whole (mj_copyData): the bodies asleep in a session are asleep in its copy too, which
+    # mj_setState's integration state does not carry.
+    datas: list[mujoco.MjData] = []
+
+    def rounds(count: int, measure: bool) -> tuple[int, int, int]:
+        spent = raw = n_ticks = 0
+        if measure:
+            datas[:] = [copy.copy(s.data) for s, _ in runs]
         for _ in range(count):
             ticking = [(k, s) for k, (s, _) in enumerate(runs) if s.active]
+            if not ticking:
+                break
             inputs = [(s, runs[k][1].act(s.tick_count * dt)) for k, s in ticking]
             t0 = time.perf_counter_ns()
             for s, msg in inputs:
@@ -74,16 +85,23 @@ def run_sim_bench(
                     s.offer_input(msg)
             tick_many([s for _, s in ticking])
             spent += time.perf_counter_ns() - t0
-            if record:
-                for k, s in ticking:
-                    ctrls[k].append(s.data.ctrl.copy())
-        return spent, starts, ctrls
+            if not measure:
+                continue
+            n_ticks += len(ticking)
+            ctrls = [(datas[k], s.data.ctrl.copy()) for k, s in ticking]
+            t0 = time.perf_counter_ns()
+            for d, ctrl in ctrls:
+                d.ctrl[:] = ctrl
+                mujoco.mj_step(model, d, substeps)
+            raw += time.perf_counter_ns() - t0
+        return spent, raw, n_ticks
 
-    round_robin(warmup, record=False)
+    rounds(warmup, measure=False)
     for s, _ in runs:
         s.timings = TickTimings()
-    spent, starts, ctrls = round_robin(ticks, record=True)
-    n_ticks = sum(len(c) for c in ctrls)
+    spent, raw, n_ticks = rounds(ticks, measure=True)
+    # The bare steps did the sessions' very physics: they end in the same states (a session that ended stopped).
+    lockstep = all(np.array_equal(d.qpos, s.data.qpos) for d, (s, _) in zip(datas, runs, strict=True) if s.active)
     stage = {
         k: sum(s.timings.mean_us()[k] * s.timings.ticks for s, _ in runs) / n_ticks
         for k in ("control_us", "physics_us", "task_us", "record_us")
@@ -92,20 +110,6 @@ def run_sim_bench(
         if s.active:
             s.end_episode("ended", "benchmark over")
     tmp.cleanup()
-
-    # Bare MuJoCo on the same states and controls, round-robin over as many MjData.
-    datas = [mujoco.MjData(model) for _ in runs]
-    for d, state in zip(datas, starts, strict=True):
-        mujoco.mj_setState(model, d, state, mujoco.mjtState.mjSTATE_INTEGRATION)
-    raw = 0
-    for t in range(max(len(c) for c in ctrls)):
-        for d, c in zip(datas, ctrls, strict=True):
-            if t >= len(c):
-                continue
-            t0 = time.perf_counter_ns()
-            d.ctrl[:] = c[t]
-            mujoco.mj_step(model, d, substeps)
-            raw += time.perf_counter_ns() - t0
     raw_us = raw / n_ticks / 1e3
     session_us = spent / n_ticks / 1e3
     return SimBenchResult(
@@ -117,12 +121,6 @@ def run_sim_bench(
         session_tick_us=session_us,
         ratio=session_us / raw_us,
         sessions_per_core=1e6 / (world.physics.tick_hz * session_us),
+        lockstep=lockstep,
         **stage,
     )
-
-
-def mujoco_state(session: SimSession) -> np.ndarray:
-    spec = mujoco.mjtState.mjSTATE_INTEGRATION
-    state = np.empty(mujoco.mj_stateSize(session.model, spec))
-    mujoco.mj_getState(session.model, session.data, state, spec)
-    return state
