@@ -257,12 +257,9 @@ class IKSolver:
         self.stacked_solves = 0  # steps that the stacked solve of solve_many answered (no bound binding)
         self.qp_solves = 0  # steps daqp answered: near the table (clearance rows) or with a bound binding
         self.tasks = [self.ee, self.posture]
-        # Preallocated work arrays of the objective and the bounds (see objective()).
+        # Preallocated work arrays of the frame task and of daqp's bounds.
         self._q_home = q_home
         self._target = np.zeros(7)
-        self._jac = np.zeros((6, nv))
-        self._posture_err = np.zeros(nv)
-        self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         self._target_quat, self._target_pos = self._target[:4], self._target[4:]
         data = self.configuration.data
         self._site_xpos, self._site_xmat = data.site_xpos[self.site], data.site_xmat[self.site]  # views
@@ -300,34 +297,43 @@ class IKSolver:
         return data.site_xpos[self.site].copy(), data.site_xmat[self.site].reshape(3, 3).copy()
 
     def objective(self, target_pos: np.ndarray, target_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The QP objective (H, c) of the frame and posture tasks at the synced configuration.
-
-        The same math as `mink.build_ik` on mink's FrameTask and PostureTask with these costs, gains and
-        damping, written out on arrays: the site's body twist error log(T_bt), its Jacobian
-        -Jlog(T_tb) Ad(R_wb^T) J_site, the posture error q - q*, then H = W^T W + (damping + lm) I and
-        c = -W^T e over both weighted residuals. mink's task and problem objects cost more than the math.
-        """
+        """The QP objective (H, c) of the frame and posture tasks at the synced configuration: `_objectives`
+        on this one problem (what solve_many computes for a stack of them)."""
         if _native is None:  # pragma: no cover - mink without its compiled operations
             self.ee.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(target_rot), target_pos))
             problem = mink.build_ik(self.configuration, self.tasks, 1.0, damping=self.weights.damping, limits=[])
             return problem.P, problem.q
-        target = self._target
+        nv = self.model.nv
+        err, jlog, adjoint, jac = np.empty((1, 6)), np.empty((1, 6, 6)), np.empty((1, 6, 6)), np.empty((1, 6, nv))
+        self._frame_terms(target_pos, target_rot, err[0], jlog[0], adjoint[0], jac[0])
+        posture_err = np.empty((1, nv))
+        mujoco.mj_differentiatePos(self.model, posture_err[0], 1.0, self._q_home, self.configuration.data.qpos)
+        H, c = _objectives(self, err, jlog, adjoint, jac, posture_err)
+        return H[0], c[0]
+
+    def _frame_terms(
+        self,
+        target_pos: np.ndarray,
+        target_rot: np.ndarray,
+        err: np.ndarray,
+        jlog: np.ndarray,
+        adjoint: np.ndarray,
+        jac: np.ndarray,
+    ) -> None:
+        """The frame task's pieces at the synced configuration, written into the given arrays: the site's body
+        twist error log(T_bt), Jlog(T_tb), the adjoint of the site's rotation, and J_site ([J_p; J_r])."""
+        target, xmat = self._target, self._site_xmat
         mujoco.mju_mat2Quat(self._target_quat, target_rot.ravel())
         self._target_pos[:] = target_pos
-        xmat = self._site_xmat
         frame = _native.xmat_xpos_to_wxyz_xyz(xmat, self._site_xpos)
-        mujoco.mj_jacSite(self.model, self.configuration.data, self._jacp, self._jacr, self.site)
-        # Frame task: weighted error cost * (-gain * e) and weighted Jacobian cost * (-Jlog(T_tb) Ad J_site).
-        w_err = self._frame_err_coef * _native.se3_rminus(target, frame)
-        jlog = _native.se3_jlog(_native.se3_inverse_multiply(target, frame))
-        w_jac = (self._frame_jac_coef * jlog) @ (_native.se3_rotation_adjoint_from_xmat(xmat) @ self._jac)
-        mu = self.ee.lm_damping * float(w_err @ w_err)
-        # Posture task (identity Jacobian): adds cost^2 to the diagonal and gain * cost^2 * (q - q*) to c.
-        mujoco.mj_differentiatePos(self.model, self._posture_err, 1.0, self._q_home, self.configuration.data.qpos)
-        H = w_jac.T @ w_jac
-        H.flat[:: self.model.nv + 1] += self._diag_const + mu
-        c = self._posture_coef * self._posture_err - w_err @ w_jac
-        return H, c
+        mujoco.mj_jacSite(self.model, self.configuration.data, jac[:3], jac[3:], self.site)
+        err[:] = _native.se3_rminus(target, frame)
+        jlog[:] = _native.se3_jlog(_native.se3_inverse_multiply(target, frame))
+        adjoint[:] = _native.se3_rotation_adjoint_from_xmat(xmat)
+
+    def _near_table(self) -> bool:
+        """At the synced configuration: whether the table clearance rows join the QP."""
+        return bool(self.near_limits) and self._site_xpos[2] - TABLE_TOP_Z < NEAR_TABLE_M
 
     def solve(self, q_arm: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray, dt: float) -> np.ndarray:
         """Arm joint targets one step of dt towards the target pose, from the current arm joint angles."""
@@ -346,19 +352,24 @@ class IKSolver:
                 return last[3]  # converged on an unmoved target: the step would be below SETTLED_STEP_RAD again
         return None
 
-    def _bounds(self, q_arm: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Per-dof bounds of the step: joint ranges (LIMIT_GAIN of the distance) and speeds; 0 for non-arm dofs."""
+    def _arm_bounds(self, q_arm: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the arm dofs' step, for one configuration or a stack of them: LIMIT_GAIN of the way to each
+        joint limit, and each joint's speed times dt."""
         if dt != self._step_dt:
             self._step_dt = dt
             self._arm_step = self._vmax[self._arm_v] * dt
-        lower, upper = self._lower, self._upper
-        lower[self._arm_v] = np.maximum(LIMIT_GAIN * (self._arm_qmin - q_arm), -self._arm_step)
-        upper[self._arm_v] = np.minimum(LIMIT_GAIN * (self._arm_qmax - q_arm), self._arm_step)
+        lower = np.maximum(LIMIT_GAIN * (self._arm_qmin - q_arm), -self._arm_step)
+        upper = np.minimum(LIMIT_GAIN * (self._arm_qmax - q_arm), self._arm_step)
         return lower, upper
 
-    def _solve_qp(self, H: np.ndarray, c: np.ndarray, q_arm: np.ndarray, dt: float, near: bool) -> np.ndarray:
-        """The step with daqp: the bounds, and near the table the clearance rows (at the synced configuration)."""
-        lower, upper = self._bounds(q_arm, dt)
+    def _solve_qp(
+        self, H: np.ndarray, c: np.ndarray, arm_lower: np.ndarray, arm_upper: np.ndarray, dt: float, near: bool
+    ) -> np.ndarray:
+        """The step with daqp: the arm's bounds (the other dofs stay), and near the table the clearance rows (at
+        the synced configuration)."""
+        lower, upper = self._lower, self._upper
+        lower[self._arm_v] = arm_lower
+        upper[self._arm_v] = arm_upper
         G_rows: list[np.ndarray] = []
         h_rows: list[np.ndarray] = []
         for limit in self.near_limits if near else []:
@@ -408,6 +419,27 @@ def solve_many(problems: Sequence[IKProblem]) -> list[np.ndarray]:
     return out  # type: ignore[return-value]
 
 
+def _objectives(
+    first: IKSolver, err: np.ndarray, jlog: np.ndarray, adjoint: np.ndarray, jac: np.ndarray, posture_err: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The QP objectives (H, c) of a stack of problems on first's model and weights, from their frame terms
+    (`IKSolver._frame_terms`) and posture errors q - q*.
+
+    The same math as `mink.build_ik` on mink's FrameTask and PostureTask with these costs, gains and damping,
+    written out on arrays: the weighted frame error cost * (-gain * e) and Jacobian cost * (-Jlog(T_tb) Ad
+    J_site); the posture task (identity Jacobian) adds cost^2 to the diagonal and gain * cost^2 * (q - q*) to
+    c; then H = W^T W + (damping + lm) I and c = -W^T e. mink's task and problem objects cost more than the math.
+    """
+    n, nv = jac.shape[0], jac.shape[2]
+    w_err = first._frame_err_coef * err
+    w_jac = (first._frame_jac_coef * jlog) @ (adjoint @ jac)
+    mu = first.ee.lm_damping * np.einsum("ki,ki->k", w_err, w_err)
+    H = w_jac.transpose(0, 2, 1) @ w_jac
+    H.reshape(n, nv * nv)[:, :: nv + 1] += first._diag_const + mu[:, None]
+    c = first._posture_coef * posture_err - np.einsum("ki,kij->kj", w_err, w_jac)
+    return H, c
+
+
 def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
     first, dt = problems[0][0], problems[0][4]
     if _native is None or not first._linear:  # pragma: no cover - mink without its compiled operations
@@ -419,37 +451,19 @@ def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
     near: list[bool] = []
     for k, (solver, q_arm, pos, rot, _) in enumerate(problems):
         solver._sync(q_arm)
-        data = solver.configuration.data
-        target, xmat = solver._target, solver._site_xmat
-        mujoco.mju_mat2Quat(solver._target_quat, rot.ravel())
-        solver._target_pos[:] = pos
-        frame = _native.xmat_xpos_to_wxyz_xyz(xmat, solver._site_xpos)
-        mujoco.mj_jacSite(model, data, jac[k, :3], jac[k, 3:], solver.site)
-        err[k] = _native.se3_rminus(target, frame)
-        jlog[k] = _native.se3_jlog(_native.se3_inverse_multiply(target, frame))
-        adjoint[k] = _native.se3_rotation_adjoint_from_xmat(xmat)
-        q[k] = data.qpos
+        solver._frame_terms(pos, rot, err[k], jlog[k], adjoint[k], jac[k])
+        q[k] = solver.configuration.data.qpos
         q_arms[k] = q_arm
-        near.append(solver._site_xpos[2] - TABLE_TOP_Z < NEAR_TABLE_M and bool(solver.near_limits))
-    # The objective of IKSolver.objective, on the stack.
-    w_err = first._frame_err_coef * err
-    w_jac = (first._frame_jac_coef * jlog) @ (adjoint @ jac)
-    mu = first.ee.lm_damping * np.einsum("ki,ki->k", w_err, w_err)
-    H = w_jac.transpose(0, 2, 1) @ w_jac
-    H.reshape(n, nv * nv)[:, :: nv + 1] += first._diag_const + mu[:, None]
-    c = first._posture_coef * (q - first._q_home) - np.einsum("ki,kij->kj", w_err, w_jac)
+        near.append(solver._near_table())
+    H, c = _objectives(first, err, jlog, adjoint, jac, q - first._q_home)  # hinges and slides: q - q* as is
     # The free arm dofs (the others are bound to 0): H_aa dq = -c_a, kept where it lies within the bounds.
-    if dt != first._step_dt:
-        first._bounds(q_arms[0], dt)
-    arm_step = first._arm_step
-    lower = np.maximum(LIMIT_GAIN * (first._arm_qmin - q_arms), -arm_step)
-    upper = np.minimum(LIMIT_GAIN * (first._arm_qmax - q_arms), arm_step)
+    lower, upper = first._arm_bounds(q_arms, dt)
     dq = np.linalg.solve(H[:, arm_v[:, None], arm_v], -c[:, arm_v, None])[:, :, 0]
-    inside = ((dq >= lower) & (dq <= upper)).all(axis=1)
+    inside = np.asarray(((dq >= lower) & (dq <= upper)).all(axis=1))
     q_out = q_arms + dq
     for k, (solver, q_arm, *_rest) in enumerate(problems):
         if near[k] or not inside[k]:
-            q_out[k] = q_arm + solver._solve_qp(H[k], c[k], q_arm, dt, near[k])[arm_v]
+            q_out[k] = q_arm + solver._solve_qp(H[k], c[k], lower[k], upper[k], dt, near[k])[arm_v]
             solver.qp_solves += 1
         else:
             solver.stacked_solves += 1
@@ -465,9 +479,8 @@ def _solve_one(
 ) -> np.ndarray:  # pragma: no cover - mink without its compiled operations, or a robot with ball/free joints
     solver._sync(q_arm)
     q = solver.configuration.data.qpos
-    near = solver._site_xpos[2] - TABLE_TOP_Z < NEAR_TABLE_M
     H, c = solver.objective(target_pos, target_rot)
-    dq = solver._solve_qp(H, c, q_arm, dt, near)
+    dq = solver._solve_qp(H, c, *solver._arm_bounds(q_arm, dt), dt, solver._near_table())
     q_next = q.copy()
     mujoco.mj_integratePos(solver.model, q_next, dq / dt, dt)
     q_out = q_next[solver.arm_q]
