@@ -8,7 +8,7 @@ from vrx_sim.collect import OPERATOR_SEED_OFFSET, scene_view
 from vrx_sim.control.ik import IKSolver, ik_model, solve_many
 from vrx_sim.operators import ScriptedOperator
 from vrx_sim.robots.description import load_description
-from vrx_sim.session import SimSession, tick_many
+from vrx_sim.session import SimSession, control_many, tick_many
 from vrx_sim.world import shared_world
 
 DT = 0.01
@@ -69,3 +69,31 @@ def test_solve_many_answers_each_problem_as_solve_alone_does() -> None:
     # A problem asked again (the same solver, the same arguments) is answered from its last solve.
     assert solve_many([problems[1], problems[0]]) == [got[1], got[0]]
     assert solve_many([problems[0]])[0] is got[0]
+
+
+def test_a_session_whose_part_of_the_stack_raises_gets_its_error_and_the_others_their_steps() -> None:
+    """A failing plan, and a failing step inside the stacked solve (then each step is solved alone)."""
+    sessions, twins = _sessions(4), _sessions(4)
+    for (s, op), (t, _) in zip(sessions, twins, strict=True):
+        msg = op.act(0.0)
+        assert msg is not None
+        s.offer_input(msg)
+        t.offer_input(msg)
+    broken_plan, broken_step = sessions[1][0], sessions[2][0]
+
+    def plan(_inp: object) -> None:
+        raise RuntimeError("plan bug")
+
+    def frame_terms(*_args: object) -> None:
+        raise RuntimeError("step bug")
+
+    broken_plan.mapping.plan = plan  # type: ignore[method-assign]
+    assert broken_step.mapping.ik is not None
+    broken_step.mapping.ik._frame_terms = frame_terms  # type: ignore[method-assign]
+    arm_qs, _ = control_many([s for s, _ in sessions])
+    assert isinstance(arm_qs[1], RuntimeError) and str(arm_qs[1]) == "plan bug"
+    assert isinstance(arm_qs[2], RuntimeError) and str(arm_qs[2]) == "step bug"
+    for k in (0, 3):
+        twin = twins[k][0]
+        expected, _ = control_many([twin])
+        assert np.array_equal(arm_qs[k], expected[0])  # type: ignore[arg-type]

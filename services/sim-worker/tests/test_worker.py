@@ -29,6 +29,7 @@ from vrx_sim.session import SimSession, TickResult
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol
+from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import ClientError, HeadsetClient, RemoteScene
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
@@ -162,9 +163,9 @@ def test_a_tick_hands_its_states_over_midway_and_at_its_end(
         runtime = WorkerRuntime(SimWorkerSettings(data_dir=tmp_path), zs, "midway", capacity=sessions)
         ticked: list[object] = []
         flushes: list[int] = []
-        monkeypatch.setattr(runtime, "_take_inputs", lambda _hosted: True)
-        monkeypatch.setattr(runtime, "_controls", lambda running: [None] * len(running))
-        monkeypatch.setattr(runtime, "_tick_session", lambda hosted, _arm_q: ticked.append(hosted))
+        monkeypatch.setattr(runtime, "_take_inputs", lambda hosted: hosted)  # each one's stand-in simulation
+        monkeypatch.setattr(runtime_module, "control_many", lambda sims: ([None] * len(sims), 0))
+        monkeypatch.setattr(runtime, "_tick_session", lambda hosted, _sim, _arm_q, _ns: ticked.append(hosted))
         monkeypatch.setattr(runtime, "_flush_sends", lambda: flushes.append(len(ticked)))
         runtime._ticking = [object() for _ in range(sessions)]  # type: ignore[misc]
         runtime._tick(TickInfo(1, 0, 0, False))

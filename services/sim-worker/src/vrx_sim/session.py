@@ -329,20 +329,43 @@ class SimSession:
         self.writer.write_tick(time.time_ns(), state, status, fresh)
 
 
-def control_many(sessions: Sequence[SimSession]) -> tuple[list[np.ndarray | None], int]:
+def control_many(sessions: Sequence[SimSession]) -> tuple[list[np.ndarray | Exception | None], int]:
     """The first half of a tick of each session: inputs mapped, and the IK steps of all of them solved together
     (`solve_many`: a few numpy calls for the whole stack instead of a few per session). Returns each session's
     arm joints (None where IK does not drive the arm) and the nanoseconds this took per session; pass both to
-    each session's `advance`. Raises for a session with no episode running."""
+    each session's `advance`. A session whose part raised (no episode running, a bug) gets its exception
+    instead, the others their steps: should the stacked solve raise, each step is solved alone."""
     clock = time.perf_counter_ns
     t0 = clock()
-    plans = [s._plan() for s in sessions]
-    solved = iter(solve_many([p for p in plans if p is not None]))
-    out = [next(solved) if p is not None else None for p in plans]
+    plans: list[IKProblem | Exception | None] = []
+    for s in sessions:
+        try:
+            plans.append(s._plan())
+        except Exception as exc:
+            plans.append(exc)
+    problems = [p for p in plans if isinstance(p, tuple)]
+    solved: list[np.ndarray | Exception]
+    try:
+        solved = list(solve_many(problems))
+    except Exception:
+        solved = []
+        for problem in problems:
+            try:
+                solved.append(solve_many([problem])[0])
+            except Exception as exc:
+                solved.append(exc)
+    answers = iter(solved)
+    out = [next(answers) if isinstance(p, tuple) else p for p in plans]
     return out, (clock() - t0) // max(len(sessions), 1)
 
 
 def tick_many(sessions: Sequence[SimSession]) -> list[TickResult]:
-    """One tick of each session, their IK solved together: the same as calling each one's tick(), faster."""
+    """One tick of each session, their IK solved together: the same as calling each one's tick(), faster.
+    Raises the first session's error, if any session's control failed."""
     arm_qs, control_ns = control_many(sessions)
-    return [s.advance(q, control_ns) for s, q in zip(sessions, arm_qs, strict=True)]
+    steps: list[np.ndarray | None] = []
+    for q in arm_qs:
+        if isinstance(q, Exception):
+            raise q
+        steps.append(q)
+    return [s.advance(q, control_ns) for s, q in zip(sessions, steps, strict=True)]

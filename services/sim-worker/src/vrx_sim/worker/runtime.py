@@ -495,13 +495,13 @@ class WorkerRuntime:
         # The states of the first half go out while the second half ticks: a state no longer waits for the whole
         # round (20 operators: p50 input-to-state 9.2-9.6 -> 8.5 ms, p99 26-28 -> 21-23 ms, late ticks as before).
         t1 = clock()
-        running = [h for h in ticking if self._take_inputs(h)]
+        running = [(h, sim) for h in ticking if (sim := self._take_inputs(h)) is not None]
         if ticking:
             sched.add_stage("inputs", clock() - t1, len(ticking))
-        arm_qs = self._controls(running)
+        arm_qs, control_ns = control_many([sim for _, sim in running]) if running else ([], 0)
         midway = (len(running) - 1) // 2 if len(running) >= MIDWAY_FLUSH_MIN_SESSIONS else -1
-        for k, (hosted, arm_q) in enumerate(zip(running, arm_qs, strict=True)):
-            self._tick_session(hosted, arm_q)
+        for k, ((hosted, sim), arm_q) in enumerate(zip(running, arm_qs, strict=True)):
+            self._tick_session(hosted, sim, arm_q, control_ns)
             if k == midway:
                 self._flush_sends()
         if info.index % self.physics.tick_hz == 0:
@@ -534,52 +534,30 @@ class WorkerRuntime:
             self.inputs_received += hosted.received - before
         return out
 
-    def _take_inputs(self, hosted: HostedSession) -> bool:
-        """Drain the session's inputs into its gate; whether it has an episode to tick."""
+    def _take_inputs(self, hosted: HostedSession) -> SimSession | None:
+        """Drain the session's inputs into its gate; its simulation if it has an episode to tick."""
         sim = hosted.sim
         inputs = self._inputs(hosted)
         if sim is None or hosted.pending or not sim.active:
-            return False  # between episodes: the headset streams on, nothing to apply them to
+            return None  # between episodes: the headset streams on, nothing to apply them to
         accepted = 0
         for msg in inputs:
             accepted += sim.offer_input(msg)
         hosted.offered += len(inputs)
         hosted.accepted += accepted
-        return True
+        return sim
 
-    def _controls(self, running: list[HostedSession]) -> list[np.ndarray | BaseException | None]:
-        """The first half of the sessions' ticks, their IK steps solved as one stack (`control_many`). Should that
-        raise, each session is tried alone, so that a bug in one takes only its own episode down."""
-        sims = [h.sim for h in running if h.sim is not None]
-        if not sims:
-            return []
-        t0 = time.perf_counter_ns()
-        out: list[np.ndarray | BaseException | None]
-        try:
-            out = list(control_many(sims)[0])
-        except Exception:
-            out = []
-            for sim in sims:
-                try:
-                    out.append(control_many([sim])[0][0])
-                except Exception as exc:
-                    out.append(exc)
-        spent = time.perf_counter_ns() - t0
-        self.scheduler.add_stage("control", spent, len(sims))
-        for sim in sims:
-            sim.timings.control_ns += spent // len(sims)
-        return out
-
-    def _tick_session(self, hosted: HostedSession, arm_q: np.ndarray | BaseException | None) -> None:
-        sim = hosted.sim
-        assert sim is not None
+    def _tick_session(
+        self, hosted: HostedSession, sim: SimSession, arm_q: np.ndarray | Exception | None, control_ns: int
+    ) -> None:
+        """The second half of the session's tick (control_many gave arm_q), its state rendered and queued."""
         clock, sched = time.perf_counter_ns, self.scheduler
         tm = sim.timings
         before = (tm.control_ns, tm.physics_ns, tm.task_ns, tm.record_ns)
         try:
-            if isinstance(arm_q, BaseException):
+            if isinstance(arm_q, Exception):
                 raise arm_q
-            result = sim.advance(arm_q)
+            result = sim.advance(arm_q, control_ns)
         except Exception as exc:  # a bug in one session must not take the others down
             log.exception("tick failed: episode ended", extra={"session_id": hosted.session_id})
             if sim.active:
@@ -592,7 +570,7 @@ class WorkerRuntime:
         self._send(hosted.state_pub, state)
         hosted.states += 1
         t4 = clock()
-        sched.add_stage("control", tm.control_ns - before[0], 0)  # the command, the rest of _controls' calls
+        sched.add_stage("control", tm.control_ns - before[0])
         sched.add_stage("physics", tm.physics_ns - before[1])
         sched.add_stage("task", tm.task_ns - before[2])
         sched.add_stage("record", tm.record_ns - before[3])
