@@ -13,6 +13,7 @@ about 0.1 um resolution at the scale of a table: enough to draw, a third of the 
 
 from __future__ import annotations
 
+import functools
 import time
 
 import mujoco
@@ -78,16 +79,13 @@ class SessionStateEncoder:
         )
 
 
-_ENCODERS: dict[int, tuple[mujoco.MjModel, SessionStateEncoder]] = {}  # by model (held: its id stays its own)
+_encoder = functools.lru_cache(maxsize=16)(SessionStateEncoder)  # one per model (MjModel hashes by identity)
 
 
 def session_state_bytes(sim: SimSession, result: TickResult | None = None, stamp_ns: int | None = None) -> bytes:
     """The rendering state of the session's current tick, serialised. result: the tick's outcome (None: the
     initial state, before any tick). stamp_ns: the worker clock at publication (default time.time_ns())."""
-    entry = _ENCODERS.get(id(sim.model))
-    if entry is None or entry[0] is not sim.model:
-        entry = _ENCODERS[id(sim.model)] = (sim.model, SessionStateEncoder(sim.model))
-    return entry[1].encode(sim, result, time.time_ns() if stamp_ns is None else stamp_ns)
+    return _encoder(sim.model).encode(sim, result, time.time_ns() if stamp_ns is None else stamp_ns)
 
 
 def session_state(
