@@ -164,8 +164,9 @@ def test_a_tick_hands_its_states_over_midway_and_at_its_end(
         ticked: list[object] = []
         flushes: list[int] = []
         monkeypatch.setattr(runtime, "_take_inputs", lambda hosted: hosted)  # each one's stand-in simulation
-        monkeypatch.setattr(runtime_module, "control_many", lambda sims: ([None] * len(sims), 0))
-        monkeypatch.setattr(runtime, "_tick_session", lambda hosted, _sim, _arm_q, _ns: ticked.append(hosted))
+        monkeypatch.setattr(runtime_module, "_stage_ns", lambda _sim: (0, 0, 0, 0))
+        monkeypatch.setattr(runtime_module, "advance_many", lambda sims: [None] * len(sims))
+        monkeypatch.setattr(runtime, "_tick_session", lambda hosted, _sim, _seen, _step: ticked.append(hosted))
         monkeypatch.setattr(runtime, "_flush_sends", lambda: flushes.append(len(ticked)))
         runtime._ticking = [object() for _ in range(sessions)]  # type: ignore[misc]
         runtime._tick(TickInfo(1, 0, 0, False))
@@ -424,21 +425,31 @@ def test_malformed_input_is_counted_and_the_session_carries_on(make_worker: Call
     assert [m.seq for m in traj.inputs] == [1, 2, 3]
 
 
-def test_a_session_whose_control_raises_fails_alone_and_the_others_tick_on(make_worker: Callable[..., Worker]) -> None:
-    """The sessions' IK steps are solved as one stack; a bug in one session's part ends its episode only."""
+@pytest.mark.parametrize("phase", ["control", "physics", "task", "record"])
+def test_a_session_whose_tick_raises_fails_alone_and_the_others_tick_on(
+    make_worker: Callable[..., Worker], phase: str
+) -> None:
+    """A tick runs phase by phase across the sessions (their IK steps solved as one stack, their physics back
+    to back, ...); a bug in one session's part of any phase ends its episode only."""
     worker = make_worker()
     with worker.client() as broken, worker.client() as fine:
         assert broken.start("push", seed=1).ok and fine.start("push", seed=2).ok
         sim = worker.runtime.sessions[broken.session_id].sim
         assert sim is not None
 
-        def plan(_inp: object) -> None:
-            raise RuntimeError("mapping bug")
+        def bug(*_args: object) -> None:
+            raise RuntimeError(f"{phase} bug")
 
-        sim.mapping.plan = plan  # type: ignore[method-assign]
+        owner, name = {
+            "control": (sim.mapping, "plan"),
+            "physics": (sim.mapping, "command"),
+            "task": (sim.task, "step"),
+            "record": (sim, "_record_tick"),
+        }[phase]
+        setattr(owner, name, bug)
         outcome = broken.wait_outcome(timeout_s=WAIT_S)
         assert outcome is not None and outcome.kind == episode_pb2.EVENT_KIND_FAILED
-        assert outcome.detail == "internal error: mapping bug"
+        assert outcome.detail == f"internal error: {phase} bug"
         state = fine.wait_state(lambda _s: True, timeout_s=WAIT_S)
         assert state is not None
         later = fine.wait_state(lambda s: s.tick > state.tick + 50, timeout_s=WAIT_S)

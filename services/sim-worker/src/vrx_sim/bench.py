@@ -1,11 +1,11 @@
 """Benchmark of the simulation core: the full session tick against the bare MuJoCo step of the same scene.
 
 Both are measured in the same run, on the same states: N sessions tick together (as a worker process runs
-them: their IK steps solved as one stack, then each one's physics, task and recording) for a window of ticks,
-with scripted operators feeding inputs (their own cost is not counted: people are not simulated in
-production); after each round of ticks, N bare MjData that started from the sessions' states step once with
-the very controls the sessions applied, so contacts and solver work match tick for tick, and a machine whose
-speed drifts during the run (shared machines do, by 2x) drifts both sides of the ratio alike."""
+them, phase by phase: their IK steps solved as one stack, their physics, their task logic, their recording)
+for a window of ticks, with scripted operators feeding inputs (their own cost is not counted: people are not
+simulated in production); after each round of ticks, N bare MjData that started from the sessions' states step
+once with the very controls the sessions applied, so contacts and solver work match tick for tick, and a
+machine whose speed drifts during the run (shared machines do, by 2x) drifts both sides of the ratio alike."""
 
 from __future__ import annotations
 

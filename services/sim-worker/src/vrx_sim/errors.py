@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, TypeVar
+
 
 class VrxSimError(Exception):
     """Root of every error the simulation core raises on purpose."""
@@ -32,3 +35,15 @@ class InputRejected(VrxSimError):
 
 class ConfigurationError(VrxSimError):
     """A task, control mapping or session was configured with values it cannot use."""
+
+
+_T = TypeVar("_T")
+
+
+def attempt(fn: Callable[..., _T], *args: Any) -> _T | Exception:
+    """fn(*args), or the exception it raised, as a value: where one session's failure must not stop the
+    others' (a worker ticks many sessions phase by phase)."""
+    try:
+        return fn(*args)
+    except Exception as exc:
+        return exc

@@ -75,11 +75,15 @@ class QuaternionFilter:
         self._last = None
 
     def __call__(self, q: np.ndarray, t: float) -> np.ndarray:
-        w, x, y, z = q.tolist()
+        return np.array(self.filter_values(q.tolist(), t))
+
+    def filter_values(self, q: list[float], t: float) -> list[float]:
+        """__call__ on a list of floats (w, x, y, z)."""
+        w, x, y, z = q
         last = self._last
         if last is not None and w * last[0] + x * last[1] + y * last[2] + z * last[3] < 0.0:
             w, x, y, z = -w, -x, -y, -z
         w, x, y, z = self._filter.filter_values([w, x, y, z], t)
         norm = math.sqrt(w * w + x * x + y * y + z * z)
         self._last = [w / norm, x / norm, y / norm, z / norm]
-        return np.array(self._last)
+        return self._last[:]

@@ -8,7 +8,7 @@ import numpy as np
 from vrx.v1 import common_pb2
 
 
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
+def quat_to_mat(q: np.ndarray | list[float]) -> np.ndarray:
     m = np.zeros(9)
     mujoco.mju_quat2Mat(m, np.asarray(q, dtype=float))
     return m.reshape(3, 3)
@@ -20,9 +20,11 @@ def mat_to_quat(m: np.ndarray) -> np.ndarray:
     return q
 
 
-def pose_arrays(pose: common_pb2.Pose) -> tuple[np.ndarray, np.ndarray]:
+def pose_values(pose: common_pb2.Pose) -> tuple[list[float], list[float]]:
+    """Position (x, y, z) and quaternion (w, x, y, z) as lists of floats: the mappings do their arithmetic on a
+    few values in Python, where each numpy operation would cost a microsecond."""
     p, q = pose.position, pose.orientation
-    return np.array([p.x, p.y, p.z]), np.array([q.w, q.x, q.y, q.z])
+    return [p.x, p.y, p.z], [q.w, q.x, q.y, q.z]
 
 
 def set_pose(pose: common_pb2.Pose, pos: np.ndarray, quat: np.ndarray) -> None:

@@ -201,6 +201,9 @@ class IKWeights:
     frame_gain: float = 0.5
 
 
+_WEIGHT_KEYS: dict[IKWeights, int] = {}  # each distinct IKWeights, numbered
+
+
 class IKSolver:
     """One per session: holds the robot-only configuration that mink linearises around."""
 
@@ -214,6 +217,9 @@ class IKSolver:
         self.desc = desc
         self.model = model if model is not None else ik_model(desc)
         self.weights = weights or IKWeights()
+        # Solvers that solve_many stacks together: one IK model, the same weights. The weights go in as a number
+        # (a frozen dataclass hashes all its fields on every lookup: 3 us a problem).
+        self._group = (id(self.model), _WEIGHT_KEYS.setdefault(self.weights, len(_WEIGHT_KEYS)))
         self.configuration = mink.Configuration(self.model)
         self.arm_q = np.array([self.model.jnt_qposadr[self.model.joint(n).id] for n in desc.arm_joints])
         self.site = int(self.model.site(desc.ee_site).id)
@@ -406,13 +412,13 @@ def solve_many(problems: Sequence[IKProblem]) -> list[np.ndarray]:
     hand is near the table (clearance rows).
     """
     out: list[np.ndarray | None] = [None] * len(problems)
-    groups: dict[tuple[int, IKWeights, float], list[int]] = {}
+    groups: dict[tuple[tuple[int, int], float], list[int]] = {}
     for i, (solver, q_arm, pos, rot, dt) in enumerate(problems):
         cached = solver._cached(q_arm, pos, rot)
         if cached is not None:
             out[i] = cached
         else:
-            groups.setdefault((id(solver.model), solver.weights, dt), []).append(i)
+            groups.setdefault((solver._group, dt), []).append(i)
     for members in groups.values():
         for i, q_out in zip(members, _solve_group([problems[i] for i in members]), strict=True):
             out[i] = q_out

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vrx.v1 import input_pb2
+from vrx.v1 import common_pb2, input_pb2
 from vrx_sim.control.filters import OneEuroFilter, QuaternionFilter
-from vrx_sim.control.geometry import axis_angle_mat, pose_arrays, quat_to_mat
+from vrx_sim.control.geometry import axis_angle_mat, pose_values, quat_to_mat
 from vrx_sim.control.ik import IKProblem, IKSolver, solve_many
 from vrx_sim.errors import ConfigurationError
 from vrx_sim.robots.description import RobotDescription
@@ -98,7 +98,9 @@ class ControlMapping:
     ) -> None:
         self.desc = desc
         self.joint_low, self.joint_high = joint_low, joint_high
-        self._low = WORKSPACE_LOW + np.array([0.0, 0.0, desc.min_tcp_height])
+        # The workspace as floats (the target is clamped on floats each frame)
+        self._low = (WORKSPACE_LOW + np.array([0.0, 0.0, desc.min_tcp_height])).tolist()
+        self._high = WORKSPACE_HIGH.tolist()
         self.config = config
         self.ik = ik if ik is not None else (IKSolver(desc) if config.arm != "handle" else None)
         self.dt = 0.01
@@ -110,11 +112,11 @@ class ControlMapping:
         self._toggle_prev = False
         self._clutched = False
         self._pinched = False
-        self._anchor: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._calibration: tuple[np.ndarray, np.ndarray] | None = None
+        self._anchor: tuple[list[float], list[float], np.ndarray] | None = None  # controller and target at grip
+        self._calibration: tuple[list[float], np.ndarray] | None = None
         self._filter = OneEuroFilter()
         self._quat_filter = QuaternionFilter()
-        self._filtered = (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+        self._filtered = ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
         self._filtered_seq = self._frame_seq = -1
         self._frame_t = 0.0
         if self.ik is not None:
@@ -132,41 +134,48 @@ class ControlMapping:
         if not (c.tracked and self._clutched):
             self._anchor = None
             return
-        pos, quat = self._smoothed(*pose_arrays(c.pose))
+        pos, quat = self._smoothed(c.pose)
         rot = quat_to_mat(quat)
         if self._anchor is None or not was:
             # The controller's turn since the anchor, rot r0^T, applies to the anchored target er0: r0^T er0 once.
-            self._anchor = (pos, rot, self.target_pos.copy(), rot.T @ self.target_rot)
-        p0, _, e0, turn_to_target = self._anchor
-        self._move_target(e0 + self.config.translation_scale * (pos - p0), rot @ turn_to_target)
+            self._anchor = (pos, self.target_pos.tolist(), rot.T @ self.target_rot)
+        p0, e0, turn_to_target = self._anchor
+        s = self.config.translation_scale
+        self._move_target([e + s * (p - a) for e, p, a in zip(e0, pos, p0, strict=True)], rot @ turn_to_target)
 
     def _arm_target_wrist(self, h: input_pb2.Hand) -> None:
         if not h.tracked:
             return  # tracking lost: the arm holds still, as the paper's posture mode does
-        pos, quat = self._smoothed(*pose_arrays(h.wrist))
+        pos, quat = self._smoothed(h.wrist)
         rot = quat_to_mat(quat)
         if self._calibration is None:  # the first tracked frame maps onto the current end-effector pose
-            self._calibration = (self.target_pos - pos, rot.T @ self.target_rot)
+            offset = [e - p for e, p in zip(self.target_pos.tolist(), pos, strict=True)]
+            self._calibration = (offset, rot.T @ self.target_rot)
         offset, rot_offset = self._calibration
-        self._move_target(pos + offset, rot @ rot_offset)
+        self._move_target([p + o for p, o in zip(pos, offset, strict=True)], rot @ rot_offset)
 
-    def _smoothed(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Filter each input frame once (the same input is applied on every tick until the next one arrives)."""
+    def _smoothed(self, pose: common_pb2.Pose) -> tuple[list[float], list[float]]:
+        """The pose's position and quaternion, each input frame filtered once (the same input is applied on
+        every tick until the next one arrives)."""
         if not self.config.smoothing:
-            return pos, quat
+            return pose_values(pose)
         if self._frame_seq != self._filtered_seq:
-            self._filtered = (self._filter(pos, self._frame_t), self._quat_filter(quat, self._frame_t))
+            pos, quat = pose_values(pose)
+            t = self._frame_t
+            self._filtered = (self._filter.filter_values(pos, t), self._quat_filter.filter_values(quat, t))
             self._filtered_seq = self._frame_seq
         return self._filtered
 
-    def _move_target(self, pos: np.ndarray, rot: np.ndarray) -> None:
+    def _move_target(self, pos: list[float], rot: np.ndarray) -> None:
         """Clamp to the workspace and to the end-effector speed limit (no jumps however fast the hand moves)."""
-        pos = np.minimum(np.maximum(pos, self._low), WORKSPACE_HIGH)  # np.clip costs 5 us on 3 values
-        delta = pos - self.target_pos
-        dist = math.sqrt(float(delta @ delta))
+        pos = [min(max(p, lo), hi) for p, lo, hi in zip(pos, self._low, self._high, strict=True)]
+        here = self.target_pos.tolist()
+        delta = [p - h for p, h in zip(pos, here, strict=True)]
+        dist = math.sqrt(delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2])
         if dist > self._max_step:
-            pos = self.target_pos + delta * (self._max_step / dist)
-        self.target_pos = pos
+            scale = self._max_step / dist
+            pos = [h + d * scale for h, d in zip(here, delta, strict=True)]
+        self.target_pos = np.array(pos)
         self.target_rot = rot
 
     def _arm_handle(self, inp: input_pb2.OperatorInput) -> None:

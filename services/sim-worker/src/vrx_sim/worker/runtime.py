@@ -44,18 +44,18 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from vrx.v1 import episode_pb2, input_pb2, worker_pb2
 from vrx_schemas import keys
-from vrx_sim.errors import VrxSimError
+from vrx_sim.errors import VrxSimError, attempt
 from vrx_sim.robots.description import is_packaged, known_robots
 from vrx_sim.scene import PhysicsOptions
-from vrx_sim.session import SimSession, control_many
+from vrx_sim.session import SimSession, TickResult, advance_many
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
+from vrx_sim.tasks.base import TaskStep
 from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker.render import session_state_bytes
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, SchedulerStats, TickInfo
@@ -67,6 +67,13 @@ log = logging.getLogger("vrx_sim.worker")
 INBOX_LIMIT = 256  # inputs waiting for one session's next tick beyond this are dropped (a stalled tick thread)
 DRAINING = "worker draining"
 STAGES = ("commands", "inputs", "control", "physics", "task", "record", "render", "publish")
+
+
+def _stage_ns(sim: SimSession) -> tuple[int, int, int, int]:
+    tm = sim.timings
+    return tm.control_ns, tm.physics_ns, tm.task_ns, tm.record_ns
+
+
 MIDWAY_FLUSH_MIN_SESSIONS = 4  # from this many sessions on, the states also go out halfway through a tick
 
 
@@ -498,10 +505,12 @@ class WorkerRuntime:
         running = [(h, sim) for h in ticking if (sim := self._take_inputs(h)) is not None]
         if ticking:
             sched.add_stage("inputs", clock() - t1, len(ticking))
-        arm_qs, control_ns = control_many([sim for _, sim in running]) if running else ([], 0)
+        sims = [sim for _, sim in running]
+        seen = [_stage_ns(sim) for sim in sims]
+        stepped = advance_many(sims)
         midway = (len(running) - 1) // 2 if len(running) >= MIDWAY_FLUSH_MIN_SESSIONS else -1
-        for k, ((hosted, sim), arm_q) in enumerate(zip(running, arm_qs, strict=True)):
-            self._tick_session(hosted, sim, arm_q, control_ns)
+        for k, ((hosted, sim), before, step) in enumerate(zip(running, seen, stepped, strict=True)):
+            self._tick_session(hosted, sim, before, step)
             if k == midway:
                 self._flush_sends()
         if info.index % self.physics.tick_hz == 0:
@@ -548,20 +557,24 @@ class WorkerRuntime:
         return sim
 
     def _tick_session(
-        self, hosted: HostedSession, sim: SimSession, arm_q: np.ndarray | Exception | None, control_ns: int
+        self,
+        hosted: HostedSession,
+        sim: SimSession,
+        before: tuple[int, int, int, int],
+        step: TaskStep | TickResult | Exception,
     ) -> None:
-        """The second half of the session's tick (control_many gave arm_q), its state rendered and queued."""
+        """The last part of the session's tick (`advance_many` did the rest): recording, its state rendered
+        and queued, the stage times since `before` (`_stage_ns`) counted."""
         clock, sched = time.perf_counter_ns, self.scheduler
-        tm = sim.timings
-        before = (tm.control_ns, tm.physics_ns, tm.task_ns, tm.record_ns)
-        try:
-            if isinstance(arm_q, Exception):
-                raise arm_q
-            result = sim.advance(arm_q, control_ns)
-        except Exception as exc:  # a bug in one session must not take the others down
-            log.exception("tick failed: episode ended", extra={"session_id": hosted.session_id})
+        result = attempt(sim.record_tick, step) if isinstance(step, TaskStep) else step
+        if isinstance(result, Exception):  # a bug in one session must not take the others down
+            log.error(
+                "tick failed: episode ended",
+                extra={"session_id": hosted.session_id},
+                exc_info=(type(result), result, result.__traceback__),
+            )
             if sim.active:
-                sim.end_episode("failed", f"internal error: {exc}")
+                sim.end_episode("failed", f"internal error: {result}")
             self._publish_outcome(hosted)
             return
         t2 = clock()
@@ -570,10 +583,9 @@ class WorkerRuntime:
         self._send(hosted.state_pub, state)
         hosted.states += 1
         t4 = clock()
-        sched.add_stage("control", tm.control_ns - before[0])
-        sched.add_stage("physics", tm.physics_ns - before[1])
-        sched.add_stage("task", tm.task_ns - before[2])
-        sched.add_stage("record", tm.record_ns - before[3])
+        now = _stage_ns(sim)
+        for name, was, spent in zip(("control", "physics", "task", "record"), before, now, strict=True):
+            sched.add_stage(name, spent - was)
         sched.add_stage("render", t3 - t2)
         sched.add_stage("publish", t4 - t3)
         if result.done:
