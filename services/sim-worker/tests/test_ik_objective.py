@@ -148,14 +148,14 @@ def test_table_clearance_rows_equal_minks_witness_point_jacobians(solver: IKSolv
     assert seen > 100
 
 
-def test_table_broadphase_keeps_every_pair_in_range_and_drops_pairs_high_above(solver: IKSolver) -> None:
+def test_table_broadphase_keeps_every_pair_in_range_and_little_more(solver: IKSolver) -> None:
     limit = solver.near_limits[0]
     assert isinstance(limit, TableClearance)
     model, far = limit.model, limit.collision_detection_distance
     q = np.asarray(solver.desc.home, dtype=float)
     pos, rot = solver.ee_pose(q)
     rng = np.random.default_rng(2)
-    dropped = 0
+    dropped = kept_total = in_range_total = 0
     for _ in range(300):
         goal = np.array([pos[0] + rng.uniform(-0.1, 0.1), pos[1] + rng.uniform(-0.1, 0.1), TABLE_TOP_Z + 0.06])
         goal[2] += rng.uniform(-0.08, 0.0)
@@ -170,4 +170,8 @@ def test_table_broadphase_keeps_every_pair_in_range_and_drops_pairs_high_above(s
         }
         assert in_range <= kept
         dropped += len(limit.geom_id_pairs) - len(kept)
+        kept_total += len(kept)
+        in_range_total += len(in_range)
     assert dropped > 300  # the hand's upper geoms are out of range most of the time
+    # Each geom's lowest point bounds it tightly (bounding spheres kept 1.4x the pairs in range here).
+    assert kept_total <= 1.15 * in_range_total

@@ -36,14 +36,31 @@ def clear_warnings(data: mujoco.MjData) -> None:
         data.warning[int(i)].number = 0
 
 
+class CheckedStepper:
+    """Steps one MjData and turns its fatal warnings into PhysicsError; the check, as views kept of the data's
+    warning counters and qpos, costs about a microsecond a tick (a session steps every 10 ms)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.model, self.data = model, data
+        self._warnings = np.asarray(data.warning.number)  # views: MuJoCo updates them in place
+        self._qpos = data.qpos
+        self._no_warning = bytes(self._warnings.nbytes)
+
+    def step(self, substeps: int, tick: int) -> None:
+        """Advance one control tick; raise PhysicsError if any fatal warning fired during it."""
+        data = self.data
+        mujoco.mj_step(self.model, data, substeps)
+        if self._warnings.tobytes() != self._no_warning and _count_nonzero(self._warnings * _FATAL_MASK):
+            counts = warning_counts(data)  # the rare path: name every warning that fired
+            fired = [FATAL_WARNINGS[int(w)] for w, c in zip(_FATAL, counts, strict=True) if c]
+            clear_warnings(data)
+            raise PhysicsError("; ".join(fired), tick=tick, time=float(data.time))
+        # A NaN or an infinity anywhere makes the sum non-finite (and so would values near 1e308: garbage too).
+        if not math.isfinite(_add(self._qpos)):
+            raise PhysicsError("non-finite qpos", tick=tick, time=float(data.time))
+
+
 def step_checked(model: mujoco.MjModel, data: mujoco.MjData, substeps: int, tick: int) -> None:
-    """Advance one control tick; raise PhysicsError if any fatal warning fired during it."""
-    mujoco.mj_step(model, data, substeps)
-    if _count_nonzero(data.warning.number * _FATAL_MASK):  # rare path: name every warning that fired
-        counts = warning_counts(data)
-        fired = [FATAL_WARNINGS[int(w)] for w, c in zip(_FATAL, counts, strict=True) if c]
-        clear_warnings(data)
-        raise PhysicsError("; ".join(fired), tick=tick, time=float(data.time))
-    # A NaN or an infinity anywhere makes the sum non-finite (and so would values near 1e308: garbage too).
-    if not math.isfinite(_add(data.qpos)):
-        raise PhysicsError("non-finite qpos", tick=tick, time=float(data.time))
+    """Advance one control tick; raise PhysicsError if any fatal warning fired during it (`CheckedStepper`, for
+    a data stepped once or now and then)."""
+    CheckedStepper(model, data).step(substeps, tick)

@@ -22,7 +22,7 @@ from vrx_sim.control.inputs import InputGate
 from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError, attempt
 from vrx_sim.files import FileDigest, fsync_path
-from vrx_sim.physics import clear_warnings, step_checked
+from vrx_sim.physics import CheckedStepper, clear_warnings
 from vrx_sim.recording import TrajectoryWriter
 from vrx_sim.recording.states import SimStateEncoder
 from vrx_sim.tasks.base import TaskStep
@@ -102,6 +102,8 @@ class SimSession:
         self.finisher = finisher
         self.model = world.model
         self.data = mujoco.MjData(world.model)
+        self._stepper = CheckedStepper(world.model, self.data)
+        self._substeps = world.physics.substeps
         self.task = world.new_task()
         self.gate = InputGate()
         config = control or ControlConfig.for_mode(mode)
@@ -213,7 +215,7 @@ class SimSession:
         self._apply(self.mapping.command(arm_q))
         t1 = clock()
         try:
-            step_checked(self.model, self.data, self.world.physics.substeps, self.tick_count + 1)
+            self._stepper.step(self._substeps, self.tick_count + 1)
         except PhysicsError as exc:
             self.end_episode("failed", f"physics: {exc.reason}")
             return TickResult(self.tick_count, self._phase, False, False, True)

@@ -116,8 +116,10 @@ class TableClearance(mink.CollisionAvoidanceLimit):
             side for side, s in ((1, self._slot1), (2, self._slot2)) if all(k not in self._moving for k in s.tolist())
         }
         # Broadphase against one box welded to the world (the table): the box lies in the half-space below its
-        # top face, so a geom whose bounding sphere is farther above that face than the detection distance is
-        # out of range. mink's bounding-sphere test keeps every pair here (the table's sphere holds the arm).
+        # top face, so a geom whose lowest point is farther above that face than the detection distance is out
+        # of range. The lowest point of a geom's bounding box (MuJoCo's geom_aabb, in the geom's frame) bounds
+        # the geom's own from below, for every geom type. mink's bounding-sphere test keeps every pair here (the
+        # table's sphere holds the arm), and the hand's spheres reach a few cm below its boxes and capsules.
         boxes = {g1 if model.body_weldid[model.geom_bodyid[g1]] == 0 else g2 for g1, g2 in self._pair_list}
         self._box = boxes.pop() if len(boxes) == 1 else -1
         if self._box >= 0 and (
@@ -125,8 +127,9 @@ class TableClearance(mink.CollisionAvoidanceLimit):
         ):
             self._box = -1
         self._box_other = np.array([g2 if g1 == self._box else g1 for g1, g2 in self._pair_list], dtype=int)
-        self._box_reach = model.geom_rbound[self._box_other] + collision_detection_distance
-        self._box_up: np.ndarray | None = None  # the box's top face: its normal, and the reach above it
+        self._aabb_center = model.geom_aabb[self._box_other, :3].copy()
+        self._aabb_half = model.geom_aabb[self._box_other, 3:].copy()
+        self._box_top: tuple[np.ndarray, float] | None = None  # the box's top face: its normal, its offset
         self._all_pairs = np.arange(len(pairs))
         self._body_jac = np.zeros((len(bodies), 6, model.nv))  # per body: [J_p; J_r] at the body frame
         self._witness = np.zeros((len(pairs), 6))  # per pair: mj_geomDistance's fromto (point on g1, on g2)
@@ -136,14 +139,19 @@ class TableClearance(mink.CollisionAvoidanceLimit):
     def _broadphase_survivors(self, data: mujoco.MjData) -> np.ndarray:
         if self._box < 0:
             return super()._broadphase_survivors(data)  # type: ignore[no-any-return]
-        if self._box_up is None:  # the box is static: its pose is the same in every configuration
+        if self._box_top is None:  # the box is static: its pose is the same in every configuration
             up = data.geom_xmat[self._box][2::3].copy()  # its local z axis in the world frame
-            self._box_up = up
-            self._box_reach = (
-                self._box_reach + float(up @ data.geom_xpos[self._box]) + self.model.geom_size[self._box, 2]
-            )
-        height = data.geom_xpos[self._box_other] @ self._box_up
-        return self._all_pairs[height <= self._box_reach]  # type: ignore[no-any-return]
+            top = float(up @ data.geom_xpos[self._box]) + self.model.geom_size[self._box, 2]
+            self._box_top = (up, top + self.collision_detection_distance)
+        up, reach = self._box_top
+        # Each geom's frame axes seen along the table's normal: row k holds up . (x, y, z axis of geom k).
+        along = up @ data.geom_xmat[self._box_other].reshape(-1, 3, 3)
+        lowest = (
+            data.geom_xpos[self._box_other] @ up
+            + np.einsum("ki,ki->k", along, self._aabb_center)
+            - np.einsum("ki,ki->k", np.abs(along), self._aabb_half)
+        )
+        return self._all_pairs[lowest < reach]  # type: ignore[no-any-return]
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
         model, data = self.model, configuration.data
@@ -261,7 +269,7 @@ class IKSolver:
             )
         self.infeasible = 0  # QPs without a solution (the arm then holds its command)
         self.stacked_solves = 0  # steps that the stacked solve of solve_many answered (no bound binding)
-        self.qp_solves = 0  # steps daqp answered: near the table (clearance rows) or with a bound binding
+        self.qp_solves = 0  # steps daqp answered: a clearance row in range (near the table) or a bound binding
         self.tasks = [self.ee, self.posture]
         # Preallocated work arrays of the frame task and of daqp's bounds.
         self._q_home = q_home
@@ -368,24 +376,36 @@ class IKSolver:
         upper = np.minimum(LIMIT_GAIN * (self._arm_qmax - q_arm), self._arm_step)
         return lower, upper
 
+    def _clearance_rows(self, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """At the synced configuration: the table clearance rows (G dq <= h) of the QP, None if no pair is in
+        range (the QP then has the bounds alone)."""
+        G_rows: list[np.ndarray] = []
+        h_rows: list[np.ndarray] = []
+        for limit in self.near_limits:
+            cons = limit.compute_qp_inequalities(self.configuration, dt)
+            if cons.G is not None and cons.h is not None and len(cons.h):
+                G_rows.append(cons.G)
+                h_rows.append(cons.h)
+        if not G_rows:
+            return None
+        if len(G_rows) == 1:  # one limit (the table) as a rule: its arrays as they are (np.vstack alone costs 5 us)
+            return G_rows[0], np.minimum(h_rows[0], 1e30)
+        return np.vstack(G_rows), np.minimum(np.concatenate(h_rows), 1e30)
+
     def _solve_qp(
-        self, H: np.ndarray, c: np.ndarray, arm_lower: np.ndarray, arm_upper: np.ndarray, dt: float, near: bool
+        self,
+        H: np.ndarray,
+        c: np.ndarray,
+        arm_lower: np.ndarray,
+        arm_upper: np.ndarray,
+        rows: tuple[np.ndarray, np.ndarray] | None,
     ) -> np.ndarray:
-        """The step with daqp: the arm's bounds (the other dofs stay), and near the table the clearance rows (at
-        the synced configuration)."""
+        """The step with daqp: the arm's bounds (the other dofs stay) and the clearance rows, if any."""
         lower, upper = self._lower, self._upper
         lower[self._arm_v] = arm_lower
         upper[self._arm_v] = arm_upper
-        G_rows: list[np.ndarray] = []
-        h_rows: list[np.ndarray] = []
-        for limit in self.near_limits if near else []:
-            cons = limit.compute_qp_inequalities(self.configuration, dt)
-            if cons.G is not None and cons.h is not None:
-                G_rows.append(cons.G)
-                h_rows.append(cons.h)
-        if G_rows:  # one limit (the table) as a rule: its arrays as they are (np.vstack alone costs 5 us)
-            A = G_rows[0] if len(G_rows) == 1 else np.vstack(G_rows)
-            h = np.minimum(h_rows[0] if len(h_rows) == 1 else np.concatenate(h_rows), 1e30)
+        if rows is not None:
+            A, h = rows
             m = h.shape[0]
             bupper = np.concatenate((upper, h))
             blower = np.concatenate((lower, _NO_LOWER[:m] if m <= len(_NO_LOWER) else np.full(m, -1e30)))
@@ -468,10 +488,11 @@ def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
     inside = np.asarray(((dq >= lower) & (dq <= upper)).all(axis=1))
     q_out = q_arms + dq
     for k, (solver, q_arm, *_rest) in enumerate(problems):
-        if near[k] or not inside[k]:
-            q_out[k] = q_arm + solver._solve_qp(H[k], c[k], lower[k], upper[k], dt, near[k])[arm_v]
+        rows = solver._clearance_rows(dt) if near[k] else None
+        if rows is not None or not inside[k]:
+            q_out[k] = q_arm + solver._solve_qp(H[k], c[k], lower[k], upper[k], rows)[arm_v]
             solver.qp_solves += 1
-        else:
+        else:  # no clearance row and no bound binds: the stacked solve is the QP's optimum
             solver.stacked_solves += 1
     steps = np.abs(q_out - q_arms).max(axis=1)
     results = list(q_out)
@@ -486,7 +507,8 @@ def _solve_one(
     solver._sync(q_arm)
     q = solver.configuration.data.qpos
     H, c = solver.objective(target_pos, target_rot)
-    dq = solver._solve_qp(H, c, *solver._arm_bounds(q_arm, dt), dt, solver._near_table())
+    rows = solver._clearance_rows(dt) if solver._near_table() else None
+    dq = solver._solve_qp(H, c, *solver._arm_bounds(q_arm, dt), rows)
     q_next = q.copy()
     mujoco.mj_integratePos(solver.model, q_next, dq / dt, dt)
     q_out = q_next[solver.arm_q]
