@@ -20,6 +20,7 @@ try:  # mink's compiled SE3 operations (built with mink's wheels); the pure-Pyth
 except ImportError:  # pragma: no cover - depends on how mink was installed
     _native = None  # type: ignore[assignment]
 
+from vrx_sim.control import kernels
 from vrx_sim.robots.description import RobotDescription
 from vrx_sim.robots.loader import robot_spec
 from vrx_sim.scene import TABLE_CENTER, TABLE_GEOM, TABLE_HALF, TABLE_TOP_Z
@@ -72,7 +73,6 @@ NEAR_TABLE_M = 0.08
 SETTLED_STEP_RAD = 1e-7
 IK_ARENA_BYTES = 1 << 20
 LIMIT_GAIN = 0.95  # fraction of the distance to a joint limit that one step may cover (as mink's default)
-_YZX, _ZXY = np.array([1, 2, 0]), np.array([2, 0, 1])
 _NO_ROWS = {n: np.zeros((0, n)) for n in range(1, 64)}
 _NO_LOWER = np.full(256, -1e30)  # the lower bounds of inequality rows (G dq <= h): none
 
@@ -110,11 +110,9 @@ class TableClearance(mink.CollisionAvoidanceLimit):
         bodies, slots = np.unique(model.geom_bodyid[pairs], return_inverse=True)
         self._bodies = [int(b) for b in bodies]
         slots = slots.reshape(-1, 2)
-        self._slot1, self._slot2 = slots[:, 0], slots[:, 1]
         self._moving = [k for k, b in enumerate(self._bodies) if model.body_weldid[b] != 0]
-        self._static_sides = {
-            side for side, s in ((1, self._slot1), (2, self._slot2)) if all(k not in self._moving for k in s.tolist())
-        }
+        # Per side of the pairs: whether any of its bodies moves (the table's side does not).
+        self._sides_moving = np.array([any(k in self._moving for k in slots[:, s].tolist()) for s in (0, 1)])
         # Broadphase against one box welded to the world (the table): the box lies in the half-space below its
         # top face, so a geom whose lowest point is farther above that face than the detection distance is out
         # of range. The lowest point of a geom's bounding box (MuJoCo's geom_aabb, in the geom's frame) bounds
@@ -130,11 +128,33 @@ class TableClearance(mink.CollisionAvoidanceLimit):
         self._aabb_center = model.geom_aabb[self._box_other, :3].copy()
         self._aabb_half = model.geom_aabb[self._box_other, 3:].copy()
         self._box_top: tuple[np.ndarray, float] | None = None  # the box's top face: its normal, its offset
-        self._all_pairs = np.arange(len(pairs))
+        self._survivors = np.zeros(len(pairs), dtype=np.int64)
+        self._slots = np.ascontiguousarray(slots, dtype=np.int64)
+        self._bodies_arr = np.array(self._bodies, dtype=np.int64)
+        # Per pair: the slots whose Jacobians its row needs (moving bodies, on a side that moves).
+        self._needs = [
+            {int(slots[p, s]) for s in (0, 1) if self._sides_moving[s] and int(slots[p, s]) in self._moving}
+            for p in range(len(pairs))
+        ]
         self._body_jac = np.zeros((len(bodies), 6, model.nv))  # per body: [J_p; J_r] at the body frame
         self._witness = np.zeros((len(pairs), 6))  # per pair: mj_geomDistance's fromto (point on g1, on g2)
         self._witness_rows = list(self._witness)
         self._dist = np.zeros(len(pairs))
+        self._warm_up(model)
+
+    def _warm_up(self, model: mujoco.MjModel) -> None:
+        """Run the compiled kernels once on arrays of the very types a tick passes: compiling them (or loading
+        them from numba's cache) happens here, when a session is created, not in its first tick near the table."""
+        data = mujoco.MjData(model)
+        survivors = self._broadphase_survivors(data)
+        self._box_top = None
+        rows = np.zeros(1, dtype=np.int64)
+        G, h = np.empty((1, model.nv)), np.empty(1)
+        kernels.clearance_rows(
+            rows, self._witness, self._dist, self._slots, self._sides_moving, data.xpos, self._bodies_arr,
+            self._body_jac, self.gain, self.minimum_distance_from_collisions, G, h,
+        )  # fmt: skip
+        del survivors
 
     def _broadphase_survivors(self, data: mujoco.MjData) -> np.ndarray:
         if self._box < 0:
@@ -144,14 +164,11 @@ class TableClearance(mink.CollisionAvoidanceLimit):
             top = float(up @ data.geom_xpos[self._box]) + self.model.geom_size[self._box, 2]
             self._box_top = (up, top + self.collision_detection_distance)
         up, reach = self._box_top
-        # Each geom's frame axes seen along the table's normal: row k holds up . (x, y, z axis of geom k).
-        along = up @ data.geom_xmat[self._box_other].reshape(-1, 3, 3)
-        lowest = (
-            data.geom_xpos[self._box_other] @ up
-            + np.einsum("ki,ki->k", along, self._aabb_center)
-            - np.einsum("ki,ki->k", np.abs(along), self._aabb_half)
+        out = self._survivors
+        count = kernels.lowest_below(
+            data.geom_xpos, data.geom_xmat, self._box_other, up, self._aabb_center, self._aabb_half, reach, out
         )
-        return self._all_pairs[lowest < reach]  # type: ignore[no-any-return]
+        return out[:count]
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
         model, data = self.model, configuration.data
@@ -166,35 +183,26 @@ class TableClearance(mink.CollisionAvoidanceLimit):
                 active.append(idx)
         if not active:
             return mink.Constraint(G=_NO_ROWS[model.nv], h=np.zeros(0))
-        jac = self._body_jac
-        for k in self._moving:
-            mujoco.mj_jacBody(model, data, jac[k, :3], jac[k, 3:], self._bodies[k])
-        rows = np.array(sorted(active))  # in pair order, as mink's rows
-        points = self._witness[rows]
-        normal = points[:, 3:] - points[:, :3]
-        length = np.sqrt(np.einsum("ij,ij->i", normal, normal))
-        if length.min() < mujoco.mjMINVAL:  # as mju_normalize3: coincident points give the x axis
-            degenerate = length < mujoco.mjMINVAL
-            length[degenerate] = 1.0
-            normal[degenerate] = (1.0, 0.0, 0.0)
-        normal /= length[:, None]
-        d = dist[rows]
-        flip = np.where(d >= 0, -1.0, 1.0)  # a penetrating pair's row pushes it out
-        body_pos = data.xpos[self._bodies]
-        G: np.ndarray | None = None
-        for side, slots, sign in ((1, self._slot1, -1.0), (2, self._slot2, 1.0)):
-            if side in self._static_sides:
-                continue  # the table: on the world body, its points do not move
-            slot = slots[rows]
-            r = (points[:, 3:] if side == 2 else points[:, :3]) - body_pos[slot]
-            # [n, r x n] (the cross product written out: np.cross costs 20 us on a few rows), signed
-            coef = np.concatenate((normal, r[:, _YZX] * normal[:, _ZXY] - r[:, _ZXY] * normal[:, _YZX]), axis=1)
-            coef *= (sign * flip)[:, None]
-            part = np.einsum("ij,ijk->ik", coef, jac[slot])
-            G = part if G is None else G + part
-        if G is None:  # pragma: no cover - both sides static: nothing IK could move
-            G = np.zeros((len(rows), model.nv))
-        return mink.Constraint(G=G, h=self.gain * (d - self.minimum_distance_from_collisions))
+        jac, bodies, needs = self._body_jac, self._bodies, self._needs
+        for k in set().union(*(needs[idx] for idx in active)):
+            mujoco.mj_jacBody(model, data, jac[k, :3], jac[k, 3:], bodies[k])
+        rows = np.array(active)  # in pair order (the survivors come in it), as mink's rows
+        G, h = np.empty((len(active), model.nv)), np.empty(len(active))
+        kernels.clearance_rows(
+            rows,
+            self._witness,
+            dist,
+            self._slots,
+            self._sides_moving,
+            data.xpos,
+            self._bodies_arr,
+            jac,
+            self.gain,
+            self.minimum_distance_from_collisions,
+            G,
+            h,
+        )
+        return mink.Constraint(G=G, h=h)
 
 
 @dataclass(frozen=True)
