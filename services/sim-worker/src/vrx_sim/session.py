@@ -353,6 +353,17 @@ class SimSession:
         self.writer.write_tick(time.time_ns(), state, status, fresh)
 
 
+def warm_up(world: World) -> None:
+    """Computes what the first episode of a world would otherwise compute lazily, on whichever thread starts it:
+    the compressed model attachment and its hash, the IK model, the compiled IK kernels (numba compiles or
+    loads them at first use), the task's code paths. A worker runs this when it compiles a scene, so that no
+    tick thread waits on it (in a worker it was a quarter of the CPU of its first seconds, holding the GIL)."""
+    _ = world.model_mjb_zst, world.model_sha256
+    session = SimSession(world)
+    session.start_episode(0)
+    tick_many([session])
+
+
 def control_many(sessions: Sequence[SimSession]) -> tuple[list[np.ndarray | Exception | None], int]:
     """The first half of a tick of each session: inputs mapped, and the IK steps of all of them solved together
     (`solve_many`: a few numpy calls for the whole stack instead of a few per session). Returns each session's

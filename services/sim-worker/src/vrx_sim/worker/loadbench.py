@@ -192,9 +192,12 @@ def _zenoh_run(
             _wait_port(port, 60)
         endpoints = [f"tcp/127.0.0.1:{p}" for p in [*ports, echo_port]]
         session = zenoh.open(ZenohSettings(connect=endpoints, listen=["tcp/127.0.0.1:0"]).config())
-        for i in range(workers):  # wait until every worker answers (its scene compiled)
+        for i in range(workers):  # wait until every worker lists the scene (compiled, its first episode warmed)
             deadline = time.monotonic() + 60
-            while _load(session, f"load-{i}") is None and time.monotonic() < deadline:
+            while time.monotonic() < deadline:
+                ld = _load(session, f"load-{i}")
+                if ld is not None and f"panda/{task}" in ld.scenes:
+                    break
                 time.sleep(0.3)
         time.sleep(2.0)
         rtt = _zenoh_rtt_us(session)

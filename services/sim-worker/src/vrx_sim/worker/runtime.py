@@ -51,7 +51,7 @@ from vrx_schemas import keys
 from vrx_sim.errors import VrxSimError, attempt
 from vrx_sim.robots.description import is_packaged, known_robots
 from vrx_sim.scene import PhysicsOptions
-from vrx_sim.session import SimSession, TickResult, advance_many
+from vrx_sim.session import SimSession, TickResult, advance_many, warm_up
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
@@ -371,8 +371,10 @@ class WorkerRuntime:
         scene = f"{robot}/{task}"
         with self._lock:
             new = scene not in self._scenes
-            self._scenes.add(scene)
-        if new:
+        if new:  # the scene's load reply lists it once its first episode has nothing left to compile
+            warm_up(world)
+            with self._lock:
+                self._scenes.add(scene)
             # Everything loaded so far (modules, the compiled world) lives as long as the process: into the
             # collector's permanent generation, so that a full collection no longer scans it (it stopped every
             # thread, the tick thread too, for ~70 ms). Sessions are not frozen: a frozen cycle is never freed.
