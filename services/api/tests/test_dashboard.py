@@ -407,7 +407,9 @@ def test_trajectory_page_replays_in_3d_and_a_reject_round_trips(page: Page, stac
 
     page.fill("#qa-reason-input", "cube pushed past the target")
     page.click("#qa-reject")
-    page.wait_for_selector("#qa-label:has-text('reject')")
+    # The page says "Saved" once it has shown the new label and then the new history (a second request).
+    page.wait_for_selector("#qa-message:has-text('Saved: reject.')")
+    assert page.text_content("#qa-label") == "reject"
     assert "cube pushed past the target" in (page.text_content("#qa-reason") or "")
     assert rows(page, "qa-history") == 1
     stored = stack.get(f"/api/v1/trajectories/{episode}")
