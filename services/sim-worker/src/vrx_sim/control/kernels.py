@@ -22,8 +22,9 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 
 
 def _kernel(fn: _F) -> _F:
-    """Compiled on first call, cached on disk; strict IEEE arithmetic (no fastmath): numpy's values."""
-    return cast(_F, njit(cache=True, nogil=True)(fn))
+    """Compiled on first call, cached on disk; strict IEEE arithmetic (no fastmath): numpy's values. The GIL
+    stays held: a kernel takes a microsecond, and releasing the GIL would invite a thread switch."""
+    return cast(_F, njit(cache=True)(fn))
 
 
 @_kernel
