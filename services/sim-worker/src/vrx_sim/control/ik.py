@@ -15,11 +15,6 @@ import mink
 import mujoco
 import numpy as np
 
-try:  # mink's compiled SE3 operations (built with mink's wheels); the pure-Python group objects otherwise
-    from mink.lie import _lie_ops_c as _native
-except ImportError:  # pragma: no cover - depends on how mink was installed
-    _native = None  # type: ignore[assignment]
-
 from vrx_sim.control import kernels
 from vrx_sim.robots.description import RobotDescription
 from vrx_sim.robots.loader import robot_spec
@@ -281,14 +276,12 @@ class IKSolver:
         self.tasks = [self.ee, self.posture]
         # Preallocated work arrays of the frame task and of daqp's bounds.
         self._q_home = q_home
-        self._target = np.zeros(7)
-        self._target_quat, self._target_pos = self._target[:4], self._target[4:]
         data = self.configuration.data
         self._site_xpos, self._site_xmat = data.site_xpos[self.site], data.site_xmat[self.site]  # views
         frame_cost = np.asarray(self.ee.cost, dtype=float)
         posture_cost = np.asarray(self.posture.cost, dtype=float)
         self._frame_err_coef = -self.ee.gain * frame_cost
-        self._frame_jac_coef = -frame_cost[:, None]
+        self._frame_jac_coef = -frame_cost
         self._posture_coef = self.posture.gain * posture_cost * posture_cost
         self._diag_const = posture_cost * posture_cost + self.weights.damping
         self._lower = np.zeros(nv)
@@ -303,6 +296,7 @@ class IKSolver:
         self._arm_step = np.zeros(len(arm_v))
         # The last solve: target position and rotation, q in, q out, the step's largest joint motion.
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None = None
+        self.objective(*self.ee_pose(np.asarray(desc.home, dtype=float)))  # the kernels compiled or loaded now
 
     def _sync(self, q_arm: np.ndarray) -> None:
         """Forward kinematics at q_arm (the fingers stay at qpos0): what mink's Configuration.update does, minus
@@ -321,37 +315,21 @@ class IKSolver:
     def objective(self, target_pos: np.ndarray, target_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The QP objective (H, c) of the frame and posture tasks at the synced configuration: `_objectives`
         on this one problem (what solve_many computes for a stack of them)."""
-        if _native is None:  # pragma: no cover - mink without its compiled operations
-            self.ee.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(target_rot), target_pos))
-            problem = mink.build_ik(self.configuration, self.tasks, 1.0, damping=self.weights.damping, limits=[])
-            return problem.P, problem.q
         nv = self.model.nv
-        err, jlog, adjoint, jac = np.empty((1, 6)), np.empty((1, 6, 6)), np.empty((1, 6, 6)), np.empty((1, 6, nv))
-        self._frame_terms(target_pos, target_rot, err[0], jlog[0], adjoint[0], jac[0])
+        site_pos, site_mat, jac = np.empty((1, 3)), np.empty((1, 9)), np.empty((1, 6, nv))
+        self._frame_terms(jac[0], site_pos[0], site_mat[0])
         posture_err = np.empty((1, nv))
         mujoco.mj_differentiatePos(self.model, posture_err[0], 1.0, self._q_home, self.configuration.data.qpos)
-        H, c = _objectives(self, err, jlog, adjoint, jac, posture_err)
+        target = (np.array([target_pos], dtype=float), np.array([target_rot], dtype=float).reshape(1, 9))
+        H, c = _objectives(self, site_pos, site_mat, *target, jac, posture_err)
         return H[0], c[0]
 
-    def _frame_terms(
-        self,
-        target_pos: np.ndarray,
-        target_rot: np.ndarray,
-        err: np.ndarray,
-        jlog: np.ndarray,
-        adjoint: np.ndarray,
-        jac: np.ndarray,
-    ) -> None:
-        """The frame task's pieces at the synced configuration, written into the given arrays: the site's body
-        twist error log(T_bt), Jlog(T_tb), the adjoint of the site's rotation, and J_site ([J_p; J_r])."""
-        target, xmat = self._target, self._site_xmat
-        mujoco.mju_mat2Quat(self._target_quat, target_rot.ravel())
-        self._target_pos[:] = target_pos
-        frame = _native.xmat_xpos_to_wxyz_xyz(xmat, self._site_xpos)
+    def _frame_terms(self, jac: np.ndarray, site_pos: np.ndarray, site_mat: np.ndarray) -> None:
+        """The frame task's inputs at the synced configuration, written into the given arrays: the site's world
+        Jacobian ([J_p; J_r]) and its pose (position, row-major rotation matrix)."""
         mujoco.mj_jacSite(self.model, self.configuration.data, jac[:3], jac[3:], self.site)
-        err[:] = _native.se3_rminus(target, frame)
-        jlog[:] = _native.se3_jlog(_native.se3_inverse_multiply(target, frame))
-        adjoint[:] = _native.se3_rotation_adjoint_from_xmat(xmat)
+        site_pos[:] = self._site_xpos
+        site_mat[:] = self._site_xmat
 
     def _near_table(self) -> bool:
         """At the synced configuration: whether the table clearance rows join the QP."""
@@ -454,42 +432,51 @@ def solve_many(problems: Sequence[IKProblem]) -> list[np.ndarray]:
 
 
 def _objectives(
-    first: IKSolver, err: np.ndarray, jlog: np.ndarray, adjoint: np.ndarray, jac: np.ndarray, posture_err: np.ndarray
+    first: IKSolver,
+    site_pos: np.ndarray,
+    site_mat: np.ndarray,
+    target_pos: np.ndarray,
+    target_rot: np.ndarray,
+    jac: np.ndarray,
+    posture_err: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The QP objectives (H, c) of a stack of problems on first's model and weights, from their frame terms
-    (`IKSolver._frame_terms`) and posture errors q - q*.
+    (`IKSolver._frame_terms`), targets (n, 3) and (n, 9) row-major, and posture errors q - q*.
 
     The same math as `mink.build_ik` on mink's FrameTask and PostureTask with these costs, gains and damping,
-    written out on arrays: the weighted frame error cost * (-gain * e) and Jacobian cost * (-Jlog(T_tb) Ad
-    J_site); the posture task (identity Jacobian) adds cost^2 to the diagonal and gain * cost^2 * (q - q*) to
-    c; then H = W^T W + (damping + lm) I and c = -W^T e. mink's task and problem objects cost more than the math.
+    written out (`kernels.frame_objectives`, one compiled call for the stack): the weighted frame error
+    cost * (-gain * e) with e = log(T_bt), and Jacobian cost * (-Jlog(T_tb) J_body); the posture task (identity
+    Jacobian) adds cost^2 to the diagonal and gain * cost^2 * (q - q*) to c; then H = W^T W + (damping + lm) I
+    and c = -W^T e. mink's task and problem objects cost more than the math.
     """
     n, nv = jac.shape[0], jac.shape[2]
-    w_err = first._frame_err_coef * err
-    w_jac = (first._frame_jac_coef * jlog) @ (adjoint @ jac)
-    mu = first.ee.lm_damping * np.einsum("ki,ki->k", w_err, w_err)
-    H = w_jac.transpose(0, 2, 1) @ w_jac
-    H.reshape(n, nv * nv)[:, :: nv + 1] += first._diag_const + mu[:, None]
-    c = first._posture_coef * posture_err - np.einsum("ki,kij->kj", w_err, w_jac)
+    H, c = np.empty((n, nv, nv)), np.empty((n, nv))
+    kernels.frame_objectives(
+        site_pos, site_mat, target_pos, target_rot, jac, posture_err, first._frame_err_coef,
+        first._frame_jac_coef, first.ee.lm_damping, first._posture_coef, first._diag_const, H, c,
+    )  # fmt: skip
     return H, c
 
 
 def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
     first, dt = problems[0][0], problems[0][4]
-    if _native is None or not first._linear:  # pragma: no cover - mink without its compiled operations
+    if not first._linear:  # pragma: no cover - a robot with ball or free joints
         return [_solve_one(*p) for p in problems]
     n, model = len(problems), first.model
     nv, arm_v = model.nv, first._arm_v
-    err, jlog, adjoint = np.empty((n, 6)), np.empty((n, 6, 6)), np.empty((n, 6, 6))
+    site_pos, site_mat, target_pos, target_rot = np.empty((n, 3)), np.empty((n, 9)), np.empty((n, 3)), np.empty((n, 9))
     jac, q, q_arms = np.empty((n, 6, nv)), np.empty((n, nv)), np.empty((n, len(arm_v)))
     near: list[bool] = []
     for k, (solver, q_arm, pos, rot, _) in enumerate(problems):
         solver._sync(q_arm)
-        solver._frame_terms(pos, rot, err[k], jlog[k], adjoint[k], jac[k])
+        solver._frame_terms(jac[k], site_pos[k], site_mat[k])
+        target_pos[k] = pos
+        target_rot[k] = rot.reshape(9)
         q[k] = solver.configuration.data.qpos
         q_arms[k] = q_arm
         near.append(solver._near_table())
-    H, c = _objectives(first, err, jlog, adjoint, jac, q - first._q_home)  # hinges and slides: q - q* as is
+    # Hinges and slides: q - q* as is.
+    H, c = _objectives(first, site_pos, site_mat, target_pos, target_rot, jac, q - first._q_home)
     # The free arm dofs (the others are bound to 0): H_aa dq = -c_a, kept where it lies within the bounds.
     lower, upper = first._arm_bounds(q_arms, dt)
     dq = np.linalg.solve(H[:, arm_v[:, None], arm_v], -c[:, arm_v, None])[:, :, 0]
@@ -511,7 +498,7 @@ def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
 
 def _solve_one(
     solver: IKSolver, q_arm: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray, dt: float
-) -> np.ndarray:  # pragma: no cover - mink without its compiled operations, or a robot with ball/free joints
+) -> np.ndarray:  # pragma: no cover - a robot with ball or free joints
     solver._sync(q_arm)
     q = solver.configuration.data.qpos
     H, c = solver.objective(target_pos, target_rot)

@@ -1,9 +1,10 @@
 """Compiled loops (numba) for the per-tick arithmetic of IK on a few small arrays.
 
-On arrays of 3 to 30 values each numpy call costs 1-5 us, far more than its arithmetic, and a session's IK
-step near the table was some twenty of them for the clearance rows alone. These kernels do the same arithmetic
-in one compiled call each. They take plain arrays (views of MjData fields and the limit's own buffers) and
-call no MuJoCo function, so numba caches them on disk: a process loads them in milliseconds once compiled.
+On arrays of 3 to 30 values each numpy call costs 1-5 us, far more than its arithmetic: a session's IK step
+was a dozen such calls for its objective, and some twenty more for the clearance rows near the table. These
+kernels do the same arithmetic in one compiled call each. They take plain arrays (views of MjData fields,
+the solvers' own buffers) and call no MuJoCo function, so numba caches them on disk: a process loads them in
+milliseconds once compiled.
 """
 
 from __future__ import annotations
@@ -112,3 +113,173 @@ def clearance_rows(
                     c0 * jac[0, v] + c1 * jac[1, v] + c2 * jac[2, v] + c3 * jac[3, v] + c4 * jac[4, v] + c5 * jac[5, v]
                 )
         h[j] = gain * (d - minimum_distance)
+
+
+# ---- the IK frame task's objective ----------------------------------------------------------------------------
+# SE3 elements as (unit quaternion w, x, y, z; translation), tangents as [v; omega] (mink's convention); the
+# formulas are those of mink's FrameTask and SE3 (Sola et al., "A micro Lie theory", eqs. 172-180).
+SMALL = 1e-10  # below this squared angle (or quaternion vector norm) the series forms hold
+
+
+@_kernel
+def _mat_to_quat(m: np.ndarray, q: np.ndarray) -> None:
+    """Unit quaternion of the row-major rotation matrix m (9 values), by the largest of its four candidates."""
+    trace = m[0] + m[4] + m[8]
+    if trace > 0.0:
+        s = 0.5 / math.sqrt(trace + 1.0)
+        q[0], q[1], q[2], q[3] = 0.25 / s, (m[7] - m[5]) * s, (m[2] - m[6]) * s, (m[3] - m[1]) * s
+    elif m[0] > m[4] and m[0] > m[8]:
+        s = 2.0 * math.sqrt(1.0 + m[0] - m[4] - m[8])
+        q[0], q[1], q[2], q[3] = (m[7] - m[5]) / s, 0.25 * s, (m[1] + m[3]) / s, (m[2] + m[6]) / s
+    elif m[4] > m[8]:
+        s = 2.0 * math.sqrt(1.0 + m[4] - m[0] - m[8])
+        q[0], q[1], q[2], q[3] = (m[2] - m[6]) / s, (m[1] + m[3]) / s, 0.25 * s, (m[5] + m[7]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[8] - m[0] - m[4])
+        q[0], q[1], q[2], q[3] = (m[3] - m[1]) / s, (m[2] + m[6]) / s, (m[5] + m[7]) / s, 0.25 * s
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    for i in range(4):
+        q[i] /= norm
+
+
+@_kernel
+def _relative_log(qa: np.ndarray, ra: np.ndarray, pa: np.ndarray, qb: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """log(T_a^-1 T_b) for T_a = (qa, pa) with rotation matrix ra (row-major), T_b = (qb, pb): [v; omega]."""
+    # The rotation a^-1 b: conj(qa) * qb, on the hemisphere w >= 0.
+    w = qa[0] * qb[0] + qa[1] * qb[1] + qa[2] * qb[2] + qa[3] * qb[3]
+    x = qa[0] * qb[1] - qa[1] * qb[0] - qa[2] * qb[3] + qa[3] * qb[2]
+    y = qa[0] * qb[2] + qa[1] * qb[3] - qa[2] * qb[0] - qa[3] * qb[1]
+    z = qa[0] * qb[3] - qa[1] * qb[2] + qa[2] * qb[1] - qa[3] * qb[0]
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    out = np.zeros(6)
+    vec = math.sqrt(x * x + y * y + z * z)
+    if vec >= SMALL:
+        angle = 2.0 * math.atan2(vec, w) / vec
+        out[3], out[4], out[5] = angle * x, angle * y, angle * z
+    # Its translation R_a^T (pb - pa), then v = V^-1 t with V^-1 = I - [w]/2 + k [w]^2.
+    d0, d1, d2 = pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]
+    t0 = ra[0] * d0 + ra[3] * d1 + ra[6] * d2
+    t1 = ra[1] * d0 + ra[4] * d1 + ra[7] * d2
+    t2 = ra[2] * d0 + ra[5] * d1 + ra[8] * d2
+    o0, o1, o2 = out[3], out[4], out[5]
+    theta2 = o0 * o0 + o1 * o1 + o2 * o2
+    if theta2 < SMALL:
+        k = 1.0 / 12.0
+    else:
+        theta = math.sqrt(theta2)
+        k = (1.0 - 0.5 * theta * math.cos(0.5 * theta) / math.sin(0.5 * theta)) / theta2
+    # [w] t = w x t; [w]^2 t = w x (w x t)
+    c0, c1, c2 = o1 * t2 - o2 * t1, o2 * t0 - o0 * t2, o0 * t1 - o1 * t0
+    cc0, cc1, cc2 = o1 * c2 - o2 * c1, o2 * c0 - o0 * c2, o0 * c1 - o1 * c0
+    out[0], out[1], out[2] = t0 - 0.5 * c0 + k * cc0, t1 - 0.5 * c1 + k * cc1, t2 - 0.5 * c2 + k * cc2
+    return out
+
+
+@_kernel
+def _mm3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b for 3x3 matrices (numba's @ would need SciPy's BLAS)."""
+    out = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+    return out
+
+
+@_kernel
+def _skew(v0: float, v1: float, v2: float) -> np.ndarray:
+    s = np.zeros((3, 3))
+    s[0, 1], s[0, 2], s[1, 0], s[1, 2], s[2, 0], s[2, 1] = -v2, v1, v2, -v0, -v1, v0
+    return s
+
+
+@_kernel
+def _ljacinv(xi: np.ndarray) -> np.ndarray:
+    """SE3 left Jacobian inverse at the tangent xi = [rho; phi]: [[J, -J Q J], [0, J]] with J the SO3 left
+    Jacobian inverse at phi and Q the coupling term (Sola et al. eq. 180); the identity at phi = 0."""
+    out = np.eye(6)
+    phi = xi[3:]
+    theta2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    if theta2 < SMALL:
+        return out
+    theta = math.sqrt(theta2)
+    P = _skew(phi[0], phi[1], phi[2])
+    beta = (1.0 - theta * math.sin(theta) / (2.0 * (1.0 - math.cos(theta)))) / theta2
+    J = np.eye(3) - 0.5 * P + beta * _mm3(P, P)  # [phi]^2 = phi phi^T - |phi|^2 I
+    R = _skew(xi[0], xi[1], xi[2])
+    t4 = theta2 * theta2
+    s, c = math.sin(theta), math.cos(theta)
+    b = (theta - s) / (theta2 * theta)
+    cq = (1.0 - 0.5 * theta2 - c) / t4
+    d = (2.0 * theta - 3.0 * s + theta * c) / (2.0 * t4 * theta)
+    RP = _mm3(R, P)
+    PR = _mm3(P, R)
+    PRP = _mm3(PR, P)
+    RPP = _mm3(RP, P)
+    Q = 0.5 * R + b * (PR + RP + PRP) - cq * (RPP - RPP.T - 3.0 * PRP) + d * (_mm3(PRP, P) + _mm3(P, PRP))
+    out[:3, :3] = J
+    out[3:, 3:] = J
+    out[:3, 3:] = -_mm3(J, _mm3(Q, J))
+    return out
+
+
+@_kernel
+def frame_objectives(
+    site_xpos: np.ndarray,
+    site_xmat: np.ndarray,
+    target_pos: np.ndarray,
+    target_rot: np.ndarray,
+    site_jac: np.ndarray,
+    posture_err: np.ndarray,
+    err_coef: np.ndarray,
+    jac_coef: np.ndarray,
+    lm_damping: float,
+    posture_coef: np.ndarray,
+    diag_const: np.ndarray,
+    H: np.ndarray,
+    c: np.ndarray,
+) -> None:
+    """The QP objectives (H, c) of mink's FrameTask and PostureTask for a stack of problems, into H (n, nv, nv)
+    and c (n, nv). Problem k: the site's pose (site_xpos[k], row-major site_xmat[k]), its world Jacobian
+    site_jac[k] ([J_p; J_r], MuJoCo's mj_jacSite), the target (target_pos[k], row-major target_rot[k]), and the
+    posture error q - q*. The frame error is e = log(T_bt) (site b, target t), its Jacobian -Jlog(T_tb) J_b
+    with J_b the site's body-frame Jacobian; weighted by err_coef (cost * -gain) and jac_coef (-cost), with
+    w_e and W: H = W^T W + (diag_const + lm_damping |w_e|^2) I and c = posture_coef (q - q*) - W^T w_e."""
+    n, nv = site_jac.shape[0], site_jac.shape[2]
+    qf, qt = np.zeros(4), np.zeros(4)
+    for k in range(n):
+        xmat, rot = site_xmat[k], target_rot[k]
+        _mat_to_quat(xmat, qf)
+        _mat_to_quat(rot, qt)
+        err = _relative_log(qf, xmat, site_xpos[k], qt, target_pos[k])  # log(T_bt)
+        jlog = _ljacinv(-_relative_log(qt, rot, target_pos[k], qf, site_xpos[k]))  # Jlog(T_tb) = J_l^-1(-log T_tb)
+        body = np.zeros((6, nv))  # the body-frame Jacobian R^T [J_p; J_r]
+        for r in range(3):
+            for i in range(3):
+                m = xmat[3 * r + i]
+                for v in range(nv):
+                    body[i, v] += m * site_jac[k, r, v]
+                    body[3 + i, v] += m * site_jac[k, 3 + r, v]
+        W = np.zeros((6, nv))
+        for i in range(6):
+            for j in range(6):
+                a = jac_coef[i] * jlog[i, j]
+                for v in range(nv):
+                    W[i, v] += a * body[j, v]
+        w_err = err_coef * err
+        mu = 0.0
+        for i in range(6):
+            mu += w_err[i] * w_err[i]
+        mu *= lm_damping
+        for u in range(nv):
+            for v in range(u, nv):
+                s = 0.0
+                for i in range(6):
+                    s += W[i, u] * W[i, v]
+                H[k, u, v] = s
+                H[k, v, u] = s
+            H[k, u, u] += diag_const[u] + mu
+            s = 0.0
+            for i in range(6):
+                s += w_err[i] * W[i, u]
+            c[k, u] = posture_coef[u] * posture_err[k, u] - s
