@@ -199,17 +199,11 @@ class SimSession:
             raise ConfigurationError("no episode is running: call start_episode first")
         return self.mapping.plan(self.gate.latest)
 
-    def advance(self, arm_q: np.ndarray | None, control_ns: int = 0) -> TickResult:
-        """The rest of a tick once `control_many` solved its IK step: command, physics, task logic, recording.
-        The same as `step_physics` followed by `finish_tick`."""
-        ended = self.step_physics(arm_q, control_ns)
-        return ended if ended is not None else self.finish_tick()
-
     def step_physics(self, arm_q: np.ndarray | None, control_ns: int = 0) -> TickResult | None:
         """The command (the arm joints that `control_many` solved) and the physics substeps of this tick. None
-        when the tick goes on to `finish_tick`; the tick's result where the physics failed, which ended the
-        episode. A worker steps all its sessions' physics back to back (the model's data stays in the cache
-        between them), then finishes each one's tick."""
+        when the tick goes on to `task_step` and `record_tick`; the tick's result where the physics failed,
+        which ended the episode. `advance_many` steps all its sessions' physics back to back (the model's data
+        stays in the cache between them), then runs each one's task step."""
         clock = time.perf_counter_ns
         t0 = clock()
         self._apply(self.mapping.command(arm_q))
@@ -224,10 +218,6 @@ class SimSession:
         tm.physics_ns += clock() - t1
         self.tick_count += 1
         return None
-
-    def finish_tick(self) -> TickResult:
-        """The rest of a tick after `step_physics`: `task_step`, then `record_tick`."""
-        return self.record_tick(self.task_step())
 
     def task_step(self) -> TaskStep:
         """Task logic on the new state: phase, grasp, success (and how long it has held), failure."""

@@ -135,21 +135,17 @@ class TableClearance(mink.CollisionAvoidanceLimit):
         self._witness = np.zeros((len(pairs), 6))  # per pair: mj_geomDistance's fromto (point on g1, on g2)
         self._witness_rows = list(self._witness)
         self._dist = np.zeros(len(pairs))
-        self._warm_up(model)
 
-    def _warm_up(self, model: mujoco.MjModel) -> None:
-        """Run the compiled kernels once on arrays of the very types a tick passes: compiling them (or loading
-        them from numba's cache) happens here, when a session is created, not in its first tick near the table."""
-        data = mujoco.MjData(model)
-        survivors = self._broadphase_survivors(data)
-        self._box_top = None
-        rows = np.zeros(1, dtype=np.int64)
-        G, h = np.empty((1, model.nv)), np.empty(1)
+    def warm_up(self, data: mujoco.MjData) -> None:
+        """Run the compiled kernels once, at a configuration whose kinematics are computed, on arrays of the
+        very types a tick passes: compiling them (or loading them from numba's cache) then happens when the IK
+        solver is created, not in its first tick near the table."""
+        self._broadphase_survivors(data)
+        G, h = np.empty((1, self.model.nv)), np.empty(1)
         kernels.clearance_rows(
-            rows, self._witness, self._dist, self._slots, self._sides_moving, data.xpos, self._bodies_arr,
-            self._body_jac, self.gain, self.minimum_distance_from_collisions, G, h,
+            np.zeros(1, dtype=np.int64), self._witness, self._dist, self._slots, self._sides_moving, data.xpos,
+            self._bodies_arr, self._body_jac, self.gain, self.minimum_distance_from_collisions, G, h,
         )  # fmt: skip
-        del survivors
 
     def _broadphase_survivors(self, data: mujoco.MjData) -> np.ndarray:
         if self._box < 0:
@@ -296,7 +292,11 @@ class IKSolver:
         self._arm_step = np.zeros(len(arm_v))
         # The last solve: target position and rotation, q in, q out, the step's largest joint motion.
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None = None
-        self.objective(*self.ee_pose(np.asarray(desc.home, dtype=float)))  # the kernels compiled or loaded now
+        # The compiled kernels (vrx_sim.control.kernels) compiled or loaded now, at the home configuration.
+        self.objective(*self.ee_pose(np.asarray(desc.home, dtype=float)))
+        for limit in self.near_limits:
+            if isinstance(limit, TableClearance):
+                limit.warm_up(self.configuration.data)
 
     def _sync(self, q_arm: np.ndarray) -> None:
         """Forward kinematics at q_arm (the fingers stay at qpos0): what mink's Configuration.update does, minus
@@ -414,8 +414,8 @@ def solve_many(problems: Sequence[IKProblem]) -> list[np.ndarray]:
     on one problem. Problems of solvers on the same IK model, with the same weights and dt, go through the
     objective as one stack of arrays, so that a few numpy calls serve them all instead of a few per problem.
     The step of each is the minimiser of its QP: the stacked solve of the free arm dofs where that lies within
-    the bounds (the QP's optimum then, as its objective is strictly convex), daqp where a bound binds or the
-    hand is near the table (clearance rows).
+    the bounds (the QP's optimum then, as its objective is strictly convex), daqp where a bound binds or, near
+    the table, a clearance row is in range.
     """
     out: list[np.ndarray | None] = [None] * len(problems)
     groups: dict[tuple[tuple[int, int], float], list[int]] = {}

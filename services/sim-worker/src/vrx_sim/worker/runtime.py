@@ -67,14 +67,13 @@ log = logging.getLogger("vrx_sim.worker")
 INBOX_LIMIT = 256  # inputs waiting for one session's next tick beyond this are dropped (a stalled tick thread)
 DRAINING = "worker draining"
 STAGES = ("commands", "inputs", "control", "physics", "task", "record", "render", "publish")
+MIDWAY_FLUSH_MIN_SESSIONS = 4  # from this many sessions on, the states also go out halfway through a tick
 
 
 def _stage_ns(sim: SimSession) -> tuple[int, int, int, int]:
+    """The session's time so far in the stages it times itself: control, physics, task, record (ns)."""
     tm = sim.timings
     return tm.control_ns, tm.physics_ns, tm.task_ns, tm.record_ns
-
-
-MIDWAY_FLUSH_MIN_SESSIONS = 4  # from this many sessions on, the states also go out halfway through a tick
 
 
 def check_scene(robot: str, task: str) -> str | None:
