@@ -9,4 +9,4 @@ COPY . /app
 RUN uv sync --frozen --no-dev
 ENV PATH=/app/.venv/bin:$PATH MUJOCO_GL=egl PYTHONUNBUFFERED=1
 # The sim-worker's compiled IK kernels (numba) are compiled here, into the image's cache, not by every container.
-RUN python -c "from vrx_sim.session import warm_up; from vrx_sim.world import shared_world; warm_up(shared_world('panda', 'push'))"
+RUN python -c "from vrx_sim.control.ik import compile_kernels; compile_kernels()"

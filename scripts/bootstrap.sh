@@ -21,3 +21,5 @@ if ! command -v uv >/dev/null 2>&1; then
   python3 -m pip install --quiet --disable-pip-version-check uv
 fi
 uv sync --frozen --quiet
+# The sim-worker's compiled IK kernels into numba's cache (20-30 s the first time, about a second after that).
+uv run --frozen python -c "from vrx_sim.control.ik import compile_kernels; compile_kernels()"

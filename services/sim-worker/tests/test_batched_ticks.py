@@ -84,15 +84,11 @@ def test_a_session_whose_part_of_the_stack_raises_gets_its_error_and_the_others_
     def plan(_inp: object) -> None:
         raise RuntimeError("plan bug")
 
-    def frame_terms(*_args: object) -> None:
-        raise RuntimeError("step bug")
-
     broken_plan.mapping.plan = plan  # type: ignore[method-assign]
-    assert broken_step.mapping.ik is not None
-    broken_step.mapping.ik._frame_terms = frame_terms  # type: ignore[method-assign]
+    broken_step.mapping.q_cmd = np.zeros(3)  # a bug's arm configuration: 3 joints of the arm's 7
     arm_qs, _ = control_many([s for s, _ in sessions])
     assert isinstance(arm_qs[1], RuntimeError) and str(arm_qs[1]) == "plan bug"
-    assert isinstance(arm_qs[2], RuntimeError) and str(arm_qs[2]) == "step bug"
+    assert isinstance(arm_qs[2], ValueError) and "broadcast" in str(arm_qs[2])
     for k in (0, 3):
         twin = twins[k][0]
         expected, _ = control_many([twin])

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian
 
-from vrx_sim.control.ik import LIMIT_GAIN, SETTLED_STEP_RAD, IKSolver, TableClearance, ik_model
+from vrx_sim.control import kernels
+from vrx_sim.control.ik import LIMIT_GAIN, SETTLED_STEP_RAD, IKSolver, TableClearance, ik_model, kinematic_chain
 from vrx_sim.robots.description import load_description
 from vrx_sim.scene import TABLE_TOP_Z
 
@@ -56,6 +57,32 @@ def test_objective_equals_minks_build_ik(solver: IKSolver) -> None:
         scale = max(1.0, float(np.abs(H_ref).max()), float(np.abs(c_ref).max()))
         assert np.abs(H - H_ref).max() <= 1e-9 * scale
         assert np.abs(c - c_ref).max() <= 1e-9 * scale
+
+
+def test_chain_kinematics_equal_mujocos_site_pose_and_jacobian(solver: IKSolver) -> None:
+    """The compiled kinematics of the chain to the end-effector (the stacked IK step's) against mj_kinematics
+    and mj_jacSite, at random configurations."""
+    rng = np.random.default_rng(3)
+    model, data = solver.model, solver.configuration.data
+    lo, hi = solver._qmin[solver._arm_v], solver._qmax[solver._arm_v]
+    xpos, xmat, jac = np.zeros(3), np.zeros(9), np.zeros((6, model.nv))
+    jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    for _ in range(100):
+        q_arm = lo + (hi - lo) * rng.uniform(size=lo.shape)
+        solver._sync(q_arm)
+        mujoco.mj_jacSite(model, data, jacp, jacr, solver.site)
+        kernels.chain_frames(data.qpos.copy(), *solver._chain, xpos, xmat, jac)
+        assert np.abs(xpos - data.site_xpos[solver.site]).max() <= 1e-12
+        assert np.abs(xmat - data.site_xmat[solver.site]).max() <= 1e-12
+        assert np.abs(jac - np.vstack([jacp, jacr])).max() <= 1e-12
+
+
+def test_a_chain_with_a_ball_joint_is_refused_by_name() -> None:
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><joint type='ball'/><geom size='0.1'/><site name='tip'/></body></worldbody></mujoco>"
+    )
+    with pytest.raises(ValueError, match="ball or free joint"):
+        kinematic_chain(model, 0)
 
 
 def test_solve_steps_equal_the_steps_of_minks_problem(solver: IKSolver) -> None:

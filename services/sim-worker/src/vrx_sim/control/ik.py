@@ -7,6 +7,7 @@ QP has the robot's degrees of freedom only and the collision check sees only rob
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -16,7 +17,7 @@ import mujoco
 import numpy as np
 
 from vrx_sim.control import kernels
-from vrx_sim.robots.description import RobotDescription
+from vrx_sim.robots.description import RobotDescription, load_description
 from vrx_sim.robots.loader import robot_spec
 from vrx_sim.scene import TABLE_CENTER, TABLE_GEOM, TABLE_HALF, TABLE_TOP_Z
 
@@ -46,6 +47,39 @@ def ik_model(desc: RobotDescription) -> mujoco.MjModel:
             geom.name = f"_geom{i}"
     spec.memory = IK_ARENA_BYTES
     return spec.compile()
+
+
+def kinematic_chain(model: mujoco.MjModel, site: int) -> tuple[np.ndarray, ...]:
+    """The path of bodies from the world to the site's body, with its joints, as the arrays of
+    `kernels.chain_frames` (qpos0 first): what the end-effector's pose and Jacobian depend on."""
+    path: list[int] = []
+    body = int(model.site_bodyid[site])
+    while body != 0:
+        path.append(body)
+        body = int(model.body_parentid[body])
+    path.reverse()
+    joints: list[int] = []
+    start = [0]
+    for b in path:
+        joints.extend(range(int(model.body_jntadr[b]), int(model.body_jntadr[b]) + int(model.body_jntnum[b])))
+        start.append(len(joints))
+    kinds = model.jnt_type[joints]
+    if not np.isin(kinds, (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)).all():
+        raise ValueError("the chain to the end-effector has a ball or free joint: only hinges and slides are solved")
+    f64, i64 = np.float64, np.int64
+    return (
+        np.ascontiguousarray(model.qpos0, dtype=f64),
+        np.ascontiguousarray(model.body_pos[path], dtype=f64),
+        np.ascontiguousarray(model.body_quat[path], dtype=f64),
+        np.array(start, dtype=i64),
+        np.ascontiguousarray(kinds, dtype=i64),
+        np.ascontiguousarray(model.jnt_axis[joints], dtype=f64),
+        np.ascontiguousarray(model.jnt_pos[joints], dtype=f64),
+        np.ascontiguousarray(model.jnt_qposadr[joints], dtype=i64),
+        np.ascontiguousarray(model.jnt_dofadr[joints], dtype=i64),
+        np.ascontiguousarray(model.site_pos[site], dtype=f64),
+        np.ascontiguousarray(model.site_quat[site], dtype=f64),
+    )
 
 
 def _colliding_geoms_of(model: mujoco.MjModel, bodies: tuple[str, ...]) -> list[str]:
@@ -290,10 +324,27 @@ class IKSolver:
             np.isin(self.model.jnt_type, (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)).all()
         )
         self._arm_step = np.zeros(len(arm_v))
+        self._bounds: tuple[np.ndarray, np.ndarray, np.ndarray, float] = (
+            self._arm_qmin, self._arm_qmax, self._arm_step, LIMIT_GAIN
+        )  # fmt: skip
+        # The compiled step (kernels.ik_steps): the chain's arrays, the objective's coefficients, the height of
+        # the site below which the clearance rows may join the QP.
+        self._chain = kinematic_chain(self.model, self.site) if self._linear else ()
+        self._objective_terms = (
+            self._frame_err_coef, self._frame_jac_coef, float(self.ee.lm_damping), self._posture_coef,
+            self._diag_const,
+        )  # fmt: skip
+        self._arm_qadr = np.ascontiguousarray(self.arm_q, dtype=np.int64)
+        self._arm_dof = np.ascontiguousarray(arm_v, dtype=np.int64)
+        self._near_z = TABLE_TOP_Z + NEAR_TABLE_M if self.near_limits else -math.inf
         # The last solve: target position and rotation, q in, q out, the step's largest joint motion.
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None = None
         # The compiled kernels (vrx_sim.control.kernels) compiled or loaded now, at the home configuration.
-        self.objective(*self.ee_pose(np.asarray(desc.home, dtype=float)))
+        home = np.asarray(desc.home, dtype=float)
+        self.objective(*self.ee_pose(home))
+        if self._linear:
+            _solve_group([(self, home, *self.ee_pose(home), 0.01)])
+            self._last = None
         for limit in self.near_limits:
             if isinstance(limit, TableClearance):
                 limit.warm_up(self.configuration.data)
@@ -352,12 +403,18 @@ class IKSolver:
                 return last[3]  # converged on an unmoved target: the step would be below SETTLED_STEP_RAD again
         return None
 
-    def _arm_bounds(self, q_arm: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds of the arm dofs' step, for one configuration or a stack of them: LIMIT_GAIN of the way to each
-        joint limit, and each joint's speed times dt."""
+    def _step_bounds(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """The arm's joint limits, its joints' step limits (speed times dt) and LIMIT_GAIN."""
         if dt != self._step_dt:
             self._step_dt = dt
             self._arm_step = self._vmax[self._arm_v] * dt
+            self._bounds = (self._arm_qmin, self._arm_qmax, self._arm_step, LIMIT_GAIN)
+        return self._bounds
+
+    def _arm_bounds(self, q_arm: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the arm dofs' step, for one configuration or a stack of them: LIMIT_GAIN of the way to each
+        joint limit, and each joint's speed times dt."""
+        self._step_bounds(dt)
         lower = np.maximum(LIMIT_GAIN * (self._arm_qmin - q_arm), -self._arm_step)
         upper = np.minimum(LIMIT_GAIN * (self._arm_qmax - q_arm), self._arm_step)
         return lower, upper
@@ -402,6 +459,13 @@ class IKSolver:
             self.infeasible += 1
             return np.zeros(self.model.nv)
         return np.asarray(dq)
+
+
+def compile_kernels(robot: str = "panda") -> None:
+    """Compile the IK kernels into numba's cache on disk (or load them from it): an IK solver does this when it
+    is created, and the first one in a fresh checkout waits 20-30 s for it. The install scripts and the image
+    build call this, so that no worker or test pays it later."""
+    IKSolver(load_description(robot))
 
 
 IKProblem = tuple[IKSolver, np.ndarray, np.ndarray, np.ndarray, float]  # solver, q_arm, target pos, rot, dt
@@ -459,40 +523,42 @@ def _objectives(
 
 
 def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
+    """The steps of problems on one model with the same weights and dt: `kernels.ik_steps` for the stack (the
+    chain's kinematics, the objectives, the free steps), then daqp for those it flags: near the table, where
+    the clearance rows join in if a pair is in range, and where a bound binds."""
     first, dt = problems[0][0], problems[0][4]
     if not first._linear:  # pragma: no cover - a robot with ball or free joints
         return [_solve_one(*p) for p in problems]
-    n, model = len(problems), first.model
-    nv, arm_v = model.nv, first._arm_v
-    site_pos, site_mat, target_pos, target_rot = np.empty((n, 3)), np.empty((n, 9)), np.empty((n, 3)), np.empty((n, 9))
-    jac, q, q_arms = np.empty((n, 6, nv)), np.empty((n, nv)), np.empty((n, len(arm_v)))
-    near: list[bool] = []
-    for k, (solver, q_arm, pos, rot, _) in enumerate(problems):
-        solver._sync(q_arm)
-        solver._frame_terms(jac[k], site_pos[k], site_mat[k])
+    n, na, nv = len(problems), len(first._arm_v), first.model.nv
+    q_arms, target_pos, target_rot = np.empty((n, na)), np.empty((n, 3)), np.empty((n, 9))
+    for k, (_, q_arm, pos, rot, _) in enumerate(problems):  # copies: the last solve keeps them (`_cached`)
+        q_arms[k] = q_arm
         target_pos[k] = pos
         target_rot[k] = rot.reshape(9)
-        q[k] = solver.configuration.data.qpos
-        q_arms[k] = q_arm
-        near.append(solver._near_table())
-    # Hinges and slides: q - q* as is.
-    H, c = _objectives(first, site_pos, site_mat, target_pos, target_rot, jac, q - first._q_home)
-    # The free arm dofs (the others are bound to 0): H_aa dq = -c_a, kept where it lies within the bounds.
-    lower, upper = first._arm_bounds(q_arms, dt)
-    dq = np.linalg.solve(H[:, arm_v[:, None], arm_v], -c[:, arm_v, None])[:, :, 0]
-    inside = np.asarray(((dq >= lower) & (dq <= upper)).all(axis=1))
-    q_out = q_arms + dq
-    for k, (solver, q_arm, *_rest) in enumerate(problems):
-        rows = solver._clearance_rows(dt) if near[k] else None
-        if rows is not None or not inside[k]:
-            q_out[k] = q_arm + solver._solve_qp(H[k], c[k], lower[k], upper[k], rows)[arm_v]
-            solver.qp_solves += 1
-        else:  # no clearance row and no bound binds: the stacked solve is the QP's optimum
-            solver.stacked_solves += 1
-    steps = np.abs(q_out - q_arms).max(axis=1)
+    H, c = np.empty((n, nv, nv)), np.empty((n, nv))
+    lower, upper, q_out, flags = np.empty((n, na)), np.empty((n, na)), np.empty((n, na)), np.empty(n, dtype=np.int64)
+    kernels.ik_steps(
+        q_arms, target_pos, target_rot, first._chain, first._arm_qadr, first._arm_dof, first._q_home,
+        first._objective_terms, first._step_bounds(dt), first._near_z, H, c, lower, upper, q_out, flags,
+    )  # fmt: skip
+    solved_by_qp = [False] * n
+    for k in np.flatnonzero(flags).tolist():
+        solver, q_arm = problems[k][0], problems[k][1]
+        rows = None
+        if flags[k] & kernels.NEAR:
+            solver._sync(q_arm)  # mj_geomDistance reads the geoms' poses from the solver's MjData
+            rows = solver._clearance_rows(dt)
+        if rows is not None or flags[k] & kernels.BOUND:
+            q_out[k] = q_arm + solver._solve_qp(H[k], c[k], lower[k], upper[k], rows)[first._arm_v]
+            solved_by_qp[k] = True
+    steps = np.abs(q_out - q_arms).max(axis=1).tolist()
     results = list(q_out)
-    for k, (solver, q_arm, pos, rot, _) in enumerate(problems):
-        solver._last = (pos.copy(), rot.copy(), q_arm.copy(), results[k], float(steps[k]))
+    for k, (solver, *_rest) in enumerate(problems):
+        if solved_by_qp[k]:
+            solver.qp_solves += 1
+        else:  # no clearance row and no bound binds: the free step is the QP's optimum
+            solver.stacked_solves += 1
+        solver._last = (target_pos[k], target_rot[k], q_arms[k], results[k], steps[k])
     return results
 
 

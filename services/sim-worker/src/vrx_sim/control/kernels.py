@@ -283,3 +283,207 @@ def frame_objectives(
             for i in range(6):
                 s += w_err[i] * W[i, u]
             c[k, u] = posture_coef[u] * posture_err[k, u] - s
+
+
+# ---- the kinematics of the chain to the end-effector site, and whole IK steps ------------------------------
+# A chain is the path of bodies from the world to the site's body, with their joints (hinges and slides only),
+# as arrays of the IK model (`ik.kinematic_chain`): body_pos (nb, 3), body_quat (nb, 4), jnt_start (nb + 1)
+# (body i has the joints jnt_start[i] to jnt_start[i + 1]), jnt_type, jnt_axis (nj, 3), jnt_pos (nj, 3),
+# jnt_qadr, jnt_dadr, site_pos (3), site_quat (4).
+HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
+
+
+@_kernel
+def _quat_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    w = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
+    x = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+    y = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
+    z = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+    out[0], out[1], out[2], out[3] = w, x, y, z
+
+
+@_kernel
+def _quat_mat(q: np.ndarray, m: np.ndarray) -> None:
+    """The row-major rotation matrix (9 values) of a unit quaternion."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    m[0], m[1], m[2] = w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)
+    m[3], m[4], m[5] = 2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x)
+    m[6], m[7], m[8] = 2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z
+
+
+@_kernel
+def _rotate(m: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    """out = m v for a row-major rotation matrix m."""
+    for i in range(3):
+        out[i] = m[3 * i] * v[0] + m[3 * i + 1] * v[1] + m[3 * i + 2] * v[2]
+
+
+@_kernel
+def chain_frames(
+    q: np.ndarray,
+    qpos0: np.ndarray,
+    body_pos: np.ndarray,
+    body_quat: np.ndarray,
+    jnt_start: np.ndarray,
+    jnt_type: np.ndarray,
+    jnt_axis: np.ndarray,
+    jnt_pos: np.ndarray,
+    jnt_qadr: np.ndarray,
+    jnt_dadr: np.ndarray,
+    site_pos: np.ndarray,
+    site_quat: np.ndarray,
+    site_xpos: np.ndarray,
+    site_xmat: np.ndarray,
+    jac: np.ndarray,
+) -> None:
+    """Forward kinematics of the chain at the configuration q (qpos): the site's position, row-major rotation
+    matrix and world Jacobian [J_p; J_r] (6, nv) into site_xpos, site_xmat and jac. MuJoCo's mj_kinematics
+    along the chain (a hinge turns its body about its anchor by q - qpos0, a slide shifts it) and mj_jacSite:
+    a hinge's column is [a x (p - anchor); a], a slide's [a; 0], zero for dofs off the chain."""
+    nj = jnt_type.shape[0]
+    xpos, xquat, xmat = np.zeros(3), np.zeros(4), np.zeros(9)
+    xquat[0] = 1.0
+    local, turned, qloc = np.zeros(3), np.zeros(4), np.zeros(4)
+    axes, anchors = np.zeros((nj, 3)), np.zeros((nj, 3))
+    for i in range(body_pos.shape[0]):
+        _quat_mat(xquat, xmat)
+        _rotate(xmat, body_pos[i], local)
+        for a in range(3):
+            xpos[a] += local[a]
+        _quat_mul(xquat, body_quat[i], turned)
+        xquat[:] = turned
+        for j in range(jnt_start[i], jnt_start[i + 1]):
+            _quat_mat(xquat, xmat)
+            _rotate(xmat, jnt_axis[j], axes[j])
+            _rotate(xmat, jnt_pos[j], local)
+            for a in range(3):
+                anchors[j, a] = xpos[a] + local[a]
+            angle = q[jnt_qadr[j]] - qpos0[jnt_qadr[j]]
+            if jnt_type[j] == HINGE:
+                s = math.sin(0.5 * angle)
+                qloc[0] = math.cos(0.5 * angle)
+                for a in range(3):
+                    qloc[a + 1] = s * jnt_axis[j, a]
+                _quat_mul(xquat, qloc, turned)
+                xquat[:] = turned
+                _quat_mat(xquat, xmat)
+                _rotate(xmat, jnt_pos[j], local)
+                for a in range(3):
+                    xpos[a] = anchors[j, a] - local[a]  # the rotation is about the anchor
+            else:
+                for a in range(3):
+                    xpos[a] += axes[j, a] * angle
+        norm = math.sqrt(xquat[0] ** 2 + xquat[1] ** 2 + xquat[2] ** 2 + xquat[3] ** 2)
+        for a in range(4):
+            xquat[a] /= norm
+    _quat_mat(xquat, xmat)
+    _rotate(xmat, site_pos, local)
+    for a in range(3):
+        site_xpos[a] = xpos[a] + local[a]
+    _quat_mul(xquat, site_quat, turned)
+    _quat_mat(turned, site_xmat)
+    jac[:, :] = 0.0
+    for j in range(nj):
+        d = jnt_dadr[j]
+        u0, u1, u2 = axes[j, 0], axes[j, 1], axes[j, 2]
+        if jnt_type[j] == HINGE:
+            r0, r1, r2 = site_xpos[0] - anchors[j, 0], site_xpos[1] - anchors[j, 1], site_xpos[2] - anchors[j, 2]
+            jac[0, d], jac[1, d], jac[2, d] = u1 * r2 - u2 * r1, u2 * r0 - u0 * r2, u0 * r1 - u1 * r0
+            jac[3, d], jac[4, d], jac[5, d] = u0, u1, u2
+        else:
+            jac[0, d], jac[1, d], jac[2, d] = u0, u1, u2
+
+
+@_kernel
+def _solve_spd(A: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
+    """x = A^-1 b for a symmetric positive definite A (Cholesky; A is overwritten)."""
+    n = A.shape[0]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= A[j, k] * A[j, k]
+        A[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / A[j, j]
+    for i in range(n):  # L y = b
+        s = b[i]
+        for k in range(i):
+            s -= A[i, k] * x[k]
+        x[i] = s / A[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= A[k, i] * x[k]
+        x[i] = s / A[i, i]
+
+
+NEAR, BOUND = 1, 2  # the flags of `ik_steps`
+
+
+@_kernel
+def ik_steps(
+    q_arms: np.ndarray,
+    target_pos: np.ndarray,
+    target_rot: np.ndarray,
+    chain: tuple[np.ndarray, ...],
+    arm_qadr: np.ndarray,
+    arm_dof: np.ndarray,
+    q_home: np.ndarray,
+    objective: tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray],
+    bounds: tuple[np.ndarray, np.ndarray, np.ndarray, float],
+    near_z: float,
+    H: np.ndarray,
+    c: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    q_out: np.ndarray,
+    flags: np.ndarray,
+) -> None:
+    """One IK step for each problem of a stack on one chain (hinges and slides: q and v line up): the frame
+    and posture objective (H, c), the bounds of the arm's step (lower, upper), and where they hold the free
+    step q_out = q_arm + dq with H_aa dq = -c_a (the QP's optimum then). flags[k] has NEAR where the site is
+    below near_z (the clearance rows may join the QP) and BOUND where the free step leaves the bounds: the
+    caller solves those QPs. `chain` is (qpos0, body_pos, body_quat, jnt_start, jnt_type, jnt_axis, jnt_pos,
+    jnt_qadr, jnt_dadr, site_pos, site_quat); `objective` is (err_coef, jac_coef, lm_damping, posture_coef,
+    diag_const) of `frame_objectives`; `bounds` is (arm_qmin, arm_qmax, arm_step, limit_gain)."""
+    qpos0, body_pos, body_quat, jnt_start, jnt_type, jnt_axis, jnt_pos, jnt_qadr, jnt_dadr, site_pos, site_quat = chain
+    err_coef, jac_coef, lm_damping, posture_coef, diag_const = objective
+    arm_qmin, arm_qmax, arm_step, limit_gain = bounds
+    n, na, nv = q_arms.shape[0], q_arms.shape[1], H.shape[1]
+    site_xpos, site_xmat, jac = np.zeros((n, 3)), np.zeros((n, 9)), np.zeros((n, 6, nv))
+    posture_err = np.zeros((n, nv))
+    q = np.zeros(qpos0.shape[0])
+    for k in range(n):
+        q[:] = qpos0
+        for a in range(na):
+            q[arm_qadr[a]] = q_arms[k, a]
+        chain_frames(
+            q, qpos0, body_pos, body_quat, jnt_start, jnt_type, jnt_axis, jnt_pos, jnt_qadr, jnt_dadr, site_pos,
+            site_quat, site_xpos[k], site_xmat[k], jac[k],
+        )  # fmt: skip
+        for v in range(nv):
+            posture_err[k, v] = q[v] - q_home[v]
+    frame_objectives(
+        site_xpos, site_xmat, target_pos, target_rot, jac, posture_err, err_coef, jac_coef, lm_damping,
+        posture_coef, diag_const, H, c,
+    )  # fmt: skip
+    A, b, dq = np.zeros((na, na)), np.zeros(na), np.zeros(na)
+    for k in range(n):
+        flag = 0
+        for a in range(na):
+            lower[k, a] = max(limit_gain * (arm_qmin[a] - q_arms[k, a]), -arm_step[a])
+            upper[k, a] = min(limit_gain * (arm_qmax[a] - q_arms[k, a]), arm_step[a])
+            b[a] = -c[k, arm_dof[a]]
+            for e in range(na):
+                A[a, e] = H[k, arm_dof[a], arm_dof[e]]
+        _solve_spd(A, b, dq)
+        for a in range(na):
+            if not (lower[k, a] <= dq[a] <= upper[k, a]):
+                flag |= BOUND
+            q_out[k, a] = q_arms[k, a] + dq[a]
+        if site_xpos[k, 2] < near_z:
+            flag |= NEAR
+        flags[k] = flag
