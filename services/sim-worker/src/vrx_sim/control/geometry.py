@@ -20,13 +20,6 @@ def mat_to_quat(m: np.ndarray) -> np.ndarray:
     return q
 
 
-def pose_values(pose: common_pb2.Pose) -> tuple[list[float], list[float]]:
-    """Position (x, y, z) and quaternion (w, x, y, z) as lists of floats: the mappings do their arithmetic on a
-    few values in Python, where each numpy operation would cost a microsecond."""
-    p, q = pose.position, pose.orientation
-    return [p.x, p.y, p.z], [q.w, q.x, q.y, q.z]
-
-
 def set_pose(pose: common_pb2.Pose, pos: np.ndarray, quat: np.ndarray) -> None:
     pose.position.x, pose.position.y, pose.position.z = (float(v) for v in pos)
     o = pose.orientation

@@ -1,8 +1,9 @@
-"""Compiled loops (numba) for the per-tick arithmetic of IK on a few small arrays.
+"""Compiled loops (numba) for the per-tick arithmetic of the control mappings and IK on a few small arrays.
 
 On arrays of 3 to 30 values each numpy call costs 1-5 us, far more than its arithmetic: a session's IK step
-was a dozen such calls for its objective, and some twenty more for the clearance rows near the table. These
-kernels do the same arithmetic in one compiled call each. They take plain arrays (views of MjData fields,
+was a dozen such calls for its objective, and some twenty more for the clearance rows near the table; its
+pose filters and target some thirty Python float operations. These kernels do the same arithmetic in one
+compiled call each. They take plain arrays (views of MjData fields,
 the solvers' own buffers) and call no MuJoCo function, so numba caches them on disk: a process loads them in
 milliseconds once compiled.
 """
@@ -487,3 +488,121 @@ def ik_steps(
         if site_xpos[k, 2] < near_z:
             flag |= NEAR
         flags[k] = flag
+
+
+# ---- the mappings' per-frame arithmetic: One Euro filters and the target that follows a tracked pose --------
+# A One Euro filter's state of an n-vector is 2 + 2n values: [started, t, x (n), dx (n)].
+QUAT_STATE = 2 + 2 * 4 + 5  # a quaternion filter's: its One Euro state, then [has_last, last (4)]
+
+
+@_kernel
+def _alpha(dt: float, cutoff_hz: float) -> float:
+    return 1.0 / (1.0 + 1.0 / (2.0 * math.pi * cutoff_hz * dt))
+
+
+@_kernel
+def one_euro(
+    state: np.ndarray, x: np.ndarray, t: float, min_cutoff_hz: float, beta: float, d_cutoff_hz: float, out: np.ndarray
+) -> None:
+    """The One Euro filter (Casiez et al., CHI 2012) of sample x at time t into out; the filter's state (see
+    above) is updated. The cut-off rises by beta Hz per unit of speed of the filtered derivative."""
+    n = x.shape[0]
+    if state[0] == 0.0:
+        state[0], state[1] = 1.0, t
+        for i in range(n):
+            state[2 + i], state[2 + n + i], out[i] = x[i], 0.0, x[i]
+        return
+    dt = min(max(t - state[1], 1e-3), 0.1)  # out-of-order or stalled clocks must not break the filter
+    state[1] = t
+    a_d = _alpha(dt, d_cutoff_hz)
+    b_d = 1.0 - a_d
+    speed_sq = 0.0
+    for i in range(n):
+        d = a_d * (x[i] - state[2 + i]) / dt + b_d * state[2 + n + i]
+        state[2 + n + i] = d
+        speed_sq += d * d
+    a = _alpha(dt, min_cutoff_hz + beta * math.sqrt(speed_sq))
+    b = 1.0 - a
+    for i in range(n):
+        v = a * x[i] + b * state[2 + i]
+        state[2 + i] = v
+        out[i] = v
+
+
+@_kernel
+def quaternion_filter(
+    state: np.ndarray, q: np.ndarray, t: float, min_cutoff_hz: float, beta: float, out: np.ndarray
+) -> None:
+    """One Euro on unit quaternions (w, x, y, z), componentwise on the hemisphere of the last output (q and -q
+    are one rotation), renormalised; the derivative's cut-off is 1 Hz. state has QUAT_STATE values."""
+    last = state[10:]
+    sign = 1.0
+    if last[0] != 0.0 and q[0] * last[1] + q[1] * last[2] + q[2] * last[3] + q[3] * last[4] < 0.0:
+        sign = -1.0
+    flipped = np.empty(4)
+    for i in range(4):
+        flipped[i] = sign * q[i]
+    one_euro(state[:10], flipped, t, min_cutoff_hz, beta, 1.0, out)
+    norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2] + out[3] * out[3])
+    last[0] = 1.0
+    for i in range(4):
+        out[i] /= norm
+        last[1 + i] = out[i]
+
+
+POSE_STATE = 2 + 2 * 3 + QUAT_STATE + 7  # a tracked pose's filters, then its filtered pose (position, quaternion)
+POSITION_FILTER = (2.0, 10.0, 1.0)  # min cut-off (Hz), beta (Hz per m/s), derivative cut-off (Hz)
+ORIENTATION_FILTER = (2.0, 2.0)  # min cut-off (Hz), beta (Hz per unit of quaternion rate)
+FILTER, SMOOTH, ANCHOR = 1, 2, 4  # the mode bits of `follow_pose`
+
+
+@_kernel
+def follow_pose(
+    raw: np.ndarray,
+    t: float,
+    mode: int,
+    state: np.ndarray,
+    anchor: np.ndarray,
+    workspace: np.ndarray,
+    target_pos: np.ndarray,
+    target_rot: np.ndarray,
+    pos_out: np.ndarray,
+    rot_out: np.ndarray,
+) -> None:
+    """A tracked pose (raw: position, quaternion w x y z) moves the end-effector target with it, as one rigid
+    offset taken at an anchor: the target becomes e0 + scale (p - p0) with rotation R R0^T E0, then clamped to
+    the workspace box and to a step of at most max_step from the current target (target_pos, target_rot) into
+    pos_out and rot_out (3x3). mode bits: FILTER filters this frame (each input frame once: a tick without a
+    new frame reuses the filtered pose kept in state), SMOOTH uses the filtered pose (else the raw one),
+    ANCHOR takes the anchor here (p0, e0 and R0^T E0 into anchor's 15 values). workspace is (low (3), high
+    (3), max_step, scale)."""
+    filtered = state[POSE_STATE - 7 :]
+    if mode & FILTER:
+        pos_filter, quat_filter = POSITION_FILTER, ORIENTATION_FILTER
+        one_euro(state[:8], raw[:3], t, pos_filter[0], pos_filter[1], pos_filter[2], filtered[:3])
+        quaternion_filter(state[8 : 8 + QUAT_STATE], raw[3:], t, quat_filter[0], quat_filter[1], filtered[3:])
+    pose = filtered if mode & SMOOTH else raw
+    rot = np.empty(9)
+    _quat_mat(pose[3:], rot)
+    if mode & ANCHOR:
+        for i in range(3):
+            anchor[i] = pose[i]
+            anchor[3 + i] = target_pos[i]
+            for j in range(3):  # (R0^T E0)[i, j]
+                turn = rot[i] * target_rot[0, j] + rot[3 + i] * target_rot[1, j]
+                anchor[6 + 3 * i + j] = turn + rot[6 + i] * target_rot[2, j]
+    scale, max_step = workspace[7], workspace[6]
+    dist_sq = 0.0
+    for i in range(3):
+        p = anchor[3 + i] + scale * (pose[i] - anchor[i])
+        p = min(max(p, workspace[i]), workspace[3 + i])
+        pos_out[i] = p
+        dist_sq += (p - target_pos[i]) ** 2
+    dist = math.sqrt(dist_sq)
+    if dist > max_step:  # no jumps however fast the hand moves
+        for i in range(3):
+            pos_out[i] = target_pos[i] + (pos_out[i] - target_pos[i]) * (max_step / dist)
+    for i in range(3):
+        for j in range(3):
+            turned = rot[3 * i] * anchor[6 + j] + rot[3 * i + 1] * anchor[9 + j]
+            rot_out[i, j] = turned + rot[3 * i + 2] * anchor[12 + j]

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vrx.v1 import common_pb2, input_pb2
-from vrx_sim.control.filters import OneEuroFilter, QuaternionFilter
-from vrx_sim.control.geometry import axis_angle_mat, pose_values, quat_to_mat
+from vrx_sim.control import kernels
+from vrx_sim.control.geometry import axis_angle_mat
 from vrx_sim.control.ik import IKProblem, IKSolver, solve_many
 from vrx_sim.errors import ConfigurationError
 from vrx_sim.robots.description import RobotDescription
@@ -112,16 +112,19 @@ class ControlMapping:
         self._toggle_prev = False
         self._clutched = False
         self._pinched = False
-        self._anchor: tuple[list[float], list[float], np.ndarray] | None = None  # controller and target at grip
-        self._calibration: tuple[list[float], np.ndarray] | None = None
-        self._filter = OneEuroFilter()
-        self._quat_filter = QuaternionFilter()
-        self._filtered = ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+        # The arm follows a tracked pose (the controller while gripped, the wrist once calibrated) through
+        # kernels.follow_pose: its raw pose, its filters' state and filtered pose, the anchor (the pose and the
+        # target where the following began), the workspace box, speed limit and translation scale.
+        self._anchored = False
+        self._raw = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+        self._pose_state = np.zeros(kernels.POSE_STATE)
+        self._anchor = np.zeros(15)
+        scale = self.config.translation_scale if self.config.arm == "ik_controller" else 1.0
+        self._workspace = np.array([*self._low, *self._high, self.desc.max_ee_speed * self.dt, scale])
         self._filtered_seq = self._frame_seq = -1
         self._frame_t = 0.0
         if self.ik is not None:
             self.target_pos, self.target_rot = self.ik.ee_pose(q_arm)
-        self._max_step = self.desc.max_ee_speed * self.dt
 
     @property
     def clutched(self) -> bool:
@@ -132,51 +135,35 @@ class ControlMapping:
         was = self._clutched
         self._clutched = c.grip >= CLUTCH_ON or (was and c.grip > CLUTCH_OFF)
         if not (c.tracked and self._clutched):
-            self._anchor = None
+            self._anchored = False
             return
-        pos, quat = self._smoothed(c.pose)
-        rot = quat_to_mat(quat)
-        if self._anchor is None or not was:
-            # The controller's turn since the anchor, rot r0^T, applies to the anchored target er0: r0^T er0 once.
-            self._anchor = (pos, self.target_pos.tolist(), rot.T @ self.target_rot)
-        p0, e0, turn_to_target = self._anchor
-        s = self.config.translation_scale
-        self._move_target([e + s * (p - a) for e, p, a in zip(e0, pos, p0, strict=True)], rot @ turn_to_target)
+        # At each grip the controller's pose and the target are anchored: the target then moves and turns
+        # with the controller (its turn since the anchor, R R0^T, applied to the anchored target).
+        self._follow(c.pose, anchor=not (self._anchored and was))
 
     def _arm_target_wrist(self, h: input_pb2.Hand) -> None:
         if not h.tracked:
             return  # tracking lost: the arm holds still, as the paper's posture mode does
-        pos, quat = self._smoothed(h.wrist)
-        rot = quat_to_mat(quat)
-        if self._calibration is None:  # the first tracked frame maps onto the current end-effector pose
-            offset = [e - p for e, p in zip(self.target_pos.tolist(), pos, strict=True)]
-            self._calibration = (offset, rot.T @ self.target_rot)
-        offset, rot_offset = self._calibration
-        self._move_target([p + o for p, o in zip(pos, offset, strict=True)], rot @ rot_offset)
+        self._follow(h.wrist, anchor=not self._anchored)  # the first tracked frame maps onto the target
 
-    def _smoothed(self, pose: common_pb2.Pose) -> tuple[list[float], list[float]]:
-        """The pose's position and quaternion, each input frame filtered once (the same input is applied on
-        every tick until the next one arrives)."""
-        if not self.config.smoothing:
-            return pose_values(pose)
+    def _follow(self, pose: common_pb2.Pose, anchor: bool) -> None:
+        """The target follows the pose from the anchor (taken here if asked), clamped to the workspace and to
+        the end-effector speed limit (no jumps however fast the hand moves). The pose is filtered once per input
+        frame (the same input is applied on every tick until the next one arrives)."""
+        mode = kernels.ANCHOR if anchor else 0
         if self._frame_seq != self._filtered_seq:
-            pos, quat = pose_values(pose)
-            t = self._frame_t
-            self._filtered = (self._filter.filter_values(pos, t), self._quat_filter.filter_values(quat, t))
+            raw, p, o = self._raw, pose.position, pose.orientation
+            raw[0], raw[1], raw[2], raw[3], raw[4], raw[5], raw[6] = p.x, p.y, p.z, o.w, o.x, o.y, o.z
             self._filtered_seq = self._frame_seq
-        return self._filtered
-
-    def _move_target(self, pos: list[float], rot: np.ndarray) -> None:
-        """Clamp to the workspace and to the end-effector speed limit (no jumps however fast the hand moves)."""
-        pos = [min(max(p, lo), hi) for p, lo, hi in zip(pos, self._low, self._high, strict=True)]
-        here = self.target_pos.tolist()
-        delta = [p - h for p, h in zip(pos, here, strict=True)]
-        dist = math.sqrt(delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2])
-        if dist > self._max_step:
-            scale = self._max_step / dist
-            pos = [h + d * scale for h, d in zip(here, delta, strict=True)]
-        self.target_pos = np.array(pos)
-        self.target_rot = rot
+            mode |= kernels.FILTER if self.config.smoothing else 0
+        mode |= kernels.SMOOTH if self.config.smoothing else 0
+        pos, rot = np.empty(3), np.empty((3, 3))
+        kernels.follow_pose(
+            self._raw, self._frame_t, mode, self._pose_state, self._anchor, self._workspace, self.target_pos,
+            self.target_rot, pos, rot,
+        )  # fmt: skip
+        self._anchored = True
+        self.target_pos, self.target_rot = pos, rot
 
     def _arm_handle(self, inp: input_pb2.OperatorInput) -> None:
         """Gamepad-like: right stick -> joints 1-2, left stick -> joints 3-4; A/X held: joints 5-7."""
