@@ -48,14 +48,16 @@ def test_nan_control_raises_physics_error_naming_the_warning() -> None:
         step_checked(world.model, d, world.physics.substeps, tick=7)
 
 
-@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_a_non_finite_qpos_after_the_step_raises_physics_error(bad: float) -> None:
-    """What the last substep's integration leaves is checked too (MuJoCo checks qpos at a step's start)."""
+@pytest.mark.parametrize("field", ["qpos", "qvel"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e11])
+def test_a_bad_state_after_the_step_raises_physics_error(field: str, bad: float) -> None:
+    """What the last substep's integration leaves is checked too (MuJoCo checks qpos and qvel at a step's
+    start): non-finite values, and values beyond mjMAXVAL."""
     world = shared_world("panda", "place")
     d = mujoco.MjData(world.model)
     step_checked(world.model, d, 0, tick=4)  # zero substeps: only the checks run
-    d.qpos[3] = bad
-    with pytest.raises(PhysicsError, match="non-finite qpos"):
+    getattr(d, field)[3] = bad
+    with pytest.raises(PhysicsError, match=f"bad {field}"):
         step_checked(world.model, d, 0, tick=5)
 
 

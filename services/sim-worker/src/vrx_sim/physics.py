@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
 
@@ -24,7 +22,7 @@ _FATAL = np.array(sorted(FATAL_WARNINGS))
 
 _FATAL_MASK = np.zeros(int(mujoco.mjtWarning.mjNWARNING), dtype=np.int32)
 _FATAL_MASK[_FATAL] = 1
-_count_nonzero, _add = np.count_nonzero, np.add.reduce  # the ndarray methods go through a Python wrapper
+_count_nonzero = np.count_nonzero
 
 
 def warning_counts(data: mujoco.MjData) -> np.ndarray:
@@ -37,27 +35,28 @@ def clear_warnings(data: mujoco.MjData) -> None:
 
 
 class CheckedStepper:
-    """Steps one MjData and turns its fatal warnings into PhysicsError; the check, as views kept of the data's
-    warning counters and qpos, costs about a microsecond a tick (a session steps every 10 ms)."""
+    """Steps one MjData and turns its fatal warnings into PhysicsError; the check, a view kept of the data's
+    warning counters, costs about a microsecond a tick (a session steps every 10 ms)."""
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self.model, self.data = model, data
         self._warnings = np.asarray(data.warning.number)  # views: MuJoCo updates them in place
-        self._qpos = data.qpos
         self._no_warning = bytes(self._warnings.nbytes)
 
     def step(self, substeps: int, tick: int) -> None:
         """Advance one control tick; raise PhysicsError if any fatal warning fired during it."""
-        data = self.data
-        mujoco.mj_step(self.model, data, substeps)
+        model, data = self.model, self.data
+        mujoco.mj_step(model, data, substeps)
+        # MuJoCo checks qpos and qvel at the start of a step: what the last substep's integration left (a NaN,
+        # an infinity, a value beyond mjMAXVAL) is checked here, by the same checks, into the same warnings.
+        # Their C costs far less than a numpy reduction right after a step (its code is out of the cache then).
+        mujoco.mj_checkPos(model, data)
+        mujoco.mj_checkVel(model, data)
         if self._warnings.tobytes() != self._no_warning and _count_nonzero(self._warnings * _FATAL_MASK):
             counts = warning_counts(data)  # the rare path: name every warning that fired
             fired = [FATAL_WARNINGS[int(w)] for w, c in zip(_FATAL, counts, strict=True) if c]
             clear_warnings(data)
             raise PhysicsError("; ".join(fired), tick=tick, time=float(data.time))
-        # A NaN or an infinity anywhere makes the sum non-finite (and so would values near 1e308: garbage too).
-        if not math.isfinite(_add(self._qpos)):
-            raise PhysicsError("non-finite qpos", tick=tick, time=float(data.time))
 
 
 def step_checked(model: mujoco.MjModel, data: mujoco.MjData, substeps: int, tick: int) -> None:

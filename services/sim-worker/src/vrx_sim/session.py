@@ -110,7 +110,12 @@ class SimSession:
         ix = world.index
         low, high = ix.ctrl_low[ix.arm_ctrl], ix.ctrl_high[ix.arm_ctrl]
         ik = IKSolver(world.robot, world.ik_model) if config.arm != "handle" else None
-        self.mapping = ControlMapping(world.robot, config, low, high, ik)
+        self.mapping = ControlMapping(world.robot, config, low, high, ik)  # it clips the arm's commands
+        self._ctrl = self.data.ctrl  # a view: MuJoCo's buffer stays where it is
+        arm = ix.arm_ctrl.tolist()
+        contiguous = arm == list(range(arm[0], arm[0] + len(arm))) if arm else False
+        self._arm_ctrl: slice | np.ndarray = slice(arm[0], arm[0] + len(arm)) if contiguous else ix.arm_ctrl
+        self._gripper_ctrl = [(int(i), float(ix.ctrl_low[i]), float(ix.ctrl_high[i])) for i in ix.gripper_ctrl]
         self.mapping.dt = 1.0 / world.physics.tick_hz
         self.writer: TrajectoryWriter | None = None
         self.header: EpisodeHeader | None = None
@@ -298,11 +303,14 @@ class SimSession:
             self.on_closed(path, digest)
 
     def _apply(self, cmd: Command) -> None:
-        ix, robot = self.world.index, self.world.robot
-        ctrl = self.data.ctrl
-        ctrl[ix.arm_ctrl] = cmd.arm_q
-        ctrl[ix.gripper_ctrl] = robot.gripper_closed + cmd.gripper_open * (robot.gripper_open - robot.gripper_closed)
-        np.minimum(np.maximum(ctrl, ix.ctrl_low, out=ctrl), ix.ctrl_high, out=ctrl)  # np.clip is 5x slower
+        """The command into the actuators' controls: the arm's (the mapping clipped them to their ranges) and
+        the gripper's opening, clipped to each gripper actuator's range."""
+        ctrl = self._ctrl
+        ctrl[self._arm_ctrl] = cmd.arm_q
+        robot = self.world.robot
+        value = robot.gripper_closed + cmd.gripper_open * (robot.gripper_open - robot.gripper_closed)
+        for i, low, high in self._gripper_ctrl:
+            ctrl[i] = min(max(value, low), high)
 
     def _track_events(self, phase: int, grasped: bool) -> None:
         if grasped != self._was_grasped:

@@ -222,7 +222,7 @@ class ControlMapping:
 
     def command(self, q_arm: np.ndarray | None) -> Command:
         """The second half of `apply`: the solved arm joints (None where IK has no part) into the command."""
-        if q_arm is not None:
-            self.q_cmd = q_arm
-        self.q_cmd = np.minimum(np.maximum(self.q_cmd, self.joint_low), self.joint_high)
-        return Command(arm_q=self.q_cmd.copy(), gripper_open=self.gripper)
+        q = self.q_cmd if q_arm is None else q_arm
+        # A new array each tick, never changed in place: the command can hold it as it is.
+        self.q_cmd = np.minimum(np.maximum(q, self.joint_low), self.joint_high)
+        return Command(arm_q=self.q_cmd, gripper_open=self.gripper)
