@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vrx.v1 import episode_pb2, input_pb2
-from vrx_sim.control.inputs import MAX_POSITION_M, InputGate, validate
+from vrx_sim.control.inputs import MAX_POSITION_M, InputGate, _first_fault, _usable, validate
 from vrx_sim.errors import InputRejected
 from vrx_sim.recording import read_trajectory
 from vrx_sim.session import SimSession
@@ -189,6 +189,38 @@ def test_values_at_the_edge_of_their_range_are_accepted(mutate: Callable[[input_
     mutate(msg)
     validate(msg)
     assert InputGate().offer(msg)
+
+
+FIELDS = [
+    "head.position.x", "head.orientation.w", "right.pose.position.z", "right.pose.orientation.y", "right.trigger",
+    "right.grip", "right.thumbstick_x", "left.thumbstick_y", "left.pose.position.y", "right_hand.pinch",
+    "right_hand.wrist.position.x", "left_hand.wrist.orientation.z", "right_hand.joints[2].position.z",
+    "left_hand.joints[4].orientation.w", "right.tracked", "left_hand.tracked",
+]  # fmt: skip
+EDGES = [NAN, INF, -INF, 0.0, 1.0, -1.0, 1.04, 1.06, 0.94, MAX_POSITION_M, -MAX_POSITION_M, 5.0000001, 1e300, 0.5]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.tuples(st.sampled_from(FIELDS), st.one_of(st.sampled_from(EDGES), st.floats(-6.0, 6.0))), max_size=4),
+    st.sets(st.sampled_from(["head", "left", "right", "left_hand", "right_hand"])),
+)
+def test_the_fast_check_accepts_exactly_what_the_naming_check_accepts(
+    changes: list[tuple[str, float]], absent: set[str]
+) -> None:
+    """validate's fast path (`_usable`) and the check that names the field (`_first_fault`) agree on every
+    message: values at and beyond every edge, untracked parts (not checked), absent parts."""
+    msg = make_input(2)
+    for path, value in changes:
+        _set(path, bool(value) if path.endswith("tracked") else value)(msg)
+    for part in absent:
+        msg.ClearField(part)
+    try:
+        _first_fault(msg)
+        named = None
+    except InputRejected as exc:
+        named = exc.reason
+    assert _usable(msg) == (named is None), named
 
 
 def test_refused_input_does_not_replace_the_previous_good_one() -> None:

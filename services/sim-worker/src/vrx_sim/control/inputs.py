@@ -36,8 +36,55 @@ def _check_range(value: float, low: float, high: float, where: str, seq: int) ->
         raise InputRejected(f"{where}: {value:.3f} outside [{low}, {high}]", seq)
 
 
+_SIDES = (("left", "left_hand"), ("right", "right_hand"))
+_sqrt = math.sqrt
+
+
+def _pose_ok(pose: common_pb2.Pose) -> bool:
+    """`_check_pose` as one expression: the same conditions (a NaN fails every comparison), no names."""
+    p, q = pose.position, pose.orientation
+    w, x, y, z = q.w, q.x, q.y, q.z
+    return (
+        -MAX_POSITION_M <= p.x <= MAX_POSITION_M
+        and -MAX_POSITION_M <= p.y <= MAX_POSITION_M
+        and -MAX_POSITION_M <= p.z <= MAX_POSITION_M
+        and -QUAT_NORM_TOLERANCE <= _sqrt(w * w + x * x + y * y + z * z) - 1.0 <= QUAT_NORM_TOLERANCE
+    )
+
+
+def _usable(msg: input_pb2.OperatorInput) -> bool:
+    """Whether every value of msg can be used: `validate`'s checks without naming the field, at a third of
+    their cost (it runs for every input of every session)."""
+    if msg.HasField("head") and not _pose_ok(msg.head):
+        return False
+    for side, hand in _SIDES:
+        if msg.HasField(side):
+            c = getattr(msg, side)
+            if not (
+                (not c.tracked or _pose_ok(c.pose))
+                and 0.0 <= c.trigger <= 1.0
+                and 0.0 <= c.grip <= 1.0
+                and -1.0 <= c.thumbstick_x <= 1.0
+                and -1.0 <= c.thumbstick_y <= 1.0
+            ):
+                return False
+        if msg.HasField(hand):
+            h = getattr(msg, hand)
+            if not (0.0 <= h.pinch <= 1.0):
+                return False
+            if h.tracked and not (_pose_ok(h.wrist) and all(_pose_ok(j) for j in h.joints)):
+                return False
+    return True
+
+
 def validate(msg: input_pb2.OperatorInput) -> None:
     """Raise InputRejected naming the first field whose value cannot be used."""
+    if not _usable(msg):
+        _first_fault(msg)
+
+
+def _first_fault(msg: input_pb2.OperatorInput) -> None:
+    """Raise InputRejected naming the first field whose value cannot be used (`_usable` says whether any)."""
     seq = msg.seq
     if msg.HasField("head"):
         _check_pose(msg.head, "head", seq)

@@ -58,8 +58,8 @@ def place_cube(data: mujoco.MjData, cube: CubeBinding, xy: np.ndarray, z: float 
     data.qvel[cube.dof : cube.dof + 6] = 0.0
 
 
-def _on_table(pos: np.ndarray) -> bool:
-    return bool(abs(pos[0] - TABLE_CENTER[0]) <= TABLE_HALF[0] and abs(pos[1] - TABLE_CENTER[1]) <= TABLE_HALF[1])
+def _on_table(x: float, y: float) -> bool:
+    return abs(x - TABLE_CENTER[0]) <= TABLE_HALF[0] and abs(y - TABLE_CENTER[1]) <= TABLE_HALF[1]
 
 
 class Task(ABC):
@@ -78,6 +78,7 @@ class Task(ABC):
         self.params: dict[str, Any] = {}
         self._phase = 0
         self._lifted = False
+        self._viewed: mujoco.MjData | None = None  # the MjData whose views below are kept (`_views`)
 
     # --- scene -------------------------------------------------------------------------------------------
     @abstractmethod
@@ -109,20 +110,31 @@ class Task(ABC):
         return self.params
 
     # --- per tick -----------------------------------------------------------------------------------------
+    def _views(self, data: mujoco.MjData) -> None:
+        """Keep views of what the checks read of data: each MjData field access makes a new numpy array, and a
+        tick's checks read the cube's position four times. A session's task sees one MjData; any other is
+        viewed afresh."""
+        assert self.cube is not None and self.robot is not None
+        self._viewed = data
+        self._cube_pos = data.qpos[self.cube.qpos : self.cube.qpos + 3]
+        self._cube_vel = data.qvel[self.cube.dof : self.cube.dof + 3]
+        self._ee_pos = data.site_xpos[self.robot.ee_site]
+
     def cube_pos(self, data: mujoco.MjData) -> np.ndarray:
-        assert self.cube is not None
-        return data.qpos[self.cube.qpos : self.cube.qpos + 3]
+        if data is not self._viewed:
+            self._views(data)
+        return self._cube_pos
 
     def cube_speed(self, data: mujoco.MjData) -> float:
-        assert self.cube is not None
-        v = data.qvel[self.cube.dof : self.cube.dof + 3]
-        return math.sqrt(float(v @ v))
+        if data is not self._viewed:
+            self._views(data)
+        return math.hypot(*self._cube_vel.tolist())
 
     def is_grasped(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         """The cube touches both fingers at once (a pinch between the finger pads)."""
         assert self.cube is not None and self.robot is not None
         n = data.ncon
-        if n == 0 or math.dist(self.ee_pos(data), self.cube_pos(data)) > GRASP_REACH:
+        if n == 0 or math.dist(self.ee_pos(data).tolist(), self.cube_pos(data).tolist()) > GRASP_REACH:
             return False  # the cheap test first: fingers far from the cube cannot hold it
         geoms = data.contact.geom[:n]
         bodies = model.geom_bodyid[geoms]
@@ -133,8 +145,7 @@ class Task(ABC):
 
     def step(self, model: mujoco.MjModel, data: mujoco.MjData) -> TaskStep:
         grasped = self.is_grasped(model, data) if self.uses_grasp else False
-        pos = self.cube_pos(data)
-        if grasped and pos[2] > self.rest_height() + 0.01:
+        if grasped and self.cube_pos(data)[2] > self.rest_height() + 0.01:
             self._lifted = True
         success = self.check_success(model, data, grasped)
         self._phase = self.next_phase(model, data, grasped, success)
@@ -142,8 +153,8 @@ class Task(ABC):
 
     def check_failure(self, data: mujoco.MjData) -> str | None:
         """Irrecoverable states end the episode early: a cube that left the table cannot be brought back."""
-        pos = self.cube_pos(data)
-        if pos[2] < TABLE_TOP_Z - CUBE_HALF or not (_on_table(pos)):
+        x, y, z = self.cube_pos(data).tolist()
+        if z < TABLE_TOP_Z - CUBE_HALF or not _on_table(x, y):
             return "cube fell off the table"
         return None
 
@@ -162,5 +173,6 @@ class Task(ABC):
     def next_phase(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool, success: bool) -> int: ...
 
     def ee_pos(self, data: mujoco.MjData) -> np.ndarray:
-        assert self.robot is not None
-        return data.site_xpos[self.robot.ee_site]
+        if data is not self._viewed:
+            self._views(data)
+        return self._ee_pos

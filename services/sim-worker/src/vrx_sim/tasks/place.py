@@ -44,16 +44,15 @@ class PlaceTask(Task):
         self.target = np.array([tx, ty, TABLE_TOP_Z + CUBE_HALF])
 
     def check_success(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool) -> bool:
-        pos = self.cube_pos(data)
-        close = math.dist(pos, self.target) <= PLACE_TOLERANCE
+        close = math.dist(self.cube_pos(data).tolist(), self.target.tolist()) <= PLACE_TOLERANCE
         return close and not grasped and self.cube_speed(data) < SETTLED_SPEED
 
     def next_phase(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool, success: bool) -> int:
         if success:
             return 4
-        pos = self.cube_pos(data)
+        pos = self.cube_pos(data).tolist()
         if grasped:
-            near_target = (math.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) < 0.04
-            return 3 if near_target else 2
-        near = math.dist(self.ee_pos(data), pos) < 0.05
+            tx, ty, _ = self.target.tolist()
+            return 3 if math.hypot(pos[0] - tx, pos[1] - ty) < 0.04 else 2  # near the target
+        near = math.dist(self.ee_pos(data).tolist(), pos) < 0.05
         return 1 if near else 0

@@ -45,9 +45,9 @@ class PushTask(Task):
         self.target = np.array([tx, ty, TABLE_TOP_Z + CUBE_HALF])
 
     def check_success(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool) -> bool:
-        pos = self.cube_pos(data)
-        in_zone = (math.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) <= ZONE_RADIUS
-        on_table = abs(pos[2] - self.rest_height()) < 0.01
+        (x, y, z), (tx, ty, _) = self.cube_pos(data).tolist(), self.target.tolist()
+        in_zone = math.hypot(x - tx, y - ty) <= ZONE_RADIUS
+        on_table = abs(z - self.rest_height()) < 0.01
         return in_zone and on_table and self.cube_speed(data) < SETTLED_SPEED
 
     def next_phase(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool, success: bool) -> int:
@@ -55,6 +55,7 @@ class PushTask(Task):
             return 2
         assert self.cube is not None
         start = self.params["cube_xy"]
-        moved = math.dist(self.cube_pos(data)[:2], start) > 0.005
-        near = math.dist(self.ee_pos(data), self.cube_pos(data)) < 0.08
+        pos = self.cube_pos(data).tolist()
+        moved = math.dist(pos[:2], start) > 0.005
+        near = math.dist(self.ee_pos(data).tolist(), pos) < 0.08
         return 1 if (moved or near) else 0

@@ -55,6 +55,11 @@ class StackTask(Task):
         self.target = np.array([txy[0], txy[1], TABLE_TOP_Z + CUBE_HALF * (2 * TOWER_HEIGHT + 1)])
         self._tower_xy = txy
 
+    def _views(self, data: mujoco.MjData) -> None:
+        super()._views(data)
+        top = self.tower[-1]
+        self._top_z = data.qpos[top.qpos + 2 : top.qpos + 3]
+
     def rest_height(self) -> float:
         return TABLE_TOP_Z + CUBE_HALF
 
@@ -71,22 +76,23 @@ class StackTask(Task):
         lost = super().check_failure(data)
         if lost is not None:
             return lost
-        top = self.tower[-1]
-        if data.qpos[top.qpos + 2] < TABLE_TOP_Z + CUBE_HALF * (2 * TOWER_HEIGHT - 1) - 0.02:
+        if data is not self._viewed:
+            self._views(data)
+        if self._top_z[0] < TABLE_TOP_Z + CUBE_HALF * (2 * TOWER_HEIGHT - 1) - 0.02:
             return "the tower toppled"
         return None
 
     def check_success(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool) -> bool:
-        pos = self.cube_pos(data)
-        on_top = (math.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) <= XY_TOLERANCE
-        level = abs(pos[2] - self.target[2]) < 0.006
+        (x, y, z), (tx, ty, tz) = self.cube_pos(data).tolist(), self.target.tolist()
+        on_top = math.hypot(x - tx, y - ty) <= XY_TOLERANCE
+        level = abs(z - tz) < 0.006
         return on_top and level and not grasped and self.cube_speed(data) < SETTLED_SPEED and self.tower_intact(data)
 
     def next_phase(self, model: mujoco.MjModel, data: mujoco.MjData, grasped: bool, success: bool) -> int:
         if success:
             return 4
-        pos = self.cube_pos(data)
+        pos = self.cube_pos(data).tolist()
         if grasped:
-            above = (math.hypot(pos[0] - self.target[0], pos[1] - self.target[1])) < 0.04
-            return 3 if above else 2
-        return 1 if math.dist(self.ee_pos(data), pos) < 0.05 else 0
+            tx, ty, _ = self.target.tolist()
+            return 3 if math.hypot(pos[0] - tx, pos[1] - ty) < 0.04 else 2  # above the tower
+        return 1 if math.dist(self.ee_pos(data).tolist(), pos) < 0.05 else 0
