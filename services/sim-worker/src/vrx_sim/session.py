@@ -11,6 +11,7 @@ import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -51,8 +52,9 @@ class TickTimings:
         }
 
 
-@dataclass(frozen=True)
-class TickResult:
+class TickResult(NamedTuple):
+    """The outcome of one tick (a named tuple, as TaskStep: one is made every tick of every session)."""
+
     tick: int
     phase: int
     grasped: bool

@@ -286,6 +286,19 @@ def frame_objectives(
             c[k, u] = posture_coef[u] * posture_err[k, u] - s
 
 
+@_kernel
+def clip(x: np.ndarray, low: np.ndarray, high: np.ndarray, out: np.ndarray) -> None:
+    """x's values clipped to [low, high] into out, element by element; a NaN stays NaN (as with numpy's minimum
+    and maximum), so that it reaches the physics' checks."""
+    for i in range(x.shape[0]):
+        v = x[i]
+        if v < low[i]:
+            v = low[i]
+        elif v > high[i]:
+            v = high[i]
+        out[i] = v
+
+
 # ---- the kinematics of the chain to the end-effector site, and whole IK steps ------------------------------
 # A chain is the path of bodies from the world to the site's body, with their joints (hinges and slides only),
 # as arrays of the IK model (`ik.kinematic_chain`): body_pos (nb, 3), body_quat (nb, 4), jnt_start (nb + 1)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -77,8 +78,7 @@ class ControlConfig:
         return cls(**{**base.__dict__, **overrides}) if overrides else base
 
 
-@dataclass
-class Command:
+class Command(NamedTuple):
     """What the mapping decided this tick: arm joint targets and a gripper opening in [0 closed, 1 open]."""
 
     arm_q: np.ndarray
@@ -224,5 +224,6 @@ class ControlMapping:
         """The second half of `apply`: the solved arm joints (None where IK has no part) into the command."""
         q = self.q_cmd if q_arm is None else q_arm
         # A new array each tick, never changed in place: the command can hold it as it is.
-        self.q_cmd = np.minimum(np.maximum(q, self.joint_low), self.joint_high)
-        return Command(arm_q=self.q_cmd, gripper_open=self.gripper)
+        self.q_cmd = np.empty(q.shape[0])
+        kernels.clip(q, self.joint_low, self.joint_high, self.q_cmd)  # np.minimum and np.maximum: 2x the time
+        return Command(self.q_cmd, self.gripper)

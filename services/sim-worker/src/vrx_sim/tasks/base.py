@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import mujoco
 import numpy as np
@@ -24,9 +24,9 @@ def sample_in_disc(rng: np.random.Generator, center: tuple[float, float], radius
     return np.array([center[0] + r * np.cos(a), center[1] + r * np.sin(a)])
 
 
-@dataclass(frozen=True)
-class TaskStep:
-    """What a task reports each tick. failure: why the episode can no longer succeed (None while it can)."""
+class TaskStep(NamedTuple):
+    """What a task reports each tick. failure: why the episode can no longer succeed (None while it can).
+    A named tuple: one is made every tick of every session, in a third of a frozen dataclass's time."""
 
     phase: int
     grasped: bool
@@ -149,7 +149,7 @@ class Task(ABC):
             self._lifted = True
         success = self.check_success(model, data, grasped)
         self._phase = self.next_phase(model, data, grasped, success)
-        return TaskStep(phase=self._phase, grasped=grasped, success=success, failure=self.check_failure(data))
+        return TaskStep(self._phase, grasped, success, self.check_failure(data))
 
     def check_failure(self, data: mujoco.MjData) -> str | None:
         """Irrecoverable states end the episode early: a cube that left the table cannot be brought back."""
