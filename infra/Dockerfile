@@ -6,7 +6,7 @@ RUN apt-get update \
 RUN pip install --no-cache-dir uv
 WORKDIR /app
 COPY . /app
-RUN uv sync --frozen --no-dev
+RUN uv sync --frozen --no-dev --compile-bytecode && .venv/bin/python -m compileall -q schemas/src services/*/src src
 ENV PATH=/app/.venv/bin:$PATH MUJOCO_GL=egl PYTHONUNBUFFERED=1
 # The sim-worker's compiled IK kernels (numba) are compiled here, into the image's cache, not by every container.
 RUN python -c "from vrx_sim.control.ik import compile_kernels; compile_kernels()"

@@ -20,6 +20,9 @@ if ! command -v uv >/dev/null 2>&1; then
   echo "installing uv"
   python3 -m pip install --quiet --disable-pip-version-check uv
 fi
-uv sync --frozen --quiet
+# Bytecode compiled at install: with PYTHONDONTWRITEBYTECODE set (as on these machines) every process would
+# otherwise compile numba, torch and the rest from source at each start (a sim-worker took 9 s to import, not 2).
+uv sync --frozen --quiet --compile-bytecode
+.venv/bin/python -m compileall -q -j 0 schemas/src services/*/src src >/dev/null
 # The sim-worker's compiled IK kernels into numba's cache (20-30 s the first time, about a second after that).
 uv run --frozen python -c "from vrx_sim.control.ik import compile_kernels; compile_kernels()"
