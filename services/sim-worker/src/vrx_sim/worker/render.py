@@ -18,65 +18,93 @@ import time
 
 import mujoco
 import numpy as np
+from google.protobuf.descriptor import FieldDescriptor
+from numba import njit
 
 from vrx.v1 import state_pb2
-from vrx_sim.protowire import (
-    WIRE_FIXED64,
-    WIRE_LEN,
-    WIRE_VARINT,
-    double_field,
-    packed_prefix,
-    string_field,
-    tag,
-    varint_field,
-)
+from vrx_sim import protowire as wire
+from vrx_sim.protowire import WIRE_FIXED64, WIRE_LEN, WIRE_VARINT, packed_prefix, tag
 from vrx_sim.session import SimSession, TickResult
+
+
+@njit(cache=True)
+def _write_session_state(
+    out: np.ndarray,
+    tags: np.ndarray,
+    pos_prefix: np.ndarray,
+    xpos: np.ndarray,
+    quat_prefix: np.ndarray,
+    xquat: np.ndarray,
+    phase_name: np.ndarray,
+    tick: int,
+    sim_time: float,
+    phase: int,
+    episode_time: float,
+    success: int,
+    input_seq: int,
+    input_stamp_ns: int,
+    state_stamp_ns: int,
+    grasped: int,
+) -> int:
+    """A SessionState's fields in number order into out (tags[i]: field i + 1's); returns its length."""
+    p = wire.put_varint_field(out, 0, tags[0], tick)
+    p = wire.put_double_field(out, p, tags[1], sim_time)
+    p = wire.put_float32s(out, wire.put_bytes(out, p, pos_prefix), xpos)
+    p = wire.put_float32s(out, wire.put_bytes(out, p, quat_prefix), xquat)
+    p = wire.put_varint_field(out, p, tags[4], phase)
+    p = wire.put_string_field(out, p, tags[5], phase_name)
+    p = wire.put_double_field(out, p, tags[6], episode_time)
+    p = wire.put_varint_field(out, p, tags[7], success)
+    p = wire.put_varint_field(out, p, tags[8], input_seq)
+    p = wire.put_varint_field(out, p, tags[9], input_stamp_ns)
+    p = wire.put_varint_field(out, p, tags[10], state_stamp_ns)
+    return wire.put_varint_field(out, p, tags[11], grasped)
 
 
 class SessionStateEncoder:
     """Serialises the SessionState of sessions on one model straight from MjData (`vrx_sim.protowire`): the
-    poses are two packed float32 fields, a list of 7 * nbody Python floats apiece when built as a message."""
+    poses are two packed float32 fields, a list of 7 * nbody Python floats apiece when built as a message,
+    and the dozen fields one compiled call (a Python call per field cost 10 us a tick)."""
 
     def __init__(self, model: mujoco.MjModel) -> None:
-        f = state_pb2.SessionState.DESCRIPTOR.fields_by_name
-
-        def t(name: str, wire: int) -> bytes:
-            return tag(f[name].number, wire)
-
-        self._tick, self._sim_time = t("tick", WIRE_VARINT), t("sim_time", WIRE_FIXED64)
-        self._pos = packed_prefix(f["body_pos"].number, 3 * model.nbody, 4)
-        self._quat = packed_prefix(f["body_quat"].number, 4 * model.nbody, 4)
-        self._phase, self._phase_name = t("phase", WIRE_VARINT), t("phase_name", WIRE_LEN)
-        self._episode_time, self._success = t("episode_time", WIRE_FIXED64), t("success", WIRE_VARINT)
-        self._input_seq, self._input_stamp = t("input_seq", WIRE_VARINT), t("input_stamp_ns", WIRE_VARINT)
-        self._state_stamp, self._grasped = t("state_stamp_ns", WIRE_VARINT), t("grasped", WIRE_VARINT)
-        numbers = [f[n].number for n in state_pb2.SessionState.DESCRIPTOR.fields_by_name]
-        if numbers != list(range(1, 13)):  # encode() writes the fields in this order
-            raise RuntimeError("SessionState's fields changed: update SessionStateEncoder.encode")
+        message = state_pb2.SessionState.DESCRIPTOR
+        f = message.fields_by_name
+        if [field.number for field in message.fields] != list(range(1, 13)):  # _write_session_state's order
+            raise RuntimeError("SessionState's fields changed: update _write_session_state")
+        self._tags = np.array([tag(field.number, _WIRE[field.type])[0] for field in message.fields], dtype=np.uint8)
+        self._pos = wire.as_uint8(packed_prefix(f["body_pos"].number, 3 * model.nbody, 4))
+        self._quat = wire.as_uint8(packed_prefix(f["body_quat"].number, 4 * model.nbody, 4))
+        self._names: dict[str, np.ndarray] = {}  # phase names as UTF-8
+        self._size = 7 * 4 * model.nbody + len(self._pos) + len(self._quat) + 256  # a bound on the message
 
     def encode(self, sim: SimSession, result: TickResult | None, stamp_ns: int) -> bytes:
         model, data = sim.model, sim.data
         mujoco.mj_kinematics(model, data)
         phase = result.phase if result is not None else 0
         inp = sim.gate.latest  # the input the last tick applied (None: none yet this episode)
-        return b"".join(
-            (
-                varint_field(self._tick, sim.tick_count),
-                double_field(self._sim_time, data.time),
-                self._pos,
-                data.xpos.astype(np.float32).tobytes(),
-                self._quat,
-                data.xquat.astype(np.float32).tobytes(),
-                varint_field(self._phase, phase),
-                string_field(self._phase_name, sim.task.phases[phase]),
-                double_field(self._episode_time, sim.episode_time),
-                varint_field(self._success, result is not None and result.success),
-                varint_field(self._input_seq, inp.seq if inp is not None else 0),
-                varint_field(self._input_stamp, inp.stamp_ns if inp is not None else 0),
-                varint_field(self._state_stamp, stamp_ns),
-                varint_field(self._grasped, result is not None and result.grasped),
-            )
-        )
+        name = sim.task.phases[phase]
+        encoded = self._names.get(name)
+        if encoded is None:
+            encoded = self._names[name] = wire.as_uint8(name.encode())
+        out = np.empty(self._size + len(encoded), dtype=np.uint8)
+        n = _write_session_state(
+            out, self._tags, self._pos, data.xpos, self._quat, data.xquat, encoded, sim.tick_count, data.time,
+            phase, sim.episode_time, int(result is not None and result.success), inp.seq if inp is not None else 0,
+            inp.stamp_ns if inp is not None else 0, stamp_ns, int(result is not None and result.grasped),
+        )  # fmt: skip
+        return out[:n].tobytes()
+
+
+# The wire type of each field type of SessionState.
+_WIRE = {
+    FieldDescriptor.TYPE_UINT64: WIRE_VARINT,
+    FieldDescriptor.TYPE_INT64: WIRE_VARINT,
+    FieldDescriptor.TYPE_UINT32: WIRE_VARINT,
+    FieldDescriptor.TYPE_BOOL: WIRE_VARINT,
+    FieldDescriptor.TYPE_DOUBLE: WIRE_FIXED64,
+    FieldDescriptor.TYPE_FLOAT: WIRE_LEN,  # repeated and packed here
+    FieldDescriptor.TYPE_STRING: WIRE_LEN,
+}
 
 
 _encoder = functools.lru_cache(maxsize=16)(SessionStateEncoder)  # one per model (MjModel hashes by identity)
