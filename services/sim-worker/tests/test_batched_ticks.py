@@ -41,10 +41,10 @@ def test_ticking_sessions_together_equals_ticking_each_alone() -> None:
     for (a, _), (b, _) in zip(together, alone, strict=True):
         assert a.tick_count == b.tick_count > 100
         assert np.array_equal(a.data.qpos, b.data.qpos) and np.array_equal(a.data.ctrl, b.data.ctrl)
-    # Both ways of solving a step were taken: the stack's solve, and daqp (near the table, or a bound binding).
+    # The operators' steps are nearly all free steps (daqp only where a bound or a clearance row binds: both
+    # ways are compared in the next test).
     solvers = [s.mapping.ik for s, _ in together if s.mapping.ik is not None]
-    assert sum(ik.qp_solves for ik in solvers) > 0
-    assert sum(ik.stacked_solves for ik in solvers) > sum(ik.qp_solves for ik in solvers)
+    assert sum(ik.stacked_solves for ik in solvers) > 1000
 
 
 def test_solve_many_answers_each_problem_as_solve_alone_does() -> None:
@@ -66,6 +66,9 @@ def test_solve_many_answers_each_problem_as_solve_alone_does() -> None:
     want = [b.solve(q, pos, rot, dt) for b, q, pos, rot, dt in fresh]
     for g, w in zip(got, want, strict=True):
         assert np.array_equal(g, w)
+    # Both ways of solving a step were taken: the free step of the stack, and daqp where a bound binds.
+    solvers = [p[0] for p in problems]
+    assert sum(ik.qp_solves for ik in solvers) > 0 and sum(ik.stacked_solves for ik in solvers) > 0
     # A problem asked again (the same solver, the same arguments) is answered from its last solve.
     assert solve_many([problems[1], problems[0]]) == [got[1], got[0]]
     assert solve_many([problems[0]])[0] is got[0]

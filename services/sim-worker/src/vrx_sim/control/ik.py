@@ -548,7 +548,7 @@ def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
         if flags[k] & kernels.NEAR:
             solver._sync(q_arm)  # mj_geomDistance reads the geoms' poses from the solver's MjData
             rows = solver._clearance_rows(dt)
-        if rows is not None or flags[k] & kernels.BOUND:
+        if flags[k] & kernels.BOUND or (rows is not None and not _satisfies(rows, q_out[k] - q_arms[k], first._arm_v)):
             q_out[k] = q_arm + solver._solve_qp(H[k], c[k], lower[k], upper[k], rows)[first._arm_v]
             solved_by_qp[k] = True
     steps = np.abs(q_out - q_arms).max(axis=1).tolist()
@@ -556,10 +556,18 @@ def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
     for k, (solver, *_rest) in enumerate(problems):
         if solved_by_qp[k]:
             solver.qp_solves += 1
-        else:  # no clearance row and no bound binds: the free step is the QP's optimum
+        else:  # no bound binds and the clearance rows, if any, hold: the free step is the QP's optimum
             solver.stacked_solves += 1
         solver._last = (target_pos[k], target_rot[k], q_arms[k], results[k], steps[k])
     return results
+
+
+def _satisfies(rows: tuple[np.ndarray, np.ndarray], dq_arm: np.ndarray, arm_v: np.ndarray) -> bool:
+    """Whether the step (the arm's dofs; the others are 0) satisfies the clearance rows G dq <= h. A free step
+    within the bounds that does is the QP's optimum (its objective is strictly convex): no daqp needed. Near
+    the table this is the rule (the rows bind only while the hand closes in on the table)."""
+    G, h = rows
+    return bool((G[:, arm_v] @ dq_arm <= h).all())
 
 
 def _solve_one(
