@@ -476,10 +476,10 @@ def solve_many(problems: Sequence[IKProblem]) -> list[np.ndarray]:
 
     Each problem is what `IKSolver.solve` takes, and each answer is what it returns: `solve` is this function
     on one problem. Problems of solvers on the same IK model, with the same weights and dt, go through the
-    objective as one stack of arrays, so that a few numpy calls serve them all instead of a few per problem.
+    objective as one stack of arrays: one compiled call (`kernels.ik_steps`) serves them all.
     The step of each is the minimiser of its QP: the stacked solve of the free arm dofs where that lies within
-    the bounds (the QP's optimum then, as its objective is strictly convex), daqp where a bound binds or, near
-    the table, a clearance row is in range.
+    the bounds and keeps the clearance rows in range near the table (the QP's optimum then, as its objective
+    is strictly convex), daqp where a bound or a clearance row binds.
     """
     out: list[np.ndarray | None] = [None] * len(problems)
     groups: dict[tuple[tuple[int, int], float], list[int]] = {}
@@ -524,8 +524,8 @@ def _objectives(
 
 def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
     """The steps of problems on one model with the same weights and dt: `kernels.ik_steps` for the stack (the
-    chain's kinematics, the objectives, the free steps), then daqp for those it flags: near the table, where
-    the clearance rows join in if a pair is in range, and where a bound binds."""
+    chain's kinematics, the objectives, the free steps), then, for those it flags, the clearance rows near the
+    table (if a pair is in range) and daqp where the free step breaks a bound or a row."""
     first, dt = problems[0][0], problems[0][4]
     if not first._linear:  # pragma: no cover - a robot with ball or free joints
         return [_solve_one(*p) for p in problems]
