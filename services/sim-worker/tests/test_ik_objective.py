@@ -205,29 +205,34 @@ def test_table_broadphase_keeps_every_pair_in_range_and_little_more(solver: IKSo
 
 
 def test_near_the_table_each_step_is_daqps_on_the_qp_with_the_clearance_rows(solver: IKSolver) -> None:
-    """Down to the table and along it: a step whose free solution satisfies the rows in range skips daqp; every
-    step equals daqp's on the whole QP (objective, bounds, rows), and both kinds occur."""
+    """Over the table and slowly into it: a step whose free solution (within its bounds) keeps the rows in range
+    skips daqp, one that breaks a row does not; every step equals daqp's on the whole QP (objective, bounds,
+    rows), and both kinds occur."""
     rng = np.random.default_rng(9)
     q = np.asarray(solver.desc.home, dtype=float)
     pos, rot = solver.ee_pose(q)
-    free_with_rows = daqp_with_rows = 0
+    arm = solver._arm_v
+    rows_held = rows_broken = 0
     goal = pos.copy()
-    for i in range(600):
-        # A hand that drifts over the table (the rows in range hold) and every second presses into it (they bind).
+    for i in range(800):
+        # A hand that drifts over the table (the rows in range hold), then presses into it at 10 cm/s: slow enough
+        # for the free step to stay within the speed bounds, so that only the rows stop it.
         goal[:2] += rng.uniform(-0.002, 0.002, size=2)
-        goal[2] = TABLE_TOP_Z + (0.03 if (i // 50) % 2 == 0 else -0.03)
+        goal[2] = TABLE_TOP_Z + 0.03 - (0.001 * (i % 100 - 40) if i % 100 >= 40 else 0.0)
         solver._sync(q)
         H, c = solver.objective(goal, rot)
         rows = solver._clearance_rows(DT) if solver._near_table() else None
-        expected = q + solver._solve_qp(H, c, *solver._arm_bounds(q, DT), rows)[solver._arm_v]
+        lower, upper = solver._arm_bounds(q, DT)
+        expected = q + solver._solve_qp(H, c, lower, upper, rows)[arm]
         solver._last = None
-        before = solver.stacked_solves
         got = solver.solve(q, goal, rot, DT)
         assert np.abs(got - expected).max() <= 1e-8
-        if rows is not None:
-            if solver.stacked_solves > before:
-                free_with_rows += 1
+        free = np.linalg.solve(H[np.ix_(arm, arm)], -c[arm])
+        if rows is not None and np.all((free >= lower) & (free <= upper)):
+            G, h = rows
+            if np.all(G[:, arm] @ free <= h):
+                rows_held += 1
             else:
-                daqp_with_rows += 1
+                rows_broken += 1
         q = got
-    assert free_with_rows > 20 and daqp_with_rows > 5, (free_with_rows, daqp_with_rows)
+    assert rows_held > 20 and rows_broken > 5, (rows_held, rows_broken)
