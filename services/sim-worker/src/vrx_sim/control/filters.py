@@ -40,10 +40,6 @@ class OneEuroFilter:
         kernels.one_euro(self._state, x, t, self.min_cutoff_hz, self.beta, self.d_cutoff_hz, out)
         return out
 
-    def filter_values(self, x: list[float], t: float) -> list[float]:
-        """__call__ on a list of floats."""
-        return self(np.array(x, dtype=float), t).tolist()  # type: ignore[no-any-return]
-
 
 class QuaternionFilter:
     """One Euro filter on unit quaternions (w, x, y, z): filtered componentwise on the hemisphere of the last
@@ -65,7 +61,3 @@ class QuaternionFilter:
         out, q = np.empty(4), np.ascontiguousarray(q, dtype=float)
         kernels.quaternion_filter(self._state, q, t, self.min_cutoff_hz, self.beta, out)
         return out
-
-    def filter_values(self, q: list[float], t: float) -> list[float]:
-        """__call__ on a list of floats (w, x, y, z)."""
-        return self(np.array(q, dtype=float), t).tolist()  # type: ignore[no-any-return]

@@ -3,9 +3,8 @@
 On arrays of 3 to 30 values each numpy call costs 1-5 us, far more than its arithmetic: a session's IK step
 was a dozen such calls for its objective, and some twenty more for the clearance rows near the table; its
 pose filters and target some thirty Python float operations. These kernels do the same arithmetic in one
-compiled call each. They take plain arrays (views of MjData fields,
-the solvers' own buffers) and call no MuJoCo function, so numba caches them on disk: a process loads them in
-milliseconds once compiled.
+compiled call each. They take plain arrays (views of MjData fields, the solvers' and mappings' own buffers)
+and call no MuJoCo function, so numba caches them on disk: a process loads them in milliseconds once compiled.
 """
 
 from __future__ import annotations

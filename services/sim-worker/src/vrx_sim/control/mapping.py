@@ -98,9 +98,8 @@ class ControlMapping:
     ) -> None:
         self.desc = desc
         self.joint_low, self.joint_high = joint_low, joint_high
-        # The workspace as floats (the target is clamped on floats each frame)
-        self._low = (WORKSPACE_LOW + np.array([0.0, 0.0, desc.min_tcp_height])).tolist()
-        self._high = WORKSPACE_HIGH.tolist()
+        # The box the target stays in (low corner, high corner): the tcp no lower than the robot allows.
+        self._box = np.concatenate([WORKSPACE_LOW + np.array([0.0, 0.0, desc.min_tcp_height]), WORKSPACE_HIGH])
         self.config = config
         self.ik = ik if ik is not None else (IKSolver(desc) if config.arm != "handle" else None)
         self.dt = 0.01
@@ -120,7 +119,7 @@ class ControlMapping:
         self._pose_state = np.zeros(kernels.POSE_STATE)
         self._anchor = np.zeros(15)
         scale = self.config.translation_scale if self.config.arm == "ik_controller" else 1.0
-        self._workspace = np.array([*self._low, *self._high, self.desc.max_ee_speed * self.dt, scale])
+        self._workspace = np.concatenate([self._box, [self.desc.max_ee_speed * self.dt, scale]])
         self._filtered_seq = self._frame_seq = -1
         self._frame_t = 0.0
         if self.ik is not None:
