@@ -691,11 +691,14 @@ def test_an_oversized_chunk_is_cut_between_ticks(tmp_path: Path, monkeypatch: py
 
 
 @pytest.mark.parametrize("scene", ["stack", "mocap"])
-def test_state_encoder_writes_the_bytes_serialize_to_string_writes(scene: str) -> None:
-    """Ticks 0 and beyond 2^7, 2^14, 2^35; time +0.0, -0.0 and any; NaN; models with and without mocap and act."""
+def test_sim_ticks_write_the_bytes_of_their_messages(
+    scene: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`write_sim_tick` (arrays and values, compiled) writes the file `write_tick` writes from the messages that
+    SerializeToString encodes: ticks 0 and beyond 2^7, 2^14, 2^35; times +0.0, -0.0, NaN; an empty phase name;
+    inputs on some ticks; models with and without mocap and act; chunks cut by ticks and buffers that grow."""
     import mujoco
 
-    from vrx_sim.recording.states import SimStateEncoder
     from vrx_sim.world import shared_world
 
     if scene == "stack":
@@ -706,15 +709,24 @@ def test_state_encoder_writes_the_bytes_serialize_to_string_writes(scene: str) -
             '</worldbody><actuator><general joint="j" dyntype="filter" dynprm="0.1"/></actuator></mujoco>'
         )
         assert model.nmocap == 2 and model.na == 1
+    monkeypatch.setattr(recording_writer, "_INITIAL_CHUNK_BYTES", 64)  # every buffer and index grows
+    monkeypatch.setattr(recording_writer, "_INITIAL_INDEX_ROWS", 1)
     data = mujoco.MjData(model)
-    encoder = SimStateEncoder(model)
+    arrays = (data.qpos, data.qvel, data.act, data.ctrl, data.mocap_pos.reshape(-1), data.mocap_quat.reshape(-1))
+    phases = ["", "reach", "grasp \u00e9"]
+    fast = TrajectoryWriter(tmp_path / "fast.mcap", HEADER, MODEL_MJB_ZST, MODEL_XML, flush_interval_ticks=4)
+    slow = TrajectoryWriter(tmp_path / "slow.mcap", HEADER, MODEL_MJB_ZST, MODEL_XML, flush_interval_ticks=4)
     rng = np.random.default_rng(0)
-    for tick, t in [(0, 0.0), (1, -0.0), (127, 0.37), (128, 1e-300), (20_000, 12.5), (2**35 + 3, float("nan"))]:
+    ticks = [(0, 0.0), (1, -0.0), (127, 0.37), (128, 1e-300), (20_000, 12.5), (2**35 + 3, float("nan"))] * 2
+    for i, (tick, t) in enumerate(ticks):
         for name in ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat"):
             getattr(data, name)[...] = rng.normal(size=getattr(data, name).shape)
         data.qvel[0] = float("nan")
         data.time = t
-        expected = state_pb2.SimState(
+        phase, grasped, success, episode_time = i % 3, i % 2 == 1, i % 4 == 3, [0.0, -0.0, t][i % 3]
+        operator_input = make_input(i + 1, rng) if i % 3 else None
+        input_seq = operator_input.seq if operator_input is not None else 0
+        state = state_pb2.SimState(
             tick=tick,
             time=data.time,
             qpos=data.qpos.tolist(),
@@ -723,5 +735,25 @@ def test_state_encoder_writes_the_bytes_serialize_to_string_writes(scene: str) -
             ctrl=data.ctrl.tolist(),
             mocap_pos=data.mocap_pos.ravel().tolist(),
             mocap_quat=data.mocap_quat.ravel().tolist(),
-        ).SerializeToString()
-        assert encoder.encode(tick, data) == expected
+        )
+        status = state_pb2.TaskStatus(
+            tick=tick, phase=phase, phase_name=phases[phase], grasped=grasped, success=success,
+            episode_time=episode_time, input_seq=input_seq,
+        )  # fmt: skip
+        log_time = T0_NS + i * 10_000_000
+        slow.write_tick(log_time, state, status, operator_input)
+        wire_input = None if operator_input is None else np.frombuffer(operator_input.SerializeToString(), np.uint8)
+        name = np.frombuffer(phases[phase].encode(), np.uint8)
+        fast.write_sim_tick(
+            log_time, tick, data.time, arrays, phase, name, grasped, success, episode_time, input_seq, wire_input
+        )
+        if i == 5:
+            event = episode_pb2.EpisodeEvent(tick=tick, kind=episode_pb2.EVENT_KIND_GRASPED)
+            slow.write_event(log_time, event)
+            fast.write_event(log_time, event)
+    slow.close(OUTCOME)
+    fast.close(OUTCOME)
+    assert (tmp_path / "fast.mcap").read_bytes() == (tmp_path / "slow.mcap").read_bytes()
+    traj = read_trajectory(tmp_path / "fast.mcap")
+    assert len(traj) == len(ticks) and traj.tick.tolist() == [tick for tick, _ in ticks]
+    assert np.array_equal(bits(traj.qvel[:, 0]), bits(np.full(len(ticks), np.nan)))

@@ -340,3 +340,40 @@ def test_session_driven_by_a_controller_walks_the_place_phases_in_order() -> Non
     assert session.task.grasp_succeeded
     outcome = session.end_episode()
     assert outcome.grasped and not outcome.success
+
+
+def _pinch_in_contacts(w: World, task: Task, data: mujoco.MjData) -> bool:
+    """The grasp as the contact list tells it: some contact of the cube's geom with a geom of each finger."""
+    assert task.cube is not None
+    geoms = data.contact.geom[: data.ncon]
+    bodies = w.model.geom_bodyid[geoms]
+    with_cube = (geoms == task.cube.geom).any(axis=1)
+    other = np.where(geoms[:, 0] == task.cube.geom, bodies[:, 1], bodies[:, 0])[with_cube]
+    left, right = w.index.finger_bodies
+    return bool((other == left).any() and (other == right).any())
+
+
+@pytest.mark.parametrize("task_name", ["place", "stack"])
+def test_the_grasp_sensors_say_what_the_contact_list_says(task_name: str) -> None:
+    """Every tick of scripted episodes (reaches, pinches, carries, releases): the two contact sensors the grasp
+    check reads agree with a scan of MuJoCo's contact list."""
+    from vrx_sim.collect import scripted_operator
+
+    w = shared_world("panda", task_name)
+    agree = grasped = touching_one = 0
+    for seed in (0, 1):
+        session = SimSession(w)
+        session.start_episode(seed)
+        operator = scripted_operator(session, seed)
+        while session.active:
+            msg = operator.act(session.tick_count / w.physics.tick_hz)
+            if msg is not None:
+                session.offer_input(msg)
+            session.tick()
+            sensed = session.task.is_grasped(w.model, session.data)
+            assert sensed == _pinch_in_contacts(w, session.task, session.data), session.tick_count
+            agree += 1
+            grasped += sensed
+            touch = session.data.sensordata[list(session.task._touch)]
+            touching_one += int((touch > 0).sum() == 1)
+    assert grasped > 100 and touching_one > 0 and agree > grasped  # pinches, one-finger touches, free ticks

@@ -442,7 +442,7 @@ def test_a_session_whose_tick_raises_fails_alone_and_the_others_tick_on(
 
         owner, name = {
             "control": (sim.mapping, "plan"),
-            "physics": (sim.mapping, "command"),
+            "physics": (sim.mapping, "actuate"),
             "task": (sim.task, "step"),
             "record": (sim, "_record_tick"),
         }[phase]

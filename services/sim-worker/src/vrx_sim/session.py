@@ -16,16 +16,15 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from vrx.v1 import episode_pb2, input_pb2, state_pb2
+from vrx.v1 import episode_pb2, input_pb2
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
 from vrx_sim.control.ik import IKProblem, IKSolver, solve_many
 from vrx_sim.control.inputs import InputGate
-from vrx_sim.control.mapping import Command, ControlConfig, ControlMapping
+from vrx_sim.control.mapping import Actuators, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError, attempt
 from vrx_sim.files import FileDigest, fsync_path
 from vrx_sim.physics import CheckedStepper, clear_warnings
 from vrx_sim.recording import TrajectoryWriter
-from vrx_sim.recording.states import SimStateEncoder
 from vrx_sim.tasks.base import TaskStep
 from vrx_sim.world import World
 
@@ -114,10 +113,8 @@ class SimSession:
         ik = IKSolver(world.robot, world.ik_model) if config.arm != "handle" else None
         self.mapping = ControlMapping(world.robot, config, low, high, ik)  # it clips the arm's commands
         self._ctrl = self.data.ctrl  # a view: MuJoCo's buffer stays where it is
-        arm = ix.arm_ctrl.tolist()
-        contiguous = arm == list(range(arm[0], arm[0] + len(arm))) if arm else False
-        self._arm_ctrl: slice | np.ndarray = slice(arm[0], arm[0] + len(arm)) if contiguous else ix.arm_ctrl
-        self._gripper_ctrl = [(int(i), float(ix.ctrl_low[i]), float(ix.ctrl_high[i])) for i in ix.gripper_ctrl]
+        arm, grip = np.asarray(ix.arm_ctrl, dtype=np.int64), np.asarray(ix.gripper_ctrl, dtype=np.int64)
+        self._actuators = Actuators(arm, grip, ix.ctrl_low[grip].astype(float), ix.ctrl_high[grip].astype(float))
         self.mapping.dt = 1.0 / world.physics.tick_hz
         self.writer: TrajectoryWriter | None = None
         self.header: EpisodeHeader | None = None
@@ -129,7 +126,18 @@ class SimSession:
         self._phase = 0
         self.timings = TickTimings()
         self._recorded_seq = -1
-        self._state_encoder = SimStateEncoder(world.model)
+        data = self.data  # views of the recorded state: MjData's buffers stay where they are
+        self._state_arrays = (
+            data.qpos,
+            data.qvel,
+            data.act,
+            data.ctrl,
+            data.mocap_pos.reshape(-1),
+            data.mocap_quat.reshape(-1),
+        )
+        # Writeable arrays: numba types a read-only one by its slow path (3 us a call more).
+        self._phase_names = [np.frombuffer(bytearray(name.encode()), dtype=np.uint8) for name in self.task.phases]
+        self._tick_hz = world.physics.tick_hz
 
     # ---- lifecycle ---------------------------------------------------------------------------------------
     @property
@@ -213,7 +221,7 @@ class SimSession:
         stays in the cache between them), then runs each one's task step."""
         clock = time.perf_counter_ns
         t0 = clock()
-        self._apply(self.mapping.command(arm_q))
+        self.mapping.actuate(arm_q, self._ctrl, self._actuators)
         t1 = clock()
         try:
             self._stepper.step(self._substeps, self.tick_count + 1)
@@ -304,16 +312,6 @@ class SimSession:
         if self.on_closed is not None and path is not None:
             self.on_closed(path, digest)
 
-    def _apply(self, cmd: Command) -> None:
-        """The command into the actuators' controls: the arm's (the mapping clipped them to their ranges) and
-        the gripper's opening, clipped to each gripper actuator's range."""
-        ctrl = self._ctrl
-        ctrl[self._arm_ctrl] = cmd.arm_q
-        robot = self.world.robot
-        value = robot.gripper_closed + cmd.gripper_open * (robot.gripper_open - robot.gripper_closed)
-        for i, low, high in self._gripper_ctrl:
-            ctrl[i] = min(max(value, low), high)
-
     def _track_events(self, phase: int, grasped: bool) -> None:
         if grasped != self._was_grasped:
             self._event(episode_pb2.EVENT_KIND_GRASPED if grasped else episode_pb2.EVENT_KIND_RELEASED, "")
@@ -335,22 +333,18 @@ class SimSession:
         grasped: bool = False,
         success: bool = False,
     ) -> None:
-        if self.writer is None:
+        writer = self.writer
+        if writer is None:
             return
-        state = self._state_encoder.encode(self.tick_count, self.data)
-        status = state_pb2.TaskStatus(
-            tick=self.tick_count,
-            phase=phase,
-            phase_name=self.task.phases[phase],
-            grasped=grasped,
-            success=success,
-            episode_time=self.episode_time,
-            input_seq=inp.seq if inp is not None else 0,
-        )
-        fresh = inp if inp is not None and inp.seq != self._recorded_seq else None  # each input once
-        if fresh is not None:
-            self._recorded_seq = fresh.seq
-        self.writer.write_tick(time.time_ns(), state, status, fresh)
+        fresh = None  # each input is recorded once, on the first tick that applies it
+        if inp is not None and inp.seq != self._recorded_seq:
+            self._recorded_seq = inp.seq
+            fresh = np.frombuffer(bytearray(inp.SerializeToString()), dtype=np.uint8)
+        tick = self.tick_count
+        writer.write_sim_tick(
+            time.time_ns(), tick, self.data.time, self._state_arrays, phase, self._phase_names[phase], grasped,
+            success, tick / self._tick_hz, inp.seq if inp is not None else 0, fresh,
+        )  # fmt: skip
 
 
 def warm_up(world: World) -> None:

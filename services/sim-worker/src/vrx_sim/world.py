@@ -70,7 +70,9 @@ def build_world(robot: str | RobotDescription, task: str, physics: PhysicsOption
     desc = robot if isinstance(robot, RobotDescription) else load_description(robot)
     physics = physics or PhysicsOptions()
     spec = scene_spec(desc, physics)
-    make_task(task).build(spec)
+    scene_task = make_task(task)
+    scene_task.build(spec)
+    scene_task.build_sensors(spec, desc.finger_bodies)
     model = spec.compile()
     mjb = _save_mjb(model)
     return World(

@@ -298,6 +298,28 @@ def clip(x: np.ndarray, low: np.ndarray, high: np.ndarray, out: np.ndarray) -> N
         out[i] = v
 
 
+@_kernel
+def actuate(
+    q: np.ndarray, low: np.ndarray, high: np.ndarray, q_cmd: np.ndarray, gripper_open: float, closed: float,
+    opened: float, ctrl: np.ndarray, arm_ctrl: np.ndarray, gripper_ctrl: np.ndarray, gripper_low: np.ndarray,
+    gripper_high: np.ndarray,
+) -> None:  # fmt: skip
+    """A tick's command into the actuators' controls: the arm joints q clipped to [low, high] (as `clip`) into
+    q_cmd and ctrl[arm_ctrl]; the gripper's opening (0 closed, 1 open) as the position between the closed and
+    the open setpoint, clipped to each gripper actuator's range, into ctrl[gripper_ctrl]."""
+    clip(q, low, high, q_cmd)
+    for i in range(q_cmd.shape[0]):
+        ctrl[arm_ctrl[i]] = q_cmd[i]
+    value = closed + gripper_open * (opened - closed)
+    for k in range(gripper_ctrl.shape[0]):
+        v = value
+        if v < gripper_low[k]:
+            v = gripper_low[k]
+        elif v > gripper_high[k]:
+            v = gripper_high[k]
+        ctrl[gripper_ctrl[k]] = v
+
+
 # ---- the kinematics of the chain to the end-effector site, and whole IK steps ------------------------------
 # A chain is the path of bodies from the world to the site's body, with their joints (hinges and slides only),
 # as arrays of the IK model (`ik.kinematic_chain`): body_pos (nb, 3), body_quat (nb, 4), jnt_start (nb + 1)

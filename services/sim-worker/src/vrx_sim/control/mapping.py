@@ -85,6 +85,16 @@ class Command(NamedTuple):
     gripper_open: float
 
 
+class Actuators(NamedTuple):
+    """Where a command goes in MjData.ctrl: the arm's actuators (one per arm joint, in order) and the gripper's,
+    with their control ranges."""
+
+    arm: np.ndarray  # int64
+    gripper: np.ndarray  # int64
+    gripper_low: np.ndarray
+    gripper_high: np.ndarray
+
+
 class ControlMapping:
     """Stateful per-session mapping (clutch anchors, toggles, calibration)."""
 
@@ -226,3 +236,14 @@ class ControlMapping:
         self.q_cmd = np.empty(q.shape[0])
         kernels.clip(q, self.joint_low, self.joint_high, self.q_cmd)  # np.minimum and np.maximum: 2x the time
         return Command(self.q_cmd, self.gripper)
+
+    def actuate(self, q_arm: np.ndarray | None, ctrl: np.ndarray, actuators: Actuators) -> None:
+        """`command`, written into the actuators' controls (the gripper's opening as its setpoint, clipped to
+        the actuators' ranges) in one compiled call: what a session does every tick."""
+        q = self.q_cmd if q_arm is None else q_arm
+        self.q_cmd = q_cmd = np.empty(q.shape[0])  # a new array each tick, as `command` makes
+        desc = self.desc
+        kernels.actuate(
+            q, self.joint_low, self.joint_high, q_cmd, self.gripper, desc.gripper_closed, desc.gripper_open, ctrl,
+            *actuators,
+        )  # fmt: skip

@@ -2,16 +2,16 @@
 
 Why it is shaped like this:
 
-* ``write_tick`` runs once per simulation tick for every session (30 sessions per CPU core), so it does
-  the bare minimum: the state comes serialised (``SimStateEncoder``), two ``SerializeToString`` calls, and
-  for each message one ``struct.pack`` of its record header and two appends to the chunk in progress (a
-  ``bytearray``), plus one extend of a flat list of index entries. It does not go through
-  ``mcap.writer.Writer.add_message``, whose pure-Python record framing costs about 4 µs per message; no
-  lookups, clock reads or syscalls happen per message.
+* A tick is written once per simulation tick for every session (30 sessions per CPU core), so it is one
+  compiled call (``write_sim_tick``, ``ticks.put_sim_tick``): the SimState straight from MjData's arrays, the
+  TaskStatus from its values, the input from its wire bytes, each framed as a Message record into the chunk's
+  buffer, their offsets into its index rows. It does not go through ``mcap.writer.Writer.add_message``, whose
+  pure-Python record framing costs about 4 µs per message, nor through protobuf messages; no lookups, clock
+  reads or syscalls happen per message. ``write_tick`` writes the same bytes from messages.
 * The file is still a plain MCAP file, byte for byte what ``Writer.add_attachment`` and ``Writer.add_message``
   would have produced (a test holds the two side by side): the ``mcap`` writer still writes the header,
   metadata, summary and footer. The Attachment, Chunk and MessageIndex records are built here
-  (``_model_prefix``, ``_Chunk`` and ``_close_chunk``); each closed chunk's ChunkIndex and statistics are
+  (``_model_prefix``, ``_Chunk``, ``ticks`` and ``_close_chunk``); each closed chunk's ChunkIndex and statistics are
   handed to the writer (see ``_WriterIndexes``) so that the summary ``Writer.finish`` writes lists every
   chunk and counts every message. The one difference: a chunk that outgrows ``_MAX_CHUNK_BYTES`` (never at
   50-tick chunks) is cut after the tick that crossed it, where mcap would cut after the message, so a tick
@@ -45,6 +45,7 @@ from typing import IO, cast
 
 import lz4.frame  # type: ignore[import-untyped]
 import mcap
+import numpy as np
 import zstandard
 from google.protobuf.message import Message as ProtoMessage
 from mcap.data_stream import RecordBuilder
@@ -58,6 +59,7 @@ from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
 from vrx_sim.files import fsync_path
+from vrx_sim.recording import ticks
 
 # Message classes of the channels, by topic; must match trajectory.CHANNELS (checked at import).
 _MESSAGE_TYPES: dict[str, type[ProtoMessage]] = {
@@ -77,20 +79,31 @@ _SCHEMAS: dict[str, bytes] = {
 _MAX_CHUNK_BYTES = 4 * 1024 * 1024
 _LIBRARY = "vrx-sim-worker"
 
-# MCAP record framing (https://mcap.dev/spec), little endian throughout.
-_OP_MESSAGE = int(Opcode.MESSAGE)
+# MCAP record framing (https://mcap.dev/spec), little endian throughout. Message records are framed by the
+# compiled writers of `ticks`.
+if int(Opcode.MESSAGE) != ticks.OP_MESSAGE:
+    raise ImportError("vrx_sim.recording.ticks frames Message records with another opcode than mcap's")
 _OP_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
-# Message record: opcode, record length, channel id, sequence, log time, publish time; the payload follows.
-_pack_message_header = struct.Struct("<BQHIQQ").pack
-_MESSAGE_FIELDS = 2 + 4 + 8 + 8  # record length = this + payload length
 # Chunk record up to its compression name: opcode, record length, message start time, message end time,
 # uncompressed size, uncompressed CRC, compression name length; then the name, the records length, the records.
 _CHUNK_HEAD = struct.Struct("<BQQQQII")
 _U64 = struct.Struct("<Q")
 _MESSAGE_INDEX_FIELDS = 2 + 4  # channel id, entries length in bytes; then (log time, offset) pairs
+_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, then the fields above
+# A chunk's buffer and index rows to start with (they grow as needed, and serve every chunk of the file).
+_INITIAL_CHUNK_BYTES = 64 * 1024
+_INITIAL_INDEX_ROWS = 256
+_NO_BYTES = np.empty(0, dtype=np.uint8)
+
+
+def _as_uint8(data: bytes) -> np.ndarray:
+    """Bytes as the writeable uint8 array the compiled writers take (numba types a read-only array by its slow
+    path, about 3 us a call more)."""
+    return np.frombuffer(bytearray(data), dtype=np.uint8)
+
 
 # Chunk compression exactly as mcap.writer.Writer applies it: the MCAP name and the function.
-_COMPRESSORS: dict[CompressionType, tuple[bytes, Callable[[bytes | bytearray], bytes]]] = {
+_COMPRESSORS: dict[CompressionType, tuple[bytes, Callable[[memoryview], bytes]]] = {
     CompressionType.NONE: (b"", bytes),
     CompressionType.LZ4: (b"lz4", lz4.frame.compress),
     CompressionType.ZSTD: (b"zstd", zstandard.compress),
@@ -230,41 +243,71 @@ class _HashingFile:
 
 
 class _Chunk:
-    """The chunk in progress: framed Message records and the message index entries that locate them.
+    """The chunk in progress: its framed Message records in a uint8 buffer, and the index entries that locate
+    them, as the compiled tick writers (`ticks`) keep them.
 
     Records and offsets are exactly those ``mcap``'s ChunkBuilder produces (offsets count from the start of the
-    uncompressed records, and the first chunk starts with the Schema and Channel records). Index entries are
-    kept in flat lists, as cheaply as the hot path allows: ``ticks`` holds ``log_time, state offset, status
-    offset`` per tick, ``inputs`` and ``events`` hold ``log_time, offset`` per message. ``index()`` turns them
-    into the per-channel entries of the MessageIndex records, in order of each channel's first message (the
-    order mcap writes them in) with C-level slicing, so closing a chunk stays cheap too.
+    uncompressed records, and the first chunk starts with the Schema and Channel records). ``ticks`` holds
+    ``log_time, state offset, status offset`` per tick, ``inputs`` ``log_time, offset`` per input (int64 rows,
+    ``counts`` says how many), ``events`` the same flat in a list. ``index()`` turns them into the per-channel
+    entries of the MessageIndex records, in order of each channel's first message (the order mcap writes them
+    in). One buffer serves every chunk of a file: cleared once its chunk is written, grown when a tick finds no
+    room.
     """
 
-    __slots__ = ("events", "inputs", "records", "ticks")
+    __slots__ = ("buffer", "counts", "events", "inputs", "ticks")
 
-    def __init__(self, prefix: bytes = b"") -> None:
-        self.records = bytearray(prefix)
-        self.ticks: list[int] = []
-        self.inputs: list[int] = []
+    def __init__(self, prefix: bytes, flush_ticks: int) -> None:
+        self.buffer = np.empty(max(_INITIAL_CHUNK_BYTES, 2 * len(prefix)), dtype=np.uint8)
+        self.counts = np.zeros(ticks.CHUNK_COUNTERS, dtype=np.int64)
+        self.counts[ticks.CHUNK_FLUSH_TICKS] = flush_ticks
+        self.counts[ticks.CHUNK_LIMIT] = _MAX_CHUNK_BYTES
+        rows = min(flush_ticks, _INITIAL_INDEX_ROWS)
+        self.ticks = np.empty((rows, 3), dtype=np.int64)
+        self.inputs = np.empty((rows, 2), dtype=np.int64)
         self.events: list[int] = []
+        self.buffer[: len(prefix)] = np.frombuffer(prefix, dtype=np.uint8)
+        self.counts[ticks.CHUNK_BYTES] = len(prefix)
+
+    @property
+    def empty(self) -> bool:
+        return not self.counts[ticks.CHUNK_TICKS] and not self.events
+
+    def records(self) -> memoryview:
+        return self.buffer[: self.counts[ticks.CHUNK_BYTES]].data
+
+    def clear(self) -> None:
+        self.counts[[ticks.CHUNK_BYTES, ticks.CHUNK_TICKS, ticks.CHUNK_INPUTS]] = 0
+        self.events = []
+
+    def grow(self) -> None:
+        """Room for more: twice the buffer, and twice the index rows where they are full (a kernel that found
+        no room wrote nothing; it is called again after this)."""
+        used = int(self.counts[ticks.CHUNK_BYTES])
+        buffer = np.empty(2 * self.buffer.shape[0], dtype=np.uint8)
+        buffer[:used] = self.buffer[:used]
+        self.buffer = buffer
+        for name, count in (("ticks", ticks.CHUNK_TICKS), ("inputs", ticks.CHUNK_INPUTS)):
+            rows = getattr(self, name)
+            if self.counts[count] >= rows.shape[0]:
+                setattr(self, name, np.concatenate([rows, np.empty_like(rows)]))
 
     def index(
         self, state_id: int, status_id: int, input_id: int, event_id: int
-    ) -> tuple[list[tuple[int, list[int]]], int, int]:
-        """Per channel that has messages here, its flat ``[log_time, offset, ...]`` entries, by first message;
-        and the chunk's message start and end times (inputs share their tick's log time)."""
-        ticks = self.ticks
-        times = ticks[0::3]
-        state = [0] * (2 * len(times))
-        state[0::2] = times
-        state[1::2] = ticks[1::3]
-        status = [0] * len(state)
-        status[0::2] = times
-        status[1::2] = ticks[2::3]
-        channels = [(state_id, state), (status_id, status), (input_id, self.inputs), (event_id, self.events)]
-        entries = sorted(((c, e) for c, e in channels if e), key=lambda item: item[1][1])
-        times += self.events[0::2]
-        return entries, min(times), max(times)
+    ) -> tuple[list[tuple[int, np.ndarray]], int, int]:
+        """Per channel that has messages here, its ``(log_time, offset)`` rows, by first message; and the
+        chunk's message start and end times (inputs share their tick's log time)."""
+        rows = self.ticks[: self.counts[ticks.CHUNK_TICKS]]
+        events = np.array(self.events, dtype=np.int64).reshape(-1, 2)
+        channels = [
+            (state_id, rows[:, [0, 1]]),
+            (status_id, rows[:, [0, 2]]),
+            (input_id, self.inputs[: self.counts[ticks.CHUNK_INPUTS]]),
+            (event_id, events),
+        ]
+        entries = sorted(((c, e) for c, e in channels if len(e)), key=lambda item: int(item[1][0, 1]))
+        times = np.concatenate([rows[:, 0], events[:, 0]])
+        return entries, int(times.min()), int(times.max())
 
 
 class TrajectoryWriter:
@@ -287,7 +330,6 @@ class TrajectoryWriter:
         if flush_interval_ticks < 1:
             raise ValueError(f"flush_interval_ticks must be >= 1, got {flush_interval_ticks}")
         self.path = Path(path)
-        self._flush_entries = 3 * flush_interval_ticks  # a chunk closes at this many _Chunk.ticks entries
         self._ticks = 0
         self._compression_name, self._compress = _COMPRESSORS[compression]
         self._closed = True  # until the file exists: __del__ must not touch what was never opened
@@ -318,7 +360,8 @@ class TrajectoryWriter:
             self._status_id = ids[trajectory.TOPIC_TASK_STATUS]
             self._input_id = ids[trajectory.TOPIC_OPERATOR_INPUT]
             self._event_id = ids[trajectory.TOPIC_EVENTS]
-            self._chunk = _Chunk(definitions.end())  # type: ignore[no-untyped-call]
+            self._channels = np.array([self._state_id, self._status_id, self._input_id], dtype=np.int64)
+            self._chunk = _Chunk(definitions.end(), flush_interval_ticks)  # type: ignore[no-untyped-call]
             self._writer.add_metadata(trajectory.METADATA_EPISODE, header.to_metadata())
             self._sync()
             fsync_path(self.path.parent)
@@ -355,82 +398,119 @@ class TrajectoryWriter:
         status: state_pb2.TaskStatus,
         operator_input: input_pb2.OperatorInput | None,
     ) -> None:
-        """Records one tick. Hot path: no lookups, allocations or syscalls beyond the minimum. The state may come
-        serialised already (`SimStateEncoder`)."""
-        if self._closed:
-            raise RuntimeError(f"trajectory {self.path} is closed")
-        chunk = self._chunk
-        records = chunk.records
-        seq = self._ticks & 0xFFFFFFFF
+        """Records one tick from its messages (the state may come serialised). A session records through
+        `write_sim_tick`, which writes the same bytes from the arrays and values."""
+        self._check_open()
         data = state if isinstance(state, bytes) else state.SerializeToString()
-        at_state = len(records)
-        records += _pack_message_header(
-            _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._state_id, seq, log_time_ns, log_time_ns
-        )
-        records += data
-        data = status.SerializeToString()
-        at_status = len(records)
-        records += _pack_message_header(
-            _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._status_id, seq, log_time_ns, log_time_ns
-        )
-        records += data
-        if operator_input is not None:
-            data = operator_input.SerializeToString()
-            chunk.inputs += (log_time_ns, len(records))
-            records += _pack_message_header(
-                _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._input_id, seq, log_time_ns, log_time_ns
-            )
-            records += data
-        ticks = chunk.ticks
-        ticks += (log_time_ns, at_state, at_status)
+        has_input = operator_input is not None
+        payload = _as_uint8(operator_input.SerializeToString()) if operator_input is not None else _NO_BYTES
+        self._written(
+            ticks.put_encoded_tick,
+            log_time_ns, self._ticks, _as_uint8(data), _as_uint8(status.SerializeToString()), payload, has_input,
+        )  # fmt: skip
+
+    def write_sim_tick(
+        self,
+        log_time_ns: int,
+        tick: int,
+        time_s: float,
+        arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        phase: int,
+        phase_name: np.ndarray,
+        grasped: bool,
+        success: bool,
+        episode_time: float,
+        input_seq: int,
+        operator_input: np.ndarray | None,
+    ) -> None:
+        """Records one tick of a simulation: the SimState from MjData's arrays (qpos, qvel, act, ctrl, and
+        mocap_pos and mocap_quat flattened: 1-D views), the TaskStatus from its values (the phase name as UTF-8
+        bytes), the operator input from its wire bytes (None: no new input). Hot path: one compiled call
+        (`ticks.put_sim_tick`), the bytes `write_tick` writes for the same messages."""
+        if self._closed:
+            self._check_open()
+        chunk = self._chunk
+        qpos, qvel, act, ctrl, mocap_pos, mocap_quat = arrays
+        has_input = operator_input is not None
+        payload = operator_input if operator_input is not None else _NO_BYTES
+        seq = self._ticks
+        result = ticks.put_sim_tick(
+            chunk.buffer, chunk.counts, chunk.ticks, chunk.inputs, self._channels, log_time_ns, seq, tick, time_s,
+            qpos, qvel, act, ctrl, mocap_pos, mocap_quat, phase, phase_name, grasped, success, episode_time,
+            input_seq, payload, has_input,
+        )  # fmt: skip
+        if result == ticks.WRITTEN:
+            self._ticks = seq + 1
+        else:  # DUE (written) or NO_ROOM (not)
+            values = (seq, tick, time_s, qpos, qvel, act, ctrl, mocap_pos, mocap_quat, phase, phase_name, grasped,
+                      success, episode_time, input_seq, payload, has_input)  # fmt: skip
+            self._written(ticks.put_sim_tick, log_time_ns, *values, result=result)
+
+    def _written(
+        self, kernel: Callable[..., int], log_time_ns: int, *values: object, result: int | None = None
+    ) -> None:
+        """One tick through `kernel` into the chunk (its buffer grown until the tick fits), counted; the chunk
+        closed if it is due. `result`: what the caller's own first call of the kernel returned."""
+        chunk = self._chunk
+
+        def call() -> int:
+            return kernel(chunk.buffer, chunk.counts, chunk.ticks, chunk.inputs, self._channels, log_time_ns, *values)
+
+        if result is None:
+            result = call()
+        while result == ticks.NO_ROOM:
+            chunk.grow()
+            result = call()
         self._ticks += 1
-        if len(ticks) >= self._flush_entries or len(records) > _MAX_CHUNK_BYTES:
+        if result == ticks.DUE:
             self._close_chunk()
 
     def write_event(self, log_time_ns: int, event: episode_pb2.EpisodeEvent) -> None:
         """Records an episode event; it goes into the chunk in progress, in order with the ticks."""
+        self._check_open()
+        payload = _as_uint8(event.SerializeToString())
+        chunk = self._chunk
+        at = ticks.put_message(chunk.buffer, chunk.counts, self._event_id, 0, log_time_ns, payload)
+        while at == ticks.NO_ROOM:
+            chunk.grow()
+            at = ticks.put_message(chunk.buffer, chunk.counts, self._event_id, 0, log_time_ns, payload)
+        chunk.events += (log_time_ns, at)
+        if chunk.counts[ticks.CHUNK_BYTES] > _MAX_CHUNK_BYTES:
+            self._close_chunk()
+
+    def _check_open(self) -> None:
         if self._closed:
             raise RuntimeError(f"trajectory {self.path} is closed")
-        data = event.SerializeToString()
-        chunk = self._chunk
-        records = chunk.records
-        chunk.events += (log_time_ns, len(records))
-        records += _pack_message_header(
-            _OP_MESSAGE, _MESSAGE_FIELDS + len(data), self._event_id, 0, log_time_ns, log_time_ns
-        )
-        records += data
-        if len(records) > _MAX_CHUNK_BYTES:
-            self._close_chunk()
 
     def _close_chunk(self) -> None:
         """Writes the chunk in progress (if it holds a message) and its message indexes, hands them to the OS,
         and registers its ChunkIndex and statistics with the mcap writer for the summary.
 
-        Produces what ``Writer.flush()`` does for a chunk filled by ``Writer.add_message``. The chunk is taken
-        out first: a failed write loses it (as a crash would) rather than writing it twice.
+        Produces what ``Writer.flush()`` does for a chunk filled by ``Writer.add_message``. The chunk is cleared
+        before it is written: a failed write loses it (as a crash would) rather than writing it twice.
         """
         chunk = self._chunk
-        if not chunk.ticks and not chunk.events:
+        if chunk.empty:
             return
-        self._chunk = _Chunk()
-        records = chunk.records
+        records = chunk.records()
+        size, crc = len(records), zlib.crc32(records)
         entries, start, end = chunk.index(self._state_id, self._status_id, self._input_id, self._event_id)
         name = self._compression_name
         compressed = self._compress(records)
+        chunk.clear()
         body_length = _CHUNK_HEAD.size - 9 + len(name) + 8 + len(compressed)
-        head = _CHUNK_HEAD.pack(Opcode.CHUNK, body_length, start, end, len(records), zlib.crc32(records), len(name))
+        head = _CHUNK_HEAD.pack(Opcode.CHUNK, body_length, start, end, size, crc, len(name))
         chunk_length = 9 + body_length
         chunk_offset = self._file.tell()
         parts = [head, name, _U64.pack(len(compressed)), compressed]
         index_offsets: dict[int, int] = {}
         at = chunk_offset + chunk_length
-        for channel_id, flat in entries:
+        for channel_id, rows in entries:
             index_offsets[channel_id] = at
-            n = len(flat)
-            parts.append(
-                struct.pack(f"<BQHI{n}Q", _OP_MESSAGE_INDEX, _MESSAGE_INDEX_FIELDS + 8 * n, channel_id, 8 * n, *flat)
-            )
-            at += 9 + _MESSAGE_INDEX_FIELDS + 8 * n
+            n = 16 * len(rows)
+            parts += (_MESSAGE_INDEX_HEAD.pack(_OP_MESSAGE_INDEX, _MESSAGE_INDEX_FIELDS + n, channel_id, n),
+                      rows.astype("<u8").tobytes())  # fmt: skip
+            at += 9 + _MESSAGE_INDEX_FIELDS + n
         self._file.write(b"".join(parts))
         self._file.flush()
         self._indexes.chunk_indexes.append(
@@ -443,7 +523,7 @@ class TrajectoryWriter:
                 message_index_length=at - chunk_offset - chunk_length,
                 compression=name.decode(),
                 compressed_size=len(compressed),
-                uncompressed_size=len(records),
+                uncompressed_size=size,
             )
         )
         stats = self._indexes.statistics
@@ -451,9 +531,9 @@ class TrajectoryWriter:
         stats.message_end_time = max(stats.message_end_time, end)
         stats.chunk_count += 1
         counts = stats.channel_message_counts
-        for channel_id, flat in entries:
-            counts[channel_id] = counts.get(channel_id, 0) + len(flat) // 2
-            stats.message_count += len(flat) // 2
+        for channel_id, rows in entries:
+            counts[channel_id] = counts.get(channel_id, 0) + len(rows)
+            stats.message_count += len(rows)
 
     def close(self, outcome: EpisodeOutcome, durable: bool = True) -> None:
         """Writes the outcome after the last chunk, then the summary and footer, and makes the file durable

@@ -14,7 +14,6 @@ from vrx_sim.scene import CUBE_HALF, TABLE_CENTER, TABLE_HALF, TABLE_TOP_Z, Robo
 
 RANDOMISATION_RADIUS = 0.03  # the paper: initial and target positions vary within 3 cm
 SETTLED_SPEED = 0.02  # m/s: a cube slower than this is at rest
-GRASP_REACH = 0.1  # m between the tcp and a cube's centre beyond which no finger can touch it
 
 
 def sample_in_disc(rng: np.random.Generator, center: tuple[float, float], radius: float) -> np.ndarray:
@@ -58,6 +57,27 @@ def place_cube(data: mujoco.MjData, cube: CubeBinding, xy: np.ndarray, z: float 
     data.qvel[cube.dof : cube.dof + 6] = 0.0
 
 
+def grasp_sensor(cube: str, side: int) -> str:
+    return f"{cube}_touch_finger{side}"
+
+
+def add_grasp_sensors(spec: mujoco.MjSpec, cube: str, finger_bodies: tuple[str, str]) -> None:
+    """Two contact sensors: how many contacts each finger has with the cube, counted by MuJoCo with the
+    collisions of every step. A pinch is a contact with both; the grasp check reads two numbers instead of
+    scanning the contact list in Python (5 us a tick of every session)."""
+    found, no_reduction, one_slot = 1, 0, 1  # mjtConDataField bit of "found"; data="found" reduce="none" num="1"
+    for side, finger in enumerate(finger_bodies):
+        spec.add_sensor(
+            name=grasp_sensor(cube, side),
+            type=mujoco.mjtSensor.mjSENS_CONTACT,
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+            objname=finger,
+            reftype=mujoco.mjtObj.mjOBJ_BODY,
+            refname=cube,
+            intprm=[found, no_reduction, one_slot],
+        )
+
+
 def _on_table(x: float, y: float) -> bool:
     return abs(x - TABLE_CENTER[0]) <= TABLE_HALF[0] and abs(y - TABLE_CENTER[1]) <= TABLE_HALF[1]
 
@@ -85,9 +105,17 @@ class Task(ABC):
     def build(self, spec: mujoco.MjSpec) -> None:
         """Add this task's objects to the scene spec."""
 
+    def build_sensors(self, spec: mujoco.MjSpec, finger_bodies: tuple[str, str]) -> None:
+        """Add the sensors the checks read (`add_grasp_sensors`, for a task that grasps), once the scene holds
+        the robot and this task's objects."""
+        if self.uses_grasp:
+            add_grasp_sensors(spec, self.cube_name, finger_bodies)
+
     def bind(self, model: mujoco.MjModel, robot: RobotIndex) -> None:
         self.robot = robot
         self.cube = bind_cube(model, self.cube_name)
+        if self.uses_grasp:
+            self._touch = tuple(int(model.sensor(grasp_sensor(self.cube_name, side)).adr[0]) for side in (0, 1))
         self._bind_extra(model)
 
     def _bind_extra(self, model: mujoco.MjModel) -> None:
@@ -119,6 +147,7 @@ class Task(ABC):
         self._cube_pos = data.qpos[self.cube.qpos : self.cube.qpos + 3]
         self._cube_vel = data.qvel[self.cube.dof : self.cube.dof + 3]
         self._ee_pos = data.site_xpos[self.robot.ee_site]
+        self._sensordata = data.sensordata
 
     def cube_pos(self, data: mujoco.MjData) -> np.ndarray:
         if data is not self._viewed:
@@ -131,17 +160,12 @@ class Task(ABC):
         return math.hypot(*self._cube_vel.tolist())
 
     def is_grasped(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
-        """The cube touches both fingers at once (a pinch between the finger pads)."""
-        assert self.cube is not None and self.robot is not None
-        n = data.ncon
-        if n == 0 or math.dist(self.ee_pos(data).tolist(), self.cube_pos(data).tolist()) > GRASP_REACH:
-            return False  # the cheap test first: fingers far from the cube cannot hold it
-        geoms = data.contact.geom[:n]
-        bodies = model.geom_bodyid[geoms]
-        with_cube = (geoms == self.cube.geom).any(axis=1)
-        other = np.where(geoms[:, 0] == self.cube.geom, bodies[:, 1], bodies[:, 0])[with_cube]
-        left, right = self.robot.finger_bodies
-        return bool((other == left).any() and (other == right).any())
+        """The cube touches both fingers at once (a pinch between the finger pads): both grasp sensors count a
+        contact (`add_grasp_sensors`; MuJoCo computes them with the contacts, in mj_step and mj_forward)."""
+        if data is not self._viewed:
+            self._views(data)
+        touch, (left, right) = self._sensordata, self._touch
+        return bool(touch[left] > 0.0 and touch[right] > 0.0)
 
     def step(self, model: mujoco.MjModel, data: mujoco.MjData) -> TaskStep:
         grasped = self.is_grasped(model, data) if self.uses_grasp else False
