@@ -67,11 +67,12 @@ def test_chain_kinematics_equal_mujocos_site_pose_and_jacobian(solver: IKSolver)
     lo, hi = solver._qmin[solver._arm_v], solver._qmax[solver._arm_v]
     xpos, xmat, jac = np.zeros(3), np.zeros(9), np.zeros((6, model.nv))
     jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    work, frames = np.zeros(kernels.CHAIN_WORK), np.zeros((2, len(solver._chain[4]), 3))  # jnt_type's joints
     for _ in range(100):
         q_arm = lo + (hi - lo) * rng.uniform(size=lo.shape)
         solver._sync(q_arm)
         mujoco.mj_jacSite(model, data, jacp, jacr, solver.site)
-        kernels.chain_frames(data.qpos.copy(), *solver._chain, xpos, xmat, jac)
+        kernels.chain_frames(data.qpos.copy(), *solver._chain, xpos, xmat, jac, work, frames)
         assert np.abs(xpos - data.site_xpos[solver.site]).max() <= 1e-12
         assert np.abs(xmat - data.site_xmat[solver.site]).max() <= 1e-12
         assert np.abs(jac - np.vstack([jacp, jacr])).max() <= 1e-12

@@ -214,23 +214,27 @@ class SimSession:
             raise ConfigurationError("no episode is running: call start_episode first")
         return self.mapping.plan(self.gate.latest)
 
-    def step_physics(self, arm_q: np.ndarray | None, control_ns: int = 0) -> TickResult | None:
-        """The command (the arm joints that `control_many` solved) and the physics substeps of this tick. None
-        when the tick goes on to `task_step` and `record_tick`; the tick's result where the physics failed,
-        which ended the episode. `advance_many` steps all its sessions' physics back to back (the model's data
-        stays in the cache between them), then runs each one's task step."""
+    def actuate(self, arm_q: np.ndarray | None, control_ns: int = 0) -> None:
+        """The tick's command (the arm joints that `control_many` solved, None where IK has no part) into the
+        actuators' controls; `control_ns`: the time control_many spent on this session."""
         clock = time.perf_counter_ns
         t0 = clock()
         self.mapping.actuate(arm_q, self._ctrl, self._actuators)
+        self.timings.control_ns += control_ns + clock() - t0
+
+    def step_physics(self) -> TickResult | None:
+        """The physics substeps of this tick. None when the tick goes on to `task_step` and `record_tick`; the
+        tick's result where the physics failed, which ended the episode. `advance_many` steps all its sessions'
+        physics back to back (MuJoCo's code and the model stay in the cache between them), then runs each one's
+        task step."""
+        clock = time.perf_counter_ns
         t1 = clock()
         try:
             self._stepper.step(self._substeps, self.tick_count + 1)
         except PhysicsError as exc:
             self.end_episode("failed", f"physics: {exc.reason}")
             return TickResult(self.tick_count, self._phase, False, False, True)
-        tm = self.timings
-        tm.control_ns += control_ns + t1 - t0
-        tm.physics_ns += clock() - t1
+        self.timings.physics_ns += clock() - t1
         self.tick_count += 1
         return None
 
@@ -397,10 +401,16 @@ def advance_many(sessions: Sequence[SimSession]) -> list[TaskStep | TickResult |
     if not sessions:
         return []
     arm_qs, control_ns = control_many(sessions)
-    out: list[TaskStep | TickResult | Exception | None] = []
-    for s, arm_q in zip(sessions, arm_qs, strict=True):
-        out.append(arm_q if isinstance(arm_q, Exception) else attempt(s.step_physics, arm_q, control_ns))
-    return [attempt(s.task_step) if step is None else step for s, step in zip(sessions, out, strict=True)]
+    # Every command first, then every physics step: MuJoCo's code stays in the cache from one session's
+    # step to the next (a kernel call between two steps costs 3-4x its own time, and slows the next step).
+    actuated = [
+        q if isinstance(q, Exception) else attempt(s.actuate, q, control_ns)
+        for s, q in zip(sessions, arm_qs, strict=True)
+    ]
+    stepped = [
+        a if isinstance(a, Exception) else attempt(s.step_physics) for s, a in zip(sessions, actuated, strict=True)
+    ]
+    return [attempt(s.task_step) if step is None else step for s, step in zip(sessions, stepped, strict=True)]
 
 
 def tick_many(sessions: Sequence[SimSession]) -> list[TickResult]:

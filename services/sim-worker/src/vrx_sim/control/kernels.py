@@ -143,8 +143,11 @@ def _mat_to_quat(m: np.ndarray, q: np.ndarray) -> None:
 
 
 @_kernel
-def _relative_log(qa: np.ndarray, ra: np.ndarray, pa: np.ndarray, qb: np.ndarray, pb: np.ndarray) -> np.ndarray:
-    """log(T_a^-1 T_b) for T_a = (qa, pa) with rotation matrix ra (row-major), T_b = (qb, pb): [v; omega]."""
+def _relative_log(
+    qa: np.ndarray, ra: np.ndarray, pa: np.ndarray, qb: np.ndarray, pb: np.ndarray, out: np.ndarray
+) -> None:
+    """log(T_a^-1 T_b) for T_a = (qa, pa) with rotation matrix ra (row-major), T_b = (qb, pb): [v; omega], into
+    out (6)."""
     # The rotation a^-1 b: conj(qa) * qb, on the hemisphere w >= 0.
     w = qa[0] * qb[0] + qa[1] * qb[1] + qa[2] * qb[2] + qa[3] * qb[3]
     x = qa[0] * qb[1] - qa[1] * qb[0] - qa[2] * qb[3] + qa[3] * qb[2]
@@ -152,7 +155,7 @@ def _relative_log(qa: np.ndarray, ra: np.ndarray, pa: np.ndarray, qb: np.ndarray
     z = qa[0] * qb[3] - qa[1] * qb[2] + qa[2] * qb[1] - qa[3] * qb[0]
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
-    out = np.zeros(6)
+    out[3], out[4], out[5] = 0.0, 0.0, 0.0
     vec = math.sqrt(x * x + y * y + z * z)
     if vec >= SMALL:
         angle = 2.0 * math.atan2(vec, w) / vec
@@ -173,54 +176,76 @@ def _relative_log(qa: np.ndarray, ra: np.ndarray, pa: np.ndarray, qb: np.ndarray
     c0, c1, c2 = o1 * t2 - o2 * t1, o2 * t0 - o0 * t2, o0 * t1 - o1 * t0
     cc0, cc1, cc2 = o1 * c2 - o2 * c1, o2 * c0 - o0 * c2, o0 * c1 - o1 * c0
     out[0], out[1], out[2] = t0 - 0.5 * c0 + k * cc0, t1 - 0.5 * c1 + k * cc1, t2 - 0.5 * c2 + k * cc2
-    return out
 
 
 @_kernel
-def _mm3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a @ b for 3x3 matrices (numba's @ would need SciPy's BLAS)."""
-    out = np.zeros((3, 3))
+def _mm3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = a @ b for 3x3 matrices (numba's @ would need SciPy's BLAS)."""
     for i in range(3):
         for j in range(3):
             out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
-    return out
 
 
 @_kernel
-def _skew(v0: float, v1: float, v2: float) -> np.ndarray:
-    s = np.zeros((3, 3))
-    s[0, 1], s[0, 2], s[1, 0], s[1, 2], s[2, 0], s[2, 1] = -v2, v1, v2, -v0, -v1, v0
-    return s
+def _skew(v0: float, v1: float, v2: float, s: np.ndarray) -> None:
+    s[0, 0], s[0, 1], s[0, 2] = 0.0, -v2, v1
+    s[1, 0], s[1, 1], s[1, 2] = v2, 0.0, -v0
+    s[2, 0], s[2, 1], s[2, 2] = -v1, v0, 0.0
+
+
+LJACINV_WORK = 12  # the 3x3 scratch matrices `_ljacinv` takes
 
 
 @_kernel
-def _ljacinv(xi: np.ndarray) -> np.ndarray:
-    """SE3 left Jacobian inverse at the tangent xi = [rho; phi]: [[J, -J Q J], [0, J]] with J the SO3 left
-    Jacobian inverse at phi and Q the coupling term (Sola et al. eq. 180); the identity at phi = 0."""
-    out = np.eye(6)
-    phi = xi[3:]
-    theta2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+def _ljacinv(xi: np.ndarray, out: np.ndarray, work: np.ndarray) -> None:
+    """SE3 left Jacobian inverse at the tangent xi = [rho; phi] into out (6, 6): [[J, -J Q J], [0, J]] with J
+    the SO3 left Jacobian inverse at phi and Q the coupling term (Sola et al. eq. 180); the identity at phi = 0.
+    work: (LJACINV_WORK, 3, 3) scratch (no allocation: this runs for every IK step of every session)."""
+    for i in range(6):
+        for j in range(6):
+            out[i, j] = 1.0 if i == j else 0.0
+    phi0, phi1, phi2 = xi[3], xi[4], xi[5]
+    theta2 = phi0 * phi0 + phi1 * phi1 + phi2 * phi2
     if theta2 < SMALL:
-        return out
+        return
+    P, J, R, PP, RP, PR, PRP, RPP, PRPP, PPRP, QJ, JQJ = (
+        work[0], work[1], work[2], work[3], work[4], work[5], work[6], work[7], work[8], work[9], work[10], work[11]
+    )  # fmt: skip
     theta = math.sqrt(theta2)
-    P = _skew(phi[0], phi[1], phi[2])
+    _skew(phi0, phi1, phi2, P)
     beta = (1.0 - theta * math.sin(theta) / (2.0 * (1.0 - math.cos(theta)))) / theta2
-    J = np.eye(3) - 0.5 * P + beta * _mm3(P, P)  # [phi]^2 = phi phi^T - |phi|^2 I
-    R = _skew(xi[0], xi[1], xi[2])
+    _mm3(P, P, PP)
+    for i in range(3):
+        for j in range(3):
+            J[i, j] = (1.0 if i == j else 0.0) - 0.5 * P[i, j] + beta * PP[i, j]  # [phi]^2 = phi phi^T - |phi|^2 I
+    _skew(xi[0], xi[1], xi[2], R)
     t4 = theta2 * theta2
     s, c = math.sin(theta), math.cos(theta)
     b = (theta - s) / (theta2 * theta)
     cq = (1.0 - 0.5 * theta2 - c) / t4
     d = (2.0 * theta - 3.0 * s + theta * c) / (2.0 * t4 * theta)
-    RP = _mm3(R, P)
-    PR = _mm3(P, R)
-    PRP = _mm3(PR, P)
-    RPP = _mm3(RP, P)
-    Q = 0.5 * R + b * (PR + RP + PRP) - cq * (RPP - RPP.T - 3.0 * PRP) + d * (_mm3(PRP, P) + _mm3(P, PRP))
-    out[:3, :3] = J
-    out[3:, 3:] = J
-    out[:3, 3:] = -_mm3(J, _mm3(Q, J))
-    return out
+    _mm3(R, P, RP)
+    _mm3(P, R, PR)
+    _mm3(PR, P, PRP)
+    _mm3(RP, P, RPP)
+    _mm3(PRP, P, PRPP)
+    _mm3(P, PRP, PPRP)
+    Q = R  # R is read for the last time here, element by element: Q takes its place
+    for i in range(3):
+        for j in range(3):
+            Q[i, j] = (
+                0.5 * R[i, j]
+                + b * (PR[i, j] + RP[i, j] + PRP[i, j])
+                - cq * (RPP[i, j] - RPP[j, i] - 3.0 * PRP[i, j])
+                + d * (PRPP[i, j] + PPRP[i, j])
+            )
+    _mm3(Q, J, QJ)
+    _mm3(J, QJ, JQJ)
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = J[i, j]
+            out[3 + i, 3 + j] = J[i, j]
+            out[i, 3 + j] = -JQJ[i, j]
 
 
 @_kernel
@@ -247,26 +272,33 @@ def frame_objectives(
     w_e and W: H = W^T W + (diag_const + lm_damping |w_e|^2) I and c = posture_coef (q - q*) - W^T w_e."""
     n, nv = site_jac.shape[0], site_jac.shape[2]
     qf, qt = np.zeros(4), np.zeros(4)
+    err, back, xi, w_err = np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6)
+    jlog, work = np.zeros((6, 6)), np.zeros((LJACINV_WORK, 3, 3))
+    body, W = np.zeros((6, nv)), np.zeros((6, nv))
     for k in range(n):
         xmat, rot = site_xmat[k], target_rot[k]
         _mat_to_quat(xmat, qf)
         _mat_to_quat(rot, qt)
-        err = _relative_log(qf, xmat, site_xpos[k], qt, target_pos[k])  # log(T_bt)
-        jlog = _ljacinv(-_relative_log(qt, rot, target_pos[k], qf, site_xpos[k]))  # Jlog(T_tb) = J_l^-1(-log T_tb)
-        body = np.zeros((6, nv))  # the body-frame Jacobian R^T [J_p; J_r]
+        _relative_log(qf, xmat, site_xpos[k], qt, target_pos[k], err)  # log(T_bt)
+        _relative_log(qt, rot, target_pos[k], qf, site_xpos[k], back)  # log(T_tb)
+        for i in range(6):
+            xi[i] = -back[i]
+        _ljacinv(xi, jlog, work)  # Jlog(T_tb) = J_l^-1(-log T_tb)
+        body[:, :] = 0.0  # the body-frame Jacobian R^T [J_p; J_r]
         for r in range(3):
             for i in range(3):
                 m = xmat[3 * r + i]
                 for v in range(nv):
                     body[i, v] += m * site_jac[k, r, v]
                     body[3 + i, v] += m * site_jac[k, 3 + r, v]
-        W = np.zeros((6, nv))
+        W[:, :] = 0.0
         for i in range(6):
             for j in range(6):
                 a = jac_coef[i] * jlog[i, j]
                 for v in range(nv):
                     W[i, v] += a * body[j, v]
-        w_err = err_coef * err
+        for i in range(6):
+            w_err[i] = err_coef[i] * err[i]
         mu = 0.0
         for i in range(6):
             mu += w_err[i] * w_err[i]
@@ -353,6 +385,9 @@ def _rotate(m: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
         out[i] = m[3 * i] * v[0] + m[3 * i + 1] * v[1] + m[3 * i + 2] * v[2]
 
 
+CHAIN_WORK = 27  # the scratch values `chain_frames` takes
+
+
 @_kernel
 def chain_frames(
     q: np.ndarray,
@@ -370,16 +405,20 @@ def chain_frames(
     site_xpos: np.ndarray,
     site_xmat: np.ndarray,
     jac: np.ndarray,
+    work: np.ndarray,
+    frames: np.ndarray,
 ) -> None:
     """Forward kinematics of the chain at the configuration q (qpos): the site's position, row-major rotation
     matrix and world Jacobian [J_p; J_r] (6, nv) into site_xpos, site_xmat and jac. MuJoCo's mj_kinematics
     along the chain (a hinge turns its body about its anchor by q - qpos0, a slide shifts it) and mj_jacSite:
-    a hinge's column is [a x (p - anchor); a], a slide's [a; 0], zero for dofs off the chain."""
-    nj = jnt_type.shape[0]
-    xpos, xquat, xmat = np.zeros(3), np.zeros(4), np.zeros(9)
+    a hinge's column is [a x (p - anchor); a], a slide's [a; 0], zero for dofs off the chain. work (CHAIN_WORK)
+    and frames (2, nj, 3) are scratch (no allocation: this runs for every IK step of every session)."""
+    xpos, xquat, xmat = work[0:3], work[3:7], work[7:16]
+    local, turned, qloc = work[16:19], work[19:23], work[23:27]
+    axes, anchors = frames[0], frames[1]
+    xpos[:] = 0.0
+    xquat[:] = 0.0
     xquat[0] = 1.0
-    local, turned, qloc = np.zeros(3), np.zeros(4), np.zeros(4)
-    axes, anchors = np.zeros((nj, 3)), np.zeros((nj, 3))
     for i in range(body_pos.shape[0]):
         _quat_mat(xquat, xmat)
         _rotate(xmat, body_pos[i], local)
@@ -418,7 +457,7 @@ def chain_frames(
     _quat_mul(xquat, site_quat, turned)
     _quat_mat(turned, site_xmat)
     jac[:, :] = 0.0
-    for j in range(nj):
+    for j in range(jnt_type.shape[0]):
         d = jnt_dadr[j]
         u0, u1, u2 = axes[j, 0], axes[j, 1], axes[j, 2]
         if jnt_type[j] == HINGE:
@@ -491,13 +530,14 @@ def ik_steps(
     site_xpos, site_xmat, jac = np.zeros((n, 3)), np.zeros((n, 9)), np.zeros((n, 6, nv))
     posture_err = np.zeros((n, nv))
     q = np.zeros(qpos0.shape[0])
+    work, frames = np.zeros(CHAIN_WORK), np.zeros((2, jnt_type.shape[0], 3))
     for k in range(n):
         q[:] = qpos0
         for a in range(na):
             q[arm_qadr[a]] = q_arms[k, a]
         chain_frames(
             q, qpos0, body_pos, body_quat, jnt_start, jnt_type, jnt_axis, jnt_pos, jnt_qadr, jnt_dadr, site_pos,
-            site_quat, site_xpos[k], site_xmat[k], jac[k],
+            site_quat, site_xpos[k], site_xmat[k], jac[k], work, frames,
         )  # fmt: skip
         for v in range(nv):
             posture_err[k, v] = q[v] - q_home[v]
