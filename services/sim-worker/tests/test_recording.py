@@ -757,3 +757,36 @@ def test_sim_ticks_write_the_bytes_of_their_messages(
     traj = read_trajectory(tmp_path / "fast.mcap")
     assert len(traj) == len(ticks) and traj.tick.tolist() == [tick for tick, _ in ticks]
     assert np.array_equal(bits(traj.qvel[:, 0]), bits(np.full(len(ticks), np.nan)))
+
+
+def test_inputs_that_came_as_bytes_are_recorded_as_they_came(tmp_path: Path) -> None:
+    """A session given an input's wire bytes records those bytes (here in another field order than
+    SerializeToString's), once each, and records a message given alone by serialising it."""
+    from vrx_sim.collect import scripted_operator
+    from vrx_sim.session import SimSession
+    from vrx_sim.world import shared_world
+
+    session = SimSession(shared_world("panda", "push"), out_dir=tmp_path)
+    session.start_episode(0)
+    operator = scripted_operator(session, 0)
+    sent: list[bytes] = []
+    for tick in range(60):
+        msg = operator.act(tick / 100)
+        if msg is not None:
+            if tick % 2:  # the stamp before the sequence number: valid protobuf, not SerializeToString's order
+                rest = input_pb2.OperatorInput()
+                rest.CopyFrom(msg)
+                rest.ClearField("stamp_ns")
+                wire = input_pb2.OperatorInput(stamp_ns=msg.stamp_ns).SerializeToString() + rest.SerializeToString()
+                assert input_pb2.OperatorInput.FromString(wire) == msg and wire != msg.SerializeToString()
+                session.offer_input(input_pb2.OperatorInput.FromString(wire), wire)
+            else:
+                wire = msg.SerializeToString()
+                session.offer_input(msg)
+            sent.append(wire)
+        session.tick()
+    session.end_episode()
+    assert session.path is not None
+    with session.path.open("rb") as f:
+        recorded = [m.data for _, c, m in make_reader(f).iter_messages() if c.topic == trajectory.TOPIC_OPERATOR_INPUT]
+    assert len(sent) > 20 and recorded == sent

@@ -78,11 +78,13 @@ def run_sim_bench(
             ticking = [(k, s) for k, (s, _) in enumerate(runs) if s.active]
             if not ticking:
                 break
-            inputs = [(s, runs[k][1].act(s.tick_count * dt)) for k, s in ticking]
+            # Inputs as a worker gets them: messages parsed from the bytes a headset sent (not timed: the
+            # headset serialised them, the worker's receive loop parsed them).
+            acts = [(s, runs[k][1].act(s.tick_count * dt)) for k, s in ticking]
+            inputs = [(s, msg, msg.SerializeToString()) for s, msg in acts if msg is not None]
             t0 = time.perf_counter_ns()
-            for s, msg in inputs:
-                if msg is not None:
-                    s.offer_input(msg)
+            for s, msg, wire in inputs:
+                s.offer_input(msg, wire)
             tick_many([s for _, s in ticking])
             spent += time.perf_counter_ns() - t0
             if not measure:

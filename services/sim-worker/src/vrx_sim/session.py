@@ -196,10 +196,11 @@ class SimSession:
             self._event(episode_pb2.EVENT_KIND_STARTED, f"seed={seed}")
         return self.header
 
-    def offer_input(self, msg: input_pb2.OperatorInput) -> bool:
-        """Queue an operator input for the next tick. Refused inputs are counted and recorded as events."""
+    def offer_input(self, msg: input_pb2.OperatorInput, wire: bytes | None = None) -> bool:
+        """Queue an operator input for the next tick. Refused inputs are counted and recorded as events. `wire`:
+        the bytes msg was parsed from, where it came over the wire: they are recorded as they came."""
         try:
-            return self.gate.offer(msg)
+            return self.gate.offer(msg, wire)
         except InputRejected as exc:
             if self.active:
                 self._event(episode_pb2.EVENT_KIND_INPUT_REJECTED, exc.reason)
@@ -343,7 +344,8 @@ class SimSession:
         fresh = None  # each input is recorded once, on the first tick that applies it
         if inp is not None and inp.seq != self._recorded_seq:
             self._recorded_seq = inp.seq
-            fresh = np.frombuffer(bytearray(inp.SerializeToString()), dtype=np.uint8)
+            wire = self.gate.latest_wire  # inp is the gate's latest
+            fresh = np.frombuffer(bytearray(wire if wire is not None else inp.SerializeToString()), dtype=np.uint8)
         tick = self.tick_count
         writer.write_sim_tick(
             time.time_ns(), tick, self.data.time, self._state_arrays, phase, self._phase_names[phase], grasped,

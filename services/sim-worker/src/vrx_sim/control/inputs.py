@@ -113,11 +113,13 @@ class InputGate:
 
     last_seq: int = 0
     latest: input_pb2.OperatorInput | None = None
+    latest_wire: bytes | None = None  # the latest input's bytes as they arrived (None: it came as a message)
     accepted: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
 
-    def offer(self, msg: input_pb2.OperatorInput) -> bool:
-        """Take msg if it is newer than the last one and valid. Returns whether it was taken."""
+    def offer(self, msg: input_pb2.OperatorInput, wire: bytes | None = None) -> bool:
+        """Take msg if it is newer than the last one and valid. Returns whether it was taken. `wire`: the bytes
+        msg was parsed from, if it came over the wire (the recorder keeps them instead of serialising msg)."""
         if msg.seq <= self.last_seq:
             self.rejected["stale" if msg.seq < self.last_seq else "duplicate"] += 1
             return False
@@ -128,9 +130,10 @@ class InputGate:
             raise
         self.last_seq = msg.seq
         self.latest = msg
+        self.latest_wire = wire
         self.accepted += 1
         return True
 
     def reset(self) -> None:
         """Forget the operator's stream (new episode); counters of refusals stay."""
-        self.latest = None
+        self.latest = self.latest_wire = None

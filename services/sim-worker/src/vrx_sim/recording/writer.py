@@ -31,6 +31,7 @@ Why it is shaped like this:
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import os
@@ -584,6 +585,8 @@ class TrajectoryWriter:
         self.abort()
 
     def __del__(self) -> None:
-        # A writer dropped without close() still hands its last chunk to the OS, as abort() does.
+        # A writer dropped without close() still hands its last chunk to the OS, as abort() does; at interpreter
+        # shutdown (modules half torn down) the handle is closed all the same, by abort()'s finally.
         if not getattr(self, "_closed", True):
-            self.abort()
+            with contextlib.suppress(Exception):  # nothing to report to at shutdown; the file reads as interrupted
+                self.abort()

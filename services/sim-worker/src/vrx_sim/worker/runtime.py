@@ -520,17 +520,19 @@ class WorkerRuntime:
         if info.index % self._stats_every == 0 and info.index and self._ticking:
             log.info("tick stats", extra={"sessions": len(self._ticking), **self.scheduler.stats().to_json()})
 
-    def _inputs(self, hosted: HostedSession) -> list[input_pb2.OperatorInput]:
-        """The inputs that arrived since the last tick, parsed; malformed ones are counted and dropped."""
+    def _inputs(self, hosted: HostedSession) -> list[tuple[input_pb2.OperatorInput, bytes]]:
+        """The inputs that arrived since the last tick, parsed, with their bytes (the recorder keeps those);
+        malformed ones are counted and dropped."""
         subscriber = hosted.subscriber
         if subscriber is None:
             return []
-        out: list[input_pb2.OperatorInput] = []
+        out: list[tuple[input_pb2.OperatorInput, bytes]] = []
         before = hosted.received
         while (sample := subscriber.try_recv()) is not None:
             hosted.received += 1
             try:
-                out.append(input_pb2.OperatorInput.FromString(sample.payload.to_bytes()))
+                wire = sample.payload.to_bytes()
+                out.append((input_pb2.OperatorInput.FromString(wire), wire))
             except Exception as exc:  # DecodeError and anything a garbled buffer raises: count, drop, carry on
                 hosted.malformed += 1
                 self.malformed_inputs += 1
@@ -551,8 +553,8 @@ class WorkerRuntime:
         if sim is None or hosted.pending or not sim.active:
             return None  # between episodes: the headset streams on, nothing to apply them to
         accepted = 0
-        for msg in inputs:
-            accepted += sim.offer_input(msg)
+        for msg, wire in inputs:
+            accepted += sim.offer_input(msg, wire)
         hosted.offered += len(inputs)
         hosted.accepted += accepted
         return sim
