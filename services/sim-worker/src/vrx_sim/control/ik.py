@@ -537,12 +537,13 @@ def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
         target_rot[k] = rot.reshape(9)
     H, c = np.empty((n, nv, nv)), np.empty((n, nv))
     lower, upper, q_out, flags = np.empty((n, na)), np.empty((n, na)), np.empty((n, na)), np.empty(n, dtype=np.int64)
-    kernels.ik_steps(
+    steps = np.empty(n)
+    flagged = kernels.ik_steps(
         q_arms, target_pos, target_rot, first._chain, first._arm_qadr, first._arm_dof, first._q_home,
-        first._objective_terms, first._step_bounds(dt), first._near_z, H, c, lower, upper, q_out, flags,
+        first._objective_terms, first._step_bounds(dt), first._near_z, H, c, lower, upper, q_out, steps, flags,
     )  # fmt: skip
     solved_by_qp = [False] * n
-    for k in np.flatnonzero(flags).tolist():
+    for k in np.flatnonzero(flags).tolist() if flagged else ():
         solver, q_arm = problems[k][0], problems[k][1]
         rows = None
         if flags[k] & kernels.NEAR:
@@ -550,15 +551,18 @@ def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
             rows = solver._clearance_rows(dt)
         if flags[k] & kernels.BOUND or (rows is not None and not _satisfies(rows, q_out[k] - q_arms[k], first._arm_v)):
             q_out[k] = q_arm + solver._solve_qp(H[k], c[k], lower[k], upper[k], rows)[first._arm_v]
+            steps[k] = np.abs(q_out[k] - q_arms[k]).max()
             solved_by_qp[k] = True
-    steps = np.abs(q_out - q_arms).max(axis=1).tolist()
-    results = list(q_out)
+    step_sizes = steps.tolist()
+    results = []
     for k, (solver, *_rest) in enumerate(problems):
         if solved_by_qp[k]:
             solver.qp_solves += 1
         else:  # no bound binds and the clearance rows, if any, hold: the free step is the QP's optimum
             solver.stacked_solves += 1
-        solver._last = (target_pos[k], target_rot[k], q_arms[k], results[k], steps[k])
+        q = q_out[k]
+        results.append(q)
+        solver._last = (target_pos[k], target_rot[k], q_arms[k], q, step_sizes[k])
     return results
 
 

@@ -514,15 +514,18 @@ def ik_steps(
     lower: np.ndarray,
     upper: np.ndarray,
     q_out: np.ndarray,
+    steps: np.ndarray,
     flags: np.ndarray,
-) -> None:
+) -> int:
     """One IK step for each problem of a stack on one chain (hinges and slides: q and v line up): the frame
     and posture objective (H, c), the bounds of the arm's step (lower, upper), and where they hold the free
-    step q_out = q_arm + dq with H_aa dq = -c_a (the QP's optimum then). flags[k] has NEAR where the site is
-    below near_z (the clearance rows may join the QP) and BOUND where the free step leaves the bounds: the
-    caller solves those QPs. `chain` is (qpos0, body_pos, body_quat, jnt_start, jnt_type, jnt_axis, jnt_pos,
-    jnt_qadr, jnt_dadr, site_pos, site_quat); `objective` is (err_coef, jac_coef, lm_damping, posture_coef,
-    diag_const) of `frame_objectives`; `bounds` is (arm_qmin, arm_qmax, arm_step, limit_gain)."""
+    step q_out = q_arm + dq with H_aa dq = -c_a (the QP's optimum then), and its largest joint move
+    max |dq| (steps). flags[k] has NEAR where the site is below near_z (the clearance rows may join the QP)
+    and BOUND where the free step leaves the bounds: the caller solves those QPs. Returns how many problems
+    are flagged (the caller's numpy calls to find them cost more than the stack's arithmetic when none is).
+    `chain` is (qpos0, body_pos, body_quat, jnt_start, jnt_type, jnt_axis, jnt_pos, jnt_qadr, jnt_dadr,
+    site_pos, site_quat); `objective` is (err_coef, jac_coef, lm_damping, posture_coef, diag_const) of
+    `frame_objectives`; `bounds` is (arm_qmin, arm_qmax, arm_step, limit_gain)."""
     qpos0, body_pos, body_quat, jnt_start, jnt_type, jnt_axis, jnt_pos, jnt_qadr, jnt_dadr, site_pos, site_quat = chain
     err_coef, jac_coef, lm_damping, posture_coef, diag_const = objective
     arm_qmin, arm_qmax, arm_step, limit_gain = bounds
@@ -546,6 +549,7 @@ def ik_steps(
         posture_coef, diag_const, H, c,
     )  # fmt: skip
     A, b, dq = np.zeros((na, na)), np.zeros(na), np.zeros(na)
+    flagged = 0
     for k in range(n):
         flag = 0
         for a in range(na):
@@ -555,13 +559,20 @@ def ik_steps(
             for e in range(na):
                 A[a, e] = H[k, arm_dof[a], arm_dof[e]]
         _solve_spd(A, b, dq)
+        step = 0.0
         for a in range(na):
             if not (lower[k, a] <= dq[a] <= upper[k, a]):
                 flag |= BOUND
             q_out[k, a] = q_arms[k, a] + dq[a]
+            move = abs(q_out[k, a] - q_arms[k, a])
+            if move > step or move != move:  # a NaN stays, as numpy's max keeps it
+                step = move
+        steps[k] = step
         if site_xpos[k, 2] < near_z:
             flag |= NEAR
         flags[k] = flag
+        flagged += flag != 0
+    return flagged
 
 
 # ---- the mappings' per-frame arithmetic: One Euro filters and the target that follows a tracked pose --------
