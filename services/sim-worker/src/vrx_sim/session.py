@@ -396,10 +396,11 @@ def control_many(sessions: Sequence[SimSession]) -> tuple[list[np.ndarray | Exce
 
 def advance_many(sessions: Sequence[SimSession]) -> list[TaskStep | TickResult | Exception]:
     """A tick of every session up to its recording, phase by phase across the sessions: their IK steps solved
-    together (`control_many`), their physics back to back, then their task logic. Each phase's code and data
-    stay in the cache from one session to the next (13-15 % less time a tick than session by session). Returns
-    each session's task step, to pass to its `record_tick`; or its result where the physics ended its episode;
-    or the exception its tick raised, so that a session that fails does so alone."""
+    together (`control_many`), their commands, their physics back to back, then their task logic. Each
+    phase's code and data stay in the cache from one session to the next (13-15 % less time a tick than
+    session by session). Returns each session's task step, to pass to its `record_tick`; or its result where
+    the physics ended its episode; or the exception its tick raised, so that a session that fails does so
+    alone."""
     if not sessions:
         return []
     arm_qs, control_ns = control_many(sessions)
