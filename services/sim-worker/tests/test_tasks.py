@@ -377,3 +377,9 @@ def test_the_grasp_sensors_say_what_the_contact_list_says(task_name: str) -> Non
             touch = session.data.sensordata[list(session.task._touch)]
             touching_one += int((touch > 0).sum() == 1)
     assert grasped > 100 and touching_one > 0 and agree > grasped  # pinches, one-finger touches, free ticks
+
+
+def test_a_task_that_does_not_grasp_still_answers_whether_the_cube_is_held() -> None:
+    w, task, data = fresh("push")
+    assert not task.uses_grasp and not task.is_grasped(w.model, data)
+    assert task.is_grasped(w.model, data) == _pinch_in_contacts(w, task, data)

@@ -10,7 +10,6 @@ each message encoder has a test holding the two equal.
 from __future__ import annotations
 
 import math
-import struct
 
 import numpy as np
 from numba import njit
@@ -19,8 +18,6 @@ if np.dtype(float) != np.dtype("<f8"):  # pragma: no cover - big-endian hosts
     raise ImportError("vrx_sim.protowire writes native little-endian numbers")
 
 WIRE_VARINT, WIRE_FIXED64, WIRE_LEN = 0, 1, 2  # the wire types this module writes
-_DOUBLE = struct.Struct("<d").pack
-_ZERO_DOUBLE = bytes(8)
 
 
 def varint(value: int) -> bytes:
@@ -36,24 +33,6 @@ def varint(value: int) -> bytes:
 
 def tag(number: int, wire_type: int) -> bytes:
     return varint(number << 3 | wire_type)
-
-
-def varint_field(tag_bytes: bytes, value: int) -> bytes:
-    """An integer or bool field (b"" for 0: proto3 leaves defaults out)."""
-    return tag_bytes + varint(value) if value else b""
-
-
-def double_field(tag_bytes: bytes, value: float) -> bytes:
-    """A double field (b"" for +0.0, whose bits are all zero; -0.0 is written)."""
-    packed = _DOUBLE(value)
-    return tag_bytes + packed if packed != _ZERO_DOUBLE else b""
-
-
-def string_field(tag_bytes: bytes, value: str) -> bytes:
-    if not value:
-        return b""
-    data = value.encode()
-    return tag_bytes + varint(len(data)) + data
 
 
 def packed_prefix(number: int, values: int, value_bytes: int) -> bytes:
@@ -119,6 +98,17 @@ def put_string_field(out: np.ndarray, pos: int, tag_byte: int, data: np.ndarray)
 
 
 @njit(cache=True)
+def put_packed_doubles(out: np.ndarray, pos: int, number: int, values: np.ndarray) -> int:
+    """A packed repeated double field of a 1-D float64 array (nothing for no values, as SerializeToString)."""
+    n = values.shape[0]
+    if n == 0:
+        return pos
+    out[pos] = number << 3 | WIRE_LEN
+    pos = put_varint(out, pos + 1, 8 * n)
+    return put_bytes(out, pos, values.view(np.uint8))
+
+
+@njit(cache=True)
 def put_float32s(out: np.ndarray, pos: int, values: np.ndarray) -> int:
     """The values of a 2-D float64 array, row by row, as little-endian float32 (a packed field's payload)."""
     scratch = np.empty(values.size, np.float32)
@@ -131,5 +121,6 @@ def put_float32s(out: np.ndarray, pos: int, values: np.ndarray) -> int:
 
 
 def as_uint8(data: bytes) -> np.ndarray:
-    """Bytes as the uint8 array the compiled writers take."""
+    """Bytes as the uint8 array the compiled writers take: a writeable copy (numba types a read-only array,
+    np.frombuffer's of bytes, by its slow path: about 3 us a call more)."""
     return np.frombuffer(data, dtype=np.uint8).copy()

@@ -24,6 +24,7 @@ from vrx_sim.control.mapping import Actuators, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError, attempt
 from vrx_sim.files import FileDigest, fsync_path
 from vrx_sim.physics import CheckedStepper, clear_warnings
+from vrx_sim.protowire import as_uint8
 from vrx_sim.recording import TrajectoryWriter
 from vrx_sim.tasks.base import TaskStep
 from vrx_sim.world import World
@@ -135,8 +136,8 @@ class SimSession:
             data.mocap_pos.reshape(-1),
             data.mocap_quat.reshape(-1),
         )
-        # Writeable arrays: numba types a read-only one by its slow path (3 us a call more).
-        self._phase_names = [np.frombuffer(bytearray(name.encode()), dtype=np.uint8) for name in self.task.phases]
+        # The task's phase names as UTF-8, for the compiled writers of the recording and the rendered state.
+        self.phase_names_utf8 = [as_uint8(name.encode()) for name in self.task.phases]
         self._tick_hz = world.physics.tick_hz
 
     # ---- lifecycle ---------------------------------------------------------------------------------------
@@ -345,10 +346,10 @@ class SimSession:
         if inp is not None and inp.seq != self._recorded_seq:
             self._recorded_seq = inp.seq
             wire = self.gate.latest_wire  # inp is the gate's latest
-            fresh = np.frombuffer(bytearray(wire if wire is not None else inp.SerializeToString()), dtype=np.uint8)
+            fresh = as_uint8(wire if wire is not None else inp.SerializeToString())
         tick = self.tick_count
         writer.write_sim_tick(
-            time.time_ns(), tick, self.data.time, self._state_arrays, phase, self._phase_names[phase], grasped,
+            time.time_ns(), tick, self.data.time, self._state_arrays, phase, self.phase_names_utf8[phase], grasped,
             success, tick / self._tick_hz, inp.seq if inp is not None else 0, fresh,
         )  # fmt: skip
 

@@ -18,7 +18,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from vrx_sim.protowire import put_bytes, put_double_field, put_string_field, put_varint, put_varint_field
+from vrx_sim.protowire import (
+    WIRE_FIXED64,
+    WIRE_LEN,
+    WIRE_VARINT,
+    put_bytes,
+    put_double_field,
+    put_packed_doubles,
+    put_string_field,
+    put_varint_field,
+)
 
 OP_MESSAGE = 0x05  # mcap.opcode.Opcode.MESSAGE
 # Message record: opcode, record length (u64), channel id (u16), sequence (u32), log time, publish time (u64).
@@ -34,10 +43,10 @@ WRITTEN, DUE, NO_ROOM = 0, 1, -1
 
 # Field numbers of SimState (3-8: qpos, qvel, act, ctrl, mocap_pos, mocap_quat) and TaskStatus, as in
 # schemas/proto/vrx/v1/state.proto (a test encodes against the generated classes).
-_TICK_TAG, _TIME_TAG = 1 << 3 | 0, 2 << 3 | 1
-_PHASE_TAG, _PHASE_NAME_TAG, _GRASPED_TAG, _SUCCESS_TAG = 2 << 3 | 0, 3 << 3 | 2, 4 << 3 | 0, 5 << 3 | 0
-_EPISODE_TIME_TAG, _INPUT_SEQ_TAG = 6 << 3 | 1, 7 << 3 | 0
-_LEN = 2
+_TICK_TAG, _TIME_TAG = 1 << 3 | WIRE_VARINT, 2 << 3 | WIRE_FIXED64
+_PHASE_TAG, _PHASE_NAME_TAG = 2 << 3 | WIRE_VARINT, 3 << 3 | WIRE_LEN
+_GRASPED_TAG, _SUCCESS_TAG = 4 << 3 | WIRE_VARINT, 5 << 3 | WIRE_VARINT
+_EPISODE_TIME_TAG, _INPUT_SEQ_TAG = 6 << 3 | WIRE_FIXED64, 7 << 3 | WIRE_VARINT
 # Bytes of one SimState and TaskStatus beyond their arrays' and phase name's: tags, varints, two doubles.
 _STATE_SLACK = 2 * 11 + 9 + 6 * 11
 _STATUS_SLACK = 4 * 11 + 2 * 9 + 2 * 11
@@ -61,17 +70,6 @@ def _frame(out: np.ndarray, at: int, end: int, channel: int, seq: int, log_time:
     _put_uint(out, at + 11, seq & 0xFFFFFFFF, 4)
     _put_uint(out, at + 15, log_time, 8)
     _put_uint(out, at + 23, log_time, 8)
-
-
-@njit(cache=True)
-def _put_doubles(out: np.ndarray, pos: int, number: int, values: np.ndarray) -> int:
-    """A packed repeated double field (nothing for no values, as SerializeToString)."""
-    n = values.shape[0]
-    if n == 0:
-        return pos
-    out[pos] = number << 3 | _LEN
-    pos = put_varint(out, pos + 1, 8 * n)
-    return put_bytes(out, pos, values.view(np.uint8))
 
 
 @njit(cache=True)
@@ -149,12 +147,12 @@ def put_sim_tick(
     at = pos
     p = put_varint_field(out, at + MESSAGE_HEADER, _TICK_TAG, tick)
     p = put_double_field(out, p, _TIME_TAG, time)
-    p = _put_doubles(out, p, 3, qpos)
-    p = _put_doubles(out, p, 4, qvel)
-    p = _put_doubles(out, p, 5, act)
-    p = _put_doubles(out, p, 6, ctrl)
-    p = _put_doubles(out, p, 7, mocap_pos)
-    p = _put_doubles(out, p, 8, mocap_quat)
+    p = put_packed_doubles(out, p, 3, qpos)
+    p = put_packed_doubles(out, p, 4, qvel)
+    p = put_packed_doubles(out, p, 5, act)
+    p = put_packed_doubles(out, p, 6, ctrl)
+    p = put_packed_doubles(out, p, 7, mocap_pos)
+    p = put_packed_doubles(out, p, 8, mocap_quat)
     _frame(out, at, p, channels[STATE], seq, log_time)
     mid = p
     p = put_varint_field(out, mid + MESSAGE_HEADER, _TICK_TAG, tick)

@@ -60,6 +60,7 @@ from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
 from vrx_sim.files import fsync_path
+from vrx_sim.protowire import as_uint8
 from vrx_sim.recording import ticks
 
 # Message classes of the channels, by topic; must match trajectory.CHANNELS (checked at import).
@@ -95,12 +96,6 @@ _MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, then the 
 _INITIAL_CHUNK_BYTES = 64 * 1024
 _INITIAL_INDEX_ROWS = 256
 _NO_BYTES = np.empty(0, dtype=np.uint8)
-
-
-def _as_uint8(data: bytes) -> np.ndarray:
-    """Bytes as the writeable uint8 array the compiled writers take (numba types a read-only array by its slow
-    path, about 3 us a call more)."""
-    return np.frombuffer(bytearray(data), dtype=np.uint8)
 
 
 # Chunk compression exactly as mcap.writer.Writer applies it: the MCAP name and the function.
@@ -404,10 +399,10 @@ class TrajectoryWriter:
         self._check_open()
         data = state if isinstance(state, bytes) else state.SerializeToString()
         has_input = operator_input is not None
-        payload = _as_uint8(operator_input.SerializeToString()) if operator_input is not None else _NO_BYTES
+        payload = as_uint8(operator_input.SerializeToString()) if operator_input is not None else _NO_BYTES
         self._written(
             ticks.put_encoded_tick,
-            log_time_ns, self._ticks, _as_uint8(data), _as_uint8(status.SerializeToString()), payload, has_input,
+            log_time_ns, self._ticks, as_uint8(data), as_uint8(status.SerializeToString()), payload, has_input,
         )  # fmt: skip
 
     def write_sim_tick(
@@ -434,17 +429,13 @@ class TrajectoryWriter:
         qpos, qvel, act, ctrl, mocap_pos, mocap_quat = arrays
         has_input = operator_input is not None
         payload = operator_input if operator_input is not None else _NO_BYTES
-        seq = self._ticks
-        result = ticks.put_sim_tick(
-            chunk.buffer, chunk.counts, chunk.ticks, chunk.inputs, self._channels, log_time_ns, seq, tick, time_s,
-            qpos, qvel, act, ctrl, mocap_pos, mocap_quat, phase, phase_name, grasped, success, episode_time,
-            input_seq, payload, has_input,
-        )  # fmt: skip
+        values = (self._ticks, tick, time_s, qpos, qvel, act, ctrl, mocap_pos, mocap_quat, phase, phase_name,
+                  grasped, success, episode_time, input_seq, payload, has_input)  # fmt: skip
+        result = ticks.put_sim_tick(chunk.buffer, chunk.counts, chunk.ticks, chunk.inputs, self._channels, log_time_ns,
+                                    *values)  # fmt: skip
         if result == ticks.WRITTEN:
-            self._ticks = seq + 1
-        else:  # DUE (written) or NO_ROOM (not)
-            values = (seq, tick, time_s, qpos, qvel, act, ctrl, mocap_pos, mocap_quat, phase, phase_name, grasped,
-                      success, episode_time, input_seq, payload, has_input)  # fmt: skip
+            self._ticks += 1
+        else:  # DUE (written) or NO_ROOM (not): the rest as for any tick
             self._written(ticks.put_sim_tick, log_time_ns, *values, result=result)
 
     def _written(
@@ -469,7 +460,7 @@ class TrajectoryWriter:
     def write_event(self, log_time_ns: int, event: episode_pb2.EpisodeEvent) -> None:
         """Records an episode event; it goes into the chunk in progress, in order with the ticks."""
         self._check_open()
-        payload = _as_uint8(event.SerializeToString())
+        payload = as_uint8(event.SerializeToString())
         chunk = self._chunk
         at = ticks.put_message(chunk.buffer, chunk.counts, self._event_id, 0, log_time_ns, payload)
         while at == ticks.NO_ROOM:

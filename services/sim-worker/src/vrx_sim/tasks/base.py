@@ -106,16 +106,14 @@ class Task(ABC):
         """Add this task's objects to the scene spec."""
 
     def build_sensors(self, spec: mujoco.MjSpec, finger_bodies: tuple[str, str]) -> None:
-        """Add the sensors the checks read (`add_grasp_sensors`, for a task that grasps), once the scene holds
-        the robot and this task's objects."""
-        if self.uses_grasp:
-            add_grasp_sensors(spec, self.cube_name, finger_bodies)
+        """Add the sensors the checks read (`add_grasp_sensors`: `is_grasped` answers for every task, whether
+        or not its step asks), once the scene holds the robot and this task's objects."""
+        add_grasp_sensors(spec, self.cube_name, finger_bodies)
 
     def bind(self, model: mujoco.MjModel, robot: RobotIndex) -> None:
         self.robot = robot
         self.cube = bind_cube(model, self.cube_name)
-        if self.uses_grasp:
-            self._touch = tuple(int(model.sensor(grasp_sensor(self.cube_name, side)).adr[0]) for side in (0, 1))
+        self._touch = tuple(int(model.sensor(grasp_sensor(self.cube_name, side)).adr[0]) for side in (0, 1))
         self._bind_extra(model)
 
     def _bind_extra(self, model: mujoco.MjModel) -> None:

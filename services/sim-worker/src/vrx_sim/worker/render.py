@@ -74,7 +74,6 @@ class SessionStateEncoder:
         self._tags = np.array([tag(field.number, _WIRE[field.type])[0] for field in message.fields], dtype=np.uint8)
         self._pos = wire.as_uint8(packed_prefix(f["body_pos"].number, 3 * model.nbody, 4))
         self._quat = wire.as_uint8(packed_prefix(f["body_quat"].number, 4 * model.nbody, 4))
-        self._names: dict[str, np.ndarray] = {}  # phase names as UTF-8
         self._size = 7 * 4 * model.nbody + len(self._pos) + len(self._quat) + 256  # a bound on the message
 
     def encode(self, sim: SimSession, result: TickResult | None, stamp_ns: int) -> bytes:
@@ -82,10 +81,7 @@ class SessionStateEncoder:
         mujoco.mj_kinematics(model, data)
         phase = result.phase if result is not None else 0
         inp = sim.gate.latest  # the input the last tick applied (None: none yet this episode)
-        name = sim.task.phases[phase]
-        encoded = self._names.get(name)
-        if encoded is None:
-            encoded = self._names[name] = wire.as_uint8(name.encode())
+        encoded = sim.phase_names_utf8[phase]
         out = np.empty(self._size + len(encoded), dtype=np.uint8)
         n = _write_session_state(
             out, self._tags, self._pos, data.xpos, self._quat, data.xquat, encoded, sim.tick_count, data.time,
