@@ -87,6 +87,16 @@ def test_bench_sim_prints_its_own_baseline_and_the_ratio() -> None:
     assert result["lockstep"] is True  # the baseline stepped the sessions' very states, bodies asleep included
 
 
+def test_bench_sim_measures_whole_episodes_by_default() -> None:
+    run = vrobotix("bench", "sim", "--task", "push", "--sessions", "2")
+    assert run.returncode == 0, run.stderr
+    result = last_json_line(run.stdout)
+    assert result["episodes_ended"] == 2 and result["ticks_per_session"] is None
+    # The mean is a weighted mean of the seconds' ratios: the worst second is at least the mean.
+    assert float(result["worst_second_ratio"]) >= float(result["ratio"]) > 0  # type: ignore[arg-type]
+    assert result["lockstep"] is True  # every session's bare copy ended where the session's episode ended
+
+
 def test_defaults_come_from_vrx_sim_settings(tmp_path: Path) -> None:
     env = {**os.environ, "VRX_SIM_ROBOT": "r2d2", "VRX_SIM_DATA_DIR": str(tmp_path)}
     run = subprocess.run(

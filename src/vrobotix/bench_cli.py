@@ -17,7 +17,9 @@ def sim(
     task: Annotated[str, typer.Option(help="Task scene (stack: Panda + table + 6 cubes).")] = "stack",
     mode: Annotated[str, typer.Option(help="Control modality of the scripted operators.")] = "controller",
     sessions: Annotated[int, typer.Option(min=1, help="Sessions ticked together, as a worker does.")] = 30,
-    ticks: Annotated[int, typer.Option(min=10, help="Measured ticks per session.")] = 300,
+    ticks: Annotated[
+        int | None, typer.Option(min=10, help="Measured ticks per session (default: until every episode ends).")
+    ] = None,
 ) -> None:
     """Full session tick (mapping + IK + physics + task + recording) against bare mj_step of the same scene."""
     from vrx_sim.bench import run_sim_bench
@@ -27,7 +29,8 @@ def sim(
     console.print(
         f"session tick {result.session_tick_us:.0f} us (control {result.control_us:.0f}, physics "
         f"{result.physics_us:.0f}, task {result.task_us:.0f}, record {result.record_us:.0f}) vs bare "
-        f"{result.raw_tick_us:.0f} us: ratio {result.ratio:.2f}, {result.sessions_per_core:.1f} sessions per core"
+        f"{result.raw_tick_us:.0f} us: ratio {result.ratio:.2f} (worst second {result.worst_second_ratio:.2f}), "
+        f"{result.sessions_per_core:.1f} sessions per core"
     )
     print_json_line(result.to_json())
 

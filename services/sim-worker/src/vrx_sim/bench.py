@@ -5,7 +5,12 @@ them, phase by phase: their IK steps solved as one stack, their physics, their t
 for a window of ticks, with scripted operators feeding inputs (their own cost is not counted: people are not
 simulated in production); after each round of ticks, N bare MjData that started from the sessions' states step
 once with the very controls the sessions applied, so contacts and solver work match tick for tick, and a
-machine whose speed drifts during the run (shared machines do, by 2x) drifts both sides of the ratio alike."""
+machine whose speed drifts during the run (shared machines do, by 2x) drifts both sides of the ratio alike.
+
+By default the window is the sessions' whole episodes (from the end of the warm-up to the last episode's end):
+the cost of a tick changes with the phase (the bare step of the reach is a third of the transport's, with the
+cube in the gripper), and a worker hosts sessions in every phase. The worst second of the run (ratio of the
+window of tick_hz ticks with the highest one, the reach as a rule) is reported beside the mean."""
 
 from __future__ import annotations
 
@@ -37,6 +42,8 @@ class SimBenchResult:
     physics_us: float
     task_us: float
     record_us: float
+    worst_second_ratio: float  # the ratio of the second of ticks (tick_hz rounds) where it was highest
+    episodes_ended: int  # sessions whose episode ended within the window (all of them for whole episodes)
     lockstep: bool = True  # the bare steps ended in the sessions' states (the baseline did the same physics)
 
     def to_json(self) -> dict[str, object]:
@@ -47,7 +54,7 @@ def run_sim_bench(
     task: str = "stack",
     mode: str = "controller",
     sessions: int = 30,
-    ticks: int = 300,
+    ticks: int | None = None,
     warmup: int = 50,
     seed: int = 0,
     robot: str = "panda",
@@ -70,11 +77,13 @@ def run_sim_bench(
     # mj_setState's integration state does not carry.
     datas: list[mujoco.MjData] = []
 
+    windows: list[list[int]] = []  # per second of rounds: session ns, bare ns
+
     def rounds(count: int, measure: bool) -> tuple[int, int, int]:
         spent = raw = n_ticks = 0
         if measure:
             datas[:] = [copy.copy(s.data) for s, _ in runs]
-        for _ in range(count):
+        for r in range(count):
             ticking = [(k, s) for k, (s, _) in enumerate(runs) if s.active]
             if not ticking:
                 break
@@ -86,24 +95,35 @@ def run_sim_bench(
             for s, msg, wire in inputs:
                 s.offer_input(msg, wire)
             tick_many([s for _, s in ticking])
-            spent += time.perf_counter_ns() - t0
+            round_ns = time.perf_counter_ns() - t0
+            spent += round_ns
             if not measure:
                 continue
+            if r % world.physics.tick_hz == 0:
+                windows.append([0, 0])
+            windows[-1][0] += round_ns
             n_ticks += len(ticking)
             ctrls = [(datas[k], s.data.ctrl.copy()) for k, s in ticking]
             t0 = time.perf_counter_ns()
             for d, ctrl in ctrls:
                 d.ctrl[:] = ctrl
                 mujoco.mj_step(model, d, substeps)
-            raw += time.perf_counter_ns() - t0
+            bare_ns = time.perf_counter_ns() - t0
+            raw += bare_ns
+            windows[-1][1] += bare_ns
         return spent, raw, n_ticks
 
     rounds(warmup, measure=False)
     for s, _ in runs:
         s.timings = TickTimings()
-    spent, raw, n_ticks = rounds(ticks, measure=True)
-    # The bare steps did the sessions' very physics: they end in the same states (a session that ended stopped).
-    lockstep = all(np.array_equal(d.qpos, s.data.qpos) for d, (s, _) in zip(datas, runs, strict=True) if s.active)
+    running = sum(s.active for s, _ in runs)
+    # Whole episodes unless told otherwise: every episode ends by its task's time limit.
+    whole = int(max(s.task.time_limit_s for s, _ in runs) * world.physics.tick_hz) + 1
+    spent, raw, n_ticks = rounds(ticks if ticks is not None else whole, measure=True)
+    ended = running - sum(s.active for s, _ in runs)
+    # The bare steps did the sessions' very physics: they end in the same states (a session that ended stopped
+    # both, after the tick that ended it).
+    lockstep = all(np.array_equal(d.qpos, s.data.qpos) for d, (s, _) in zip(datas, runs, strict=True))
     stage = {
         k: sum(s.timings.mean_us()[k] * s.timings.ticks for s, _ in runs) / n_ticks
         for k in ("control_us", "physics_us", "task_us", "record_us")
@@ -123,6 +143,8 @@ def run_sim_bench(
         session_tick_us=session_us,
         ratio=session_us / raw_us,
         sessions_per_core=1e6 / (world.physics.tick_hz * session_us),
+        worst_second_ratio=max(w[0] / w[1] for w in windows if w[1]),
+        episodes_ended=ended,
         lockstep=lockstep,
         **stage,
     )

@@ -10,13 +10,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import daqp
 import mink
 import mujoco
 import numpy as np
 
-from vrx_sim.control import kernels
+from vrx_sim.control import kernels, mjnative
 from vrx_sim.robots.description import RobotDescription, load_description
 from vrx_sim.robots.loader import robot_spec
 from vrx_sim.scene import TABLE_CENTER, TABLE_GEOM, TABLE_HALF, TABLE_TOP_Z
@@ -104,6 +105,7 @@ IK_ARENA_BYTES = 1 << 20
 LIMIT_GAIN = 0.95  # fraction of the distance to a joint limit that one step may cover (as mink's default)
 _NO_ROWS = {n: np.zeros((0, n)) for n in range(1, 64)}
 _NO_LOWER = np.full(256, -1e30)  # the lower bounds of inequality rows (G dq <= h): none
+_NO_VALUES, _NO_INDICES = np.zeros(0), np.zeros(0, dtype=np.int64)
 
 
 class TableClearance(mink.CollisionAvoidanceLimit):
@@ -169,6 +171,17 @@ class TableClearance(mink.CollisionAvoidanceLimit):
         self._witness = np.zeros((len(pairs), 6))  # per pair: mj_geomDistance's fromto (point on g1, on g2)
         self._witness_rows = list(self._witness)
         self._dist = np.zeros(len(pairs))
+        # The compiled path (`rows_at`, `kernels.table_rows`): the pairs' geoms, which body slots each pair's row
+        # needs, and the rows' buffers. It serves where the broadphase box is known (the rule: the table).
+        self.native = self._box >= 0
+        self._pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
+        self._needs_mask = np.zeros((len(pairs), len(bodies)), dtype=np.bool_)
+        for p, needed in enumerate(self._needs):
+            self._needs_mask[p, sorted(needed)] = True
+        self._active = np.zeros(len(pairs), dtype=np.int64)
+        self.G, self.h = np.zeros((len(pairs), model.nv)), np.zeros(len(pairs))
+        self._native_data: mujoco.MjData | None = None
+        self._native: tuple[Any, ...] = ()
 
     def warm_up(self, data: mujoco.MjData) -> None:
         """Run the compiled kernels once, at a configuration whose kinematics are computed, on arrays of the
@@ -180,23 +193,69 @@ class TableClearance(mink.CollisionAvoidanceLimit):
             np.zeros(1, dtype=np.int64), self._witness, self._dist, self._slots, self._sides_moving, data.xpos,
             self._bodies_arr, self._body_jac, self.gain, self.minimum_distance_from_collisions, G, h,
         )  # fmt: skip
+        if self.native:
+            self.rows_at(data)
 
     def _broadphase_survivors(self, data: mujoco.MjData) -> np.ndarray:
         if self._box < 0:
             return super()._broadphase_survivors(data)  # type: ignore[no-any-return]
-        if self._box_top is None:  # the box is static: its pose is the same in every configuration
-            up = data.geom_xmat[self._box][2::3].copy()  # its local z axis in the world frame
-            top = float(up @ data.geom_xpos[self._box]) + self.model.geom_size[self._box, 2]
-            self._box_top = (up, top + self.collision_detection_distance)
-        up, reach = self._box_top
+        up, reach = self._box_top if self._box_top is not None else self._find_box_top(data)
         out = self._survivors
         count = kernels.lowest_below(
             data.geom_xpos, data.geom_xmat, self._box_other, up, self._aabb_center, self._aabb_half, reach, out
         )
         return out[:count]
 
+    def _find_box_top(self, data: mujoco.MjData) -> tuple[np.ndarray, float]:
+        """The box's top face from a data whose kinematics are computed: its normal, and the height along it
+        that a geom's lowest point must be under to be in range. The box is static: its pose is the same in
+        every configuration."""
+        up = data.geom_xmat[self._box][2::3].copy()  # its local z axis in the world frame
+        top = float(up @ data.geom_xpos[self._box]) + self.model.geom_size[self._box, 2]
+        self._box_top = (up, top + self.collision_detection_distance)
+        return self._box_top
+
+    def _bind(self, data: mujoco.MjData) -> tuple[Any, ...]:
+        """The arguments of `kernels.table_rows` for one data (a solver's own: bound once)."""
+        if self._box_top is None:
+            mujoco.mj_kinematics(self.model, data)
+            self._find_box_top(data)
+        assert self._box_top is not None
+        up, reach = self._box_top
+        broadphase = (data.geom_xpos, data.geom_xmat, self._box_other, up, self._aabb_center, self._aabb_half, reach,
+                      self._survivors)  # fmt: skip
+        self._native_data = data
+        self._native = (
+            mjnative.ADDRESSES, mjnative.address(self.model), mjnative.address(data), data.qpos, broadphase,
+            self._pairs, self.collision_detection_distance, self._witness, self._dist, self._needs_mask, self._slots,
+            self._sides_moving, data.xpos, self._bodies_arr, self._body_jac, self.gain,
+            self.minimum_distance_from_collisions, self._active, self.G, self.h,
+        )  # fmt: skip
+        return self._native
+
+    def rows_at(
+        self,
+        data: mujoco.MjData,
+        sync: tuple[np.ndarray, np.ndarray] | None = None,
+        step: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[int, bool]:
+        """The rows at data's configuration, into G[:m] and h[:m], in one compiled call (`kernels.table_rows`:
+        the rows of `compute_qp_inequalities`, to the bit); only where `native`. sync: (q_arm, its qpos
+        addresses) set first and the kinematics computed; step: (a step of the arm dofs, their dof addresses)
+        checked against the rows. Returns m and whether the step satisfies them (true without a step)."""
+        native = self._native if data is self._native_data else self._bind(data)
+        calls, model, data_at, qpos, *rest = native
+        q_arm, qadr = sync if sync is not None else (_NO_VALUES, _NO_INDICES)
+        dq, arm_v = step if step is not None else (_NO_VALUES, _NO_INDICES)
+        return kernels.table_rows(calls, model, data_at, sync is not None, qpos, qadr, q_arm, *rest, dq, arm_v)  # type: ignore[call-arg, no-any-return]
+
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
         model, data = self.model, configuration.data
+        if self.native:
+            m, _ = self.rows_at(data)
+            if not m:
+                return mink.Constraint(G=_NO_ROWS[model.nv], h=np.zeros(0))
+            return mink.Constraint(G=self.G[:m].copy(), h=self.h[:m].copy())
         far = self.collision_detection_distance
         pairs, witness_rows, dist = self._pair_list, self._witness_rows, self._dist
         active = []
@@ -336,6 +395,9 @@ class IKSolver:
         )  # fmt: skip
         self._arm_qadr = np.ascontiguousarray(self.arm_q, dtype=np.int64)
         self._arm_dof = np.ascontiguousarray(arm_v, dtype=np.int64)
+        # The table alone near the table (the rule): its rows come from its compiled path (`TableClearance.rows_at`).
+        table = self.near_limits[0] if len(self.near_limits) == 1 else None
+        self._table = table if isinstance(table, TableClearance) and table.native else None
         self._near_z = TABLE_TOP_Z + NEAR_TABLE_M if self.near_limits else -math.inf
         # The last solve: target position and rotation, q in, q out, the step's largest joint motion.
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None = None
@@ -545,11 +607,18 @@ def _solve_group(problems: list[IKProblem]) -> list[np.ndarray]:
     solved_by_qp = [False] * n
     for k in np.flatnonzero(flags).tolist() if flagged else ():
         solver, q_arm = problems[k][0], problems[k][1]
-        rows = None
+        rows, holds = None, True
         if flags[k] & kernels.NEAR:
-            solver._sync(q_arm)  # mj_geomDistance reads the geoms' poses from the solver's MjData
-            rows = solver._clearance_rows(dt)
-        if flags[k] & kernels.BOUND or (rows is not None and not _satisfies(rows, q_out[k] - q_arms[k], first._arm_v)):
+            table = solver._table
+            if table is not None:  # the kinematics, the rows and their check in one compiled call
+                sync, step = (q_arm, solver._arm_qadr), (q_out[k] - q_arms[k], solver._arm_dof)
+                m, holds = table.rows_at(solver.configuration.data, sync, step)
+                rows = (table.G[:m], table.h[:m]) if m else None
+            else:
+                solver._sync(q_arm)  # mj_geomDistance reads the geoms' poses from the solver's MjData
+                rows = solver._clearance_rows(dt)
+                holds = rows is None or _satisfies(rows, q_out[k] - q_arms[k], first._arm_v)
+        if flags[k] & kernels.BOUND or not holds:
             q_out[k] = q_arm + solver._solve_qp(H[k], c[k], lower[k], upper[k], rows)[first._arm_v]
             steps[k] = np.abs(q_out[k] - q_arms[k]).max()
             solved_by_qp[k] = True

@@ -3,8 +3,9 @@
 On arrays of 3 to 30 values each numpy call costs 1-5 us, far more than its arithmetic: a session's IK step
 was a dozen such calls for its objective, and some twenty more for the clearance rows near the table; its
 pose filters and target some thirty Python float operations. These kernels do the same arithmetic in one
-compiled call each. They take plain arrays (views of MjData fields, the solvers' and mappings' own buffers)
-and call no MuJoCo function, so numba caches them on disk: a process loads them in milliseconds once compiled.
+compiled call each. They take plain arrays (views of MjData fields, the solvers' and mappings' own buffers);
+the one that calls MuJoCo (`table_rows`) gets the C functions' addresses and the mjModel* and mjData* as
+arguments (`mjnative`), so numba caches them all on disk: a process loads them in milliseconds once compiled.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from typing import Any, TypeVar, cast
 import mujoco
 import numpy as np
 from numba import njit
+
+from vrx_sim.control import mjnative
 
 MJ_MINVAL = float(mujoco.mjMINVAL)  # below this a normal is degenerate (mju_normalize3 gives the x axis)
 
@@ -113,6 +116,83 @@ def clearance_rows(
                     c0 * jac[0, v] + c1 * jac[1, v] + c2 * jac[2, v] + c3 * jac[3, v] + c4 * jac[4, v] + c5 * jac[5, v]
                 )
         h[j] = gain * (d - minimum_distance)
+
+
+@_kernel
+def table_rows(
+    calls: np.ndarray,
+    model: int,
+    data: int,
+    sync: bool,
+    qpos: np.ndarray,
+    arm_qadr: np.ndarray,
+    q_arm: np.ndarray,
+    broadphase: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray],
+    pairs: np.ndarray,
+    far: float,
+    witness: np.ndarray,
+    dist: np.ndarray,
+    needs: np.ndarray,
+    slots: np.ndarray,
+    moving: np.ndarray,
+    xpos: np.ndarray,
+    bodies: np.ndarray,
+    body_jac: np.ndarray,
+    gain: float,
+    minimum_distance: float,
+    active: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    dq: np.ndarray,
+    arm_v: np.ndarray,
+) -> tuple[int, bool]:
+    """The table clearance rows of one configuration, in one call: what `TableClearance` computes pair by pair
+    through the bindings, with the same MuJoCo functions in the same order (the same rows, to the bit).
+
+    With `sync`, first the forward kinematics at q_arm (qpos[arm_qadr] = q_arm, mj_kinematics, mj_comPos on the
+    IK model's data). Then `lowest_below` (broadphase: its arguments, survivors last), mj_geomDistance for each
+    survivor (pairs[p]: its geoms) into witness[p] and dist[p], kept where in range (closer than far) into
+    active; mj_jacBody for each body slot that a kept pair needs (needs[p, slot]); `clearance_rows` into G and h.
+    Returns the number of rows m (G[:m], h[:m]) and whether the step dq of the arm dofs arm_v satisfies them
+    (G[:, arm_v] dq <= h; true for an empty dq)."""
+    if sync:
+        for i in range(arm_qadr.shape[0]):
+            qpos[arm_qadr[i]] = q_arm[i]
+        mjnative.model_data(calls[mjnative.KINEMATICS], model, data)
+        mjnative.model_data(calls[mjnative.COM_POS], model, data)
+    geom_xpos, geom_xmat, others, up, aabb_center, aabb_half, reach, survivors = broadphase
+    count = lowest_below(geom_xpos, geom_xmat, others, up, aabb_center, aabb_half, reach, survivors)
+    m = 0
+    distance = calls[mjnative.GEOM_DISTANCE]
+    for s in range(count):
+        p = survivors[s]
+        d = mjnative.geom_distance(distance, model, data, pairs[p, 0], pairs[p, 1], far, witness[p].ctypes.data)
+        if abs(d - far) >= 1e-12:
+            dist[p] = d
+            active[m] = p
+            m += 1
+    if m == 0:
+        return 0, True
+    jacobian = calls[mjnative.JAC_BODY]
+    for k in range(bodies.shape[0]):
+        needed = False
+        for j in range(m):
+            if needs[active[j], k]:
+                needed = True
+                break
+        if needed:
+            at = body_jac[k].ctypes.data
+            mjnative.jac_body(jacobian, model, data, at, at + 3 * body_jac.shape[2] * 8, bodies[k])
+    clearance_rows(active[:m], witness, dist, slots, moving, xpos, bodies, body_jac, gain, minimum_distance, G, h)
+    for j in range(m):
+        if dq.shape[0] == 0:
+            break
+        total = 0.0
+        for i in range(arm_v.shape[0]):
+            total += G[j, arm_v[i]] * dq[i]
+        if not total <= h[j]:
+            return m, False
+    return m, True
 
 
 # ---- the IK frame task's objective ----------------------------------------------------------------------------

@@ -1,0 +1,138 @@
+"""MuJoCo's C functions, called from compiled kernels by address.
+
+A kernel that calls MuJoCo through the Python bindings pays the interpreter and the bindings' argument checks on
+every call: near the table an IK step made some twenty such calls (mj_geomDistance per pair in range,
+mj_jacBody per body), 1.5-3 us each for a fraction of that in C. These intrinsics call the very same C functions
+from numba code. The function's address and the mjModel* and mjData* are arguments (`ADDRESSES`, `address`),
+never constants compiled in, so the kernels that use them stay cacheable on disk like the others.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+from vrx_sim.errors import ConfigurationError
+
+_FUNCTIONS = ("mj_geomDistance", "mj_jacBody", "mj_kinematics", "mj_comPos")
+GEOM_DISTANCE, JAC_BODY, KINEMATICS, COM_POS = range(len(_FUNCTIONS))  # their slots in ADDRESSES
+
+
+def _library() -> ctypes.CDLL:
+    """The shared library the bindings loaded (the same file, so dlopen returns the same instance)."""
+    folder = Path(mujoco.__file__).parent
+    found = sorted(folder.glob("libmujoco*")) + sorted(folder.glob("mujoco.dll"))
+    if not found:
+        raise ConfigurationError(f"MuJoCo's shared library is not in {folder}: reinstall the mujoco package")
+    lib = ctypes.CDLL(str(found[0]))
+    lib.mj_versionString.restype = ctypes.c_char_p
+    loaded = lib.mj_versionString().decode()
+    if loaded != mujoco.mj_versionString():
+        raise ConfigurationError(f"{found[0]} is MuJoCo {loaded}, the bindings are {mujoco.mj_versionString()}")
+    return lib
+
+
+_LIB = _library()
+ADDRESSES = np.array([ctypes.cast(getattr(_LIB, name), ctypes.c_void_p).value for name in _FUNCTIONS], dtype=np.int64)
+
+
+def address(obj: mujoco.MjModel | mujoco.MjData) -> int:
+    """The mjModel* or mjData* behind a bindings object (valid while the object lives)."""
+    return int(obj._address)
+
+
+_VOID = ir.VoidType()
+_DOUBLE = ir.DoubleType()
+_PTR = ir.IntType(8).as_pointer()
+_DOUBLES = _DOUBLE.as_pointer()
+_INT = ir.IntType(32)
+
+
+def _integers(*tys: Any) -> bool:
+    return all(isinstance(t, types.Integer) for t in tys)
+
+
+def _pointer(context: Any, builder: Any, value: Any, ty: Any, to: ir.Type) -> Any:
+    return builder.inttoptr(context.cast(builder, value, ty, types.uint64), to)
+
+
+def _int(context: Any, builder: Any, value: Any, ty: Any) -> Any:
+    return context.cast(builder, value, ty, types.int32)
+
+
+def _call(builder: Any, fn: Any, ret: ir.Type, params: list[ir.Type], values: list[Any]) -> Any:
+    target = builder.inttoptr(fn, ir.FunctionType(ret, params).as_pointer())
+    return builder.call(target, values)
+
+
+def _geom_distance(typingctx: Any, fn: Any, m: Any, d: Any, g1: Any, g2: Any, distmax: Any, fromto: Any) -> Any:
+    """mj_geomDistance(m, d, g1, g2, distmax, fromto): `fn` its address, m, d and fromto addresses."""
+    if not (_integers(fn, m, d, g1, g2, fromto) and isinstance(distmax, types.Float)):
+        return None
+    sig = types.float64(fn, m, d, g1, g2, distmax, fromto)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        t = signature.args
+        values = [
+            _pointer(context, builder, args[1], t[1], _PTR),
+            _pointer(context, builder, args[2], t[2], _PTR),
+            _int(context, builder, args[3], t[3]),
+            _int(context, builder, args[4], t[4]),
+            context.cast(builder, args[5], t[5], types.float64),
+            _pointer(context, builder, args[6], t[6], _DOUBLES),
+        ]
+        fn_value = context.cast(builder, args[0], t[0], types.uint64)
+        return _call(builder, fn_value, _DOUBLE, [_PTR, _PTR, _INT, _INT, _DOUBLE, _DOUBLES], values)
+
+    return sig, codegen
+
+
+def _jac_body(typingctx: Any, fn: Any, m: Any, d: Any, jacp: Any, jacr: Any, body: Any) -> Any:
+    """mj_jacBody(m, d, jacp, jacr, body): `fn` its address, m, d, jacp and jacr addresses."""
+    if not _integers(fn, m, d, jacp, jacr, body):
+        return None
+    sig = types.void(fn, m, d, jacp, jacr, body)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        t = signature.args
+        values = [
+            _pointer(context, builder, args[1], t[1], _PTR),
+            _pointer(context, builder, args[2], t[2], _PTR),
+            _pointer(context, builder, args[3], t[3], _DOUBLES),
+            _pointer(context, builder, args[4], t[4], _DOUBLES),
+            _int(context, builder, args[5], t[5]),
+        ]
+        fn_value = context.cast(builder, args[0], t[0], types.uint64)
+        _call(builder, fn_value, _VOID, [_PTR, _PTR, _DOUBLES, _DOUBLES, _INT], values)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+def _model_data(typingctx: Any, fn: Any, m: Any, d: Any) -> Any:
+    """A void function of (m, d), such as mj_kinematics or mj_comPos: `fn` its address."""
+    if not _integers(fn, m, d):
+        return None
+    sig = types.void(fn, m, d)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        t = signature.args
+        values = [_pointer(context, builder, args[1], t[1], _PTR), _pointer(context, builder, args[2], t[2], _PTR)]
+        _call(builder, context.cast(builder, args[0], t[0], types.uint64), _VOID, [_PTR, _PTR], values)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+# Called from compiled code only (numba types the arguments); typed here as what they are to a kernel.
+geom_distance: Callable[..., float] = intrinsic(_geom_distance)
+jac_body: Callable[..., None] = intrinsic(_jac_body)
+model_data: Callable[..., None] = intrinsic(_model_data)
