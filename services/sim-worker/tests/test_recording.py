@@ -35,6 +35,7 @@ from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
 from vrx_sim.recording import Trajectory, TrajectoryError, TrajectoryWriter, read_summary, read_trajectory
 from vrx_sim.recording import writer as recording_writer
+from vrx_sim.recording.ticks import sim_arrays
 
 NQ, NV, NU, NMOCAP = 50, 45, 9, 1
 TICKS = 300
@@ -712,7 +713,9 @@ def test_sim_ticks_write_the_bytes_of_their_messages(
     monkeypatch.setattr(recording_writer, "_INITIAL_CHUNK_BYTES", 64)  # every buffer and index grows
     monkeypatch.setattr(recording_writer, "_INITIAL_INDEX_ROWS", 1)
     data = mujoco.MjData(model)
-    arrays = (data.qpos, data.qvel, data.act, data.ctrl, data.mocap_pos.reshape(-1), data.mocap_quat.reshape(-1))
+    arrays = sim_arrays(
+        (data.qpos, data.qvel, data.act, data.ctrl, data.mocap_pos.reshape(-1), data.mocap_quat.reshape(-1))
+    )
     phases = ["", "reach", "grasp \u00e9"]
     fast = TrajectoryWriter(tmp_path / "fast.mcap", HEADER, MODEL_MJB_ZST, MODEL_XML, flush_interval_ticks=4)
     slow = TrajectoryWriter(tmp_path / "slow.mcap", HEADER, MODEL_MJB_ZST, MODEL_XML, flush_interval_ticks=4)
@@ -757,6 +760,22 @@ def test_sim_ticks_write_the_bytes_of_their_messages(
     traj = read_trajectory(tmp_path / "fast.mcap")
     assert len(traj) == len(ticks) and traj.tick.tolist() == [tick for tick, _ in ticks]
     assert np.array_equal(bits(traj.qvel[:, 0]), bits(np.full(len(ticks), np.nan)))
+
+
+def test_sim_arrays_take_only_what_the_compiled_writer_reads() -> None:
+    """The writer reads the arrays through their addresses: anything but six 1-D contiguous float64 arrays is
+    refused with what was wrong, before an address is taken."""
+    good = [np.zeros(3) for _ in range(6)]
+    table = sim_arrays(tuple(good)).table
+    assert table.tolist() == [[a.ctypes.data, 3] for a in good]
+    with pytest.raises(ValueError, match="six arrays"):
+        sim_arrays(tuple(good[:5]))
+    with pytest.raises(ValueError, match=r"mocap_quat is float64 \(2, 4\)"):  # not flattened
+        sim_arrays((*good[:5], np.zeros((2, 4))))
+    with pytest.raises(ValueError, match="mocap_quat is float32"):
+        sim_arrays((*good[:5], np.zeros(3, dtype=np.float32)))
+    with pytest.raises(ValueError, match=r"qpos is float64 \(3,\), not contiguous"):
+        sim_arrays((np.zeros(6)[::2], *good[1:]))
 
 
 def test_inputs_that_came_as_bytes_are_recorded_as_they_came(tmp_path: Path) -> None:

@@ -33,7 +33,7 @@ class SimBenchResult:
     task: str
     mode: str
     sessions: int
-    ticks_per_session: int
+    ticks_per_session: int | None  # None: whole episodes
     raw_tick_us: float  # bare mj_step x substeps, same scene, same controls
     session_tick_us: float  # input gate + mapping + IK + physics + task + recording
     ratio: float

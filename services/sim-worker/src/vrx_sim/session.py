@@ -26,6 +26,7 @@ from vrx_sim.files import FileDigest, fsync_path
 from vrx_sim.physics import CheckedStepper, clear_warnings
 from vrx_sim.protowire import as_uint8
 from vrx_sim.recording import TrajectoryWriter
+from vrx_sim.recording.ticks import sim_arrays
 from vrx_sim.tasks.base import TaskStep
 from vrx_sim.world import World
 
@@ -128,13 +129,8 @@ class SimSession:
         self.timings = TickTimings()
         self._recorded_seq = -1
         data = self.data  # views of the recorded state: MjData's buffers stay where they are
-        self._state_arrays = (
-            data.qpos,
-            data.qvel,
-            data.act,
-            data.ctrl,
-            data.mocap_pos.reshape(-1),
-            data.mocap_quat.reshape(-1),
+        self._state_arrays = sim_arrays(
+            (data.qpos, data.qvel, data.act, data.ctrl, data.mocap_pos.reshape(-1), data.mocap_quat.reshape(-1))
         )
         # The task's phase names as UTF-8, for the compiled writers of the recording and the rendered state.
         self.phase_names_utf8 = [as_uint8(name.encode()) for name in self.task.phases]

@@ -17,7 +17,8 @@ import mink
 import mujoco
 import numpy as np
 
-from vrx_sim.control import kernels, mjnative
+from vrx_sim import mjnative
+from vrx_sim.control import kernels
 from vrx_sim.robots.description import RobotDescription, load_description
 from vrx_sim.robots.loader import robot_spec
 from vrx_sim.scene import TABLE_CENTER, TABLE_GEOM, TABLE_HALF, TABLE_TOP_Z

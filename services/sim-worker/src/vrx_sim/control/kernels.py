@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from vrx_sim.control import mjnative
+from vrx_sim import mjnative
 
 MJ_MINVAL = float(mujoco.mjMINVAL)  # below this a normal is degenerate (mju_normalize3 gives the x axis)
 

@@ -15,9 +15,13 @@ equal to its default left out; tests hold the two equal.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
+from numba.np.numpy_support import carray
 
+from vrx_sim.mjnative import voidptr
 from vrx_sim.protowire import (
     WIRE_FIXED64,
     WIRE_LEN,
@@ -50,6 +54,28 @@ _EPISODE_TIME_TAG, _INPUT_SEQ_TAG = 6 << 3 | WIRE_FIXED64, 7 << 3 | WIRE_VARINT
 # Bytes of one SimState and TaskStatus beyond their arrays' and phase name's: tags, varints, two doubles.
 _STATE_SLACK = 2 * 11 + 9 + 6 * 11
 _STATUS_SLACK = 4 * 11 + 2 * 9 + 2 * 11
+
+
+class SimArrays(NamedTuple):
+    """MjData's recorded arrays (qpos, qvel, act, ctrl, and mocap_pos and mocap_quat flattened: 1-D float64
+    views) and their table for `put_sim_tick` (a row of address and length each). The table is valid while the
+    arrays live: this tuple holds both."""
+
+    arrays: tuple[np.ndarray, ...]
+    table: np.ndarray
+
+
+_STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat")
+
+
+def sim_arrays(arrays: tuple[np.ndarray, ...]) -> SimArrays:
+    if len(arrays) != 6:
+        raise ValueError(f"a SimState has six arrays (qpos, qvel, act, ctrl, mocap_pos, mocap_quat), not {len(arrays)}")
+    for name, a in zip(_STATE_FIELDS, arrays, strict=True):
+        if a.dtype != np.float64 or a.ndim != 1 or not a.flags.c_contiguous:
+            how = "" if a.flags.c_contiguous else ", not contiguous"
+            raise ValueError(f"{name} is {a.dtype} {a.shape}{how}: recorded arrays are 1-D contiguous float64 views")
+    return SimArrays(tuple(arrays), np.array([[a.ctypes.data, a.shape[0]] for a in arrays], dtype=np.int64))
 
 
 @njit(cache=True)
@@ -120,39 +146,33 @@ def put_sim_tick(
     seq: int,
     tick: int,
     time: float,
-    qpos: np.ndarray,
-    qvel: np.ndarray,
-    act: np.ndarray,
-    ctrl: np.ndarray,
-    mocap_pos: np.ndarray,
-    mocap_quat: np.ndarray,
+    state: np.ndarray,
     phase: int,
     phase_name: np.ndarray,
-    grasped: bool,
-    success: bool,
+    grasped: int,
+    success: int,
     episode_time: float,
     input_seq: int,
     operator_input: np.ndarray,
-    has_input: bool,
+    has_input: int,
 ) -> int:
-    """One tick's records from MjData's arrays (1-D views: mocap_pos and mocap_quat flattened) and the task's
-    status: SimState, TaskStatus and, with `has_input`, the operator input's wire bytes. Returns WRITTEN, DUE
-    (written; the chunk is due to close) or NO_ROOM (nothing written: grow the buffer or close the chunk)."""
+    """One tick's records from MjData's arrays (`SimArrays.table`: fields 3-8 of the SimState) and the task's
+    status: SimState, TaskStatus and, with `has_input`, the operator input's wire bytes. The flags are ints
+    (0 or 1: numba takes a bool argument by a slower path). Returns WRITTEN, DUE (written; the chunk is due to
+    close) or NO_ROOM (nothing written: grow the buffer or close the chunk)."""
     pos = counts[CHUNK_BYTES]
-    values = qpos.shape[0] + qvel.shape[0] + act.shape[0] + ctrl.shape[0] + mocap_pos.shape[0] + mocap_quat.shape[0]
+    values = 0
+    for f in range(state.shape[0]):
+        values += state[f, 1]
     need = 3 * MESSAGE_HEADER + 8 * values + _STATE_SLACK + _STATUS_SLACK + phase_name.shape[0]
     need += operator_input.shape[0]
-    if not _room(out, counts, tick_index, input_index, pos + need, has_input):
+    if not _room(out, counts, tick_index, input_index, pos + need, has_input != 0):
         return NO_ROOM
     at = pos
     p = put_varint_field(out, at + MESSAGE_HEADER, _TICK_TAG, tick)
     p = put_double_field(out, p, _TIME_TAG, time)
-    p = put_packed_doubles(out, p, 3, qpos)
-    p = put_packed_doubles(out, p, 4, qvel)
-    p = put_packed_doubles(out, p, 5, act)
-    p = put_packed_doubles(out, p, 6, ctrl)
-    p = put_packed_doubles(out, p, 7, mocap_pos)
-    p = put_packed_doubles(out, p, 8, mocap_quat)
+    for f in range(state.shape[0]):
+        p = put_packed_doubles(out, p, 3 + f, carray(voidptr(state[f, 0]), (state[f, 1],), np.float64))
     _frame(out, at, p, channels[STATE], seq, log_time)
     mid = p
     p = put_varint_field(out, mid + MESSAGE_HEADER, _TICK_TAG, tick)

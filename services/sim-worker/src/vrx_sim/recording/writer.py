@@ -410,7 +410,7 @@ class TrajectoryWriter:
         log_time_ns: int,
         tick: int,
         time_s: float,
-        arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        state: ticks.SimArrays,
         phase: int,
         phase_name: np.ndarray,
         grasped: bool,
@@ -419,18 +419,17 @@ class TrajectoryWriter:
         input_seq: int,
         operator_input: np.ndarray | None,
     ) -> None:
-        """Records one tick of a simulation: the SimState from MjData's arrays (qpos, qvel, act, ctrl, and
-        mocap_pos and mocap_quat flattened: 1-D views), the TaskStatus from its values (the phase name as UTF-8
+        """Records one tick of a simulation: the SimState from MjData's arrays (`ticks.sim_arrays` of qpos, qvel,
+        act, ctrl, and mocap_pos and mocap_quat flattened), the TaskStatus from its values (the phase name as UTF-8
         bytes), the operator input from its wire bytes (None: no new input). Hot path: one compiled call
         (`ticks.put_sim_tick`), the bytes `write_tick` writes for the same messages."""
         if self._closed:
             self._check_open()
         chunk = self._chunk
-        qpos, qvel, act, ctrl, mocap_pos, mocap_quat = arrays
-        has_input = operator_input is not None
+        has_input = 0 if operator_input is None else 1
         payload = operator_input if operator_input is not None else _NO_BYTES
-        values = (self._ticks, tick, time_s, qpos, qvel, act, ctrl, mocap_pos, mocap_quat, phase, phase_name,
-                  grasped, success, episode_time, input_seq, payload, has_input)  # fmt: skip
+        values = (self._ticks, tick, time_s, state.table, phase, phase_name, 1 if grasped else 0,
+                  1 if success else 0, episode_time, input_seq, payload, has_input)  # fmt: skip
         result = ticks.put_sim_tick(chunk.buffer, chunk.counts, chunk.ticks, chunk.inputs, self._channels, log_time_ns,
                                     *values)  # fmt: skip
         if result == ticks.WRITTEN:

@@ -1,10 +1,14 @@
-"""MuJoCo's C functions, called from compiled kernels by address.
+"""MuJoCo's C functions and memory, reached from compiled kernels by address.
 
 A kernel that calls MuJoCo through the Python bindings pays the interpreter and the bindings' argument checks on
 every call: near the table an IK step made some twenty such calls (mj_geomDistance per pair in range,
 mj_jacBody per body), 1.5-3 us each for a fraction of that in C. These intrinsics call the very same C functions
 from numba code. The function's address and the mjModel* and mjData* are arguments (`ADDRESSES`, `address`),
 never constants compiled in, so the kernels that use them stay cacheable on disk like the others.
+
+`voidptr` turns an address into a pointer for numba.carray: a kernel given a table of (address, length) rows
+reads MjData's arrays from one int64 array instead of one argument each (a compiled call pays ~0.15-0.3 us for
+each array it is passed: a recorded tick passed six).
 """
 
 from __future__ import annotations
@@ -132,7 +136,19 @@ def _model_data(typingctx: Any, fn: Any, m: Any, d: Any) -> Any:
     return sig, codegen
 
 
+def _voidptr(typingctx: Any, value: Any) -> Any:
+    """An address (an integer) as a void pointer."""
+    if not _integers(value):
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return _pointer(context, builder, args[0], signature.args[0], _PTR)
+
+    return types.voidptr(value), codegen
+
+
 # Called from compiled code only (numba types the arguments); typed here as what they are to a kernel.
 geom_distance: Callable[..., float] = intrinsic(_geom_distance)
 jac_body: Callable[..., None] = intrinsic(_jac_body)
 model_data: Callable[..., None] = intrinsic(_model_data)
+voidptr: Callable[..., Any] = intrinsic(_voidptr)
