@@ -16,6 +16,7 @@ from vrx_sim.control.mapping import (
     HANDLE_SPEED,
     WORKSPACE_HIGH,
     WORKSPACE_LOW,
+    Actuators,
     ControlConfig,
     ControlMapping,
 )
@@ -528,3 +529,30 @@ def test_mapping_keeps_the_fingers_above_the_table_when_the_hand_pushes_through_
         nearest = min(nearest, *(mujoco.mj_geomDistance(model, data, g, table, 0.1, None) for g in fingers))
     assert m.target_pos[2] == pytest.approx(TABLE_TOP_Z + world.robot.min_tcp_height)
     assert nearest > 0.0
+
+
+def test_actuate_writes_the_command_into_the_actuators_controls(world: World, make_mapping) -> None:
+    """`actuate` (one compiled call) is `command` written into MjData.ctrl: the arm joints clipped to their
+    limits (a NaN passed on, for the physics' checks to stop), the gripper's opening as its setpoint between
+    closed and open, clipped to each gripper actuator's range; the other controls untouched."""
+    ix, desc = world.index, world.robot
+    arm, grip = np.asarray(ix.arm_ctrl, dtype=np.int64), np.asarray(ix.gripper_ctrl, dtype=np.int64)
+    low, high = ix.ctrl_low[grip].astype(float), ix.ctrl_high[grip].astype(float)
+    actuators = Actuators(arm, grip, low, high)
+    m = make_mapping("handle")
+    rng = np.random.default_rng(4)
+    for gripper in (0.0, 0.3, 1.0, 1.7, -0.5):
+        q = rng.uniform(m.joint_low - 0.5, m.joint_high + 0.5)
+        q[2] = math.nan if gripper == 0.3 else q[2]
+        m.gripper = gripper
+        expected = m.command(q).arm_q
+        ctrl = np.full(world.model.nu, 7.0)
+        m.actuate(q, ctrl, actuators)
+        assert np.array_equal(m.q_cmd, expected, equal_nan=True)
+        assert np.array_equal(ctrl[arm], expected, equal_nan=True)
+        setpoint = desc.gripper_closed + gripper * (desc.gripper_open - desc.gripper_closed)
+        assert np.array_equal(ctrl[grip], np.clip(setpoint, low, high))
+        others = np.setdiff1d(np.arange(world.model.nu), np.concatenate([arm, grip]))
+        assert (ctrl[others] == 7.0).all()
+    with pytest.raises(ValueError, match="one per joint"):
+        m.actuate(q, ctrl, Actuators(arm[:-1], grip, low, high))

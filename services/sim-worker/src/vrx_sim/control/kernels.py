@@ -411,25 +411,33 @@ def clip(x: np.ndarray, low: np.ndarray, high: np.ndarray, out: np.ndarray) -> N
 
 
 @_kernel
-def actuate(
-    q: np.ndarray, low: np.ndarray, high: np.ndarray, q_cmd: np.ndarray, gripper_open: float, closed: float,
-    opened: float, ctrl: np.ndarray, arm_ctrl: np.ndarray, gripper_ctrl: np.ndarray, gripper_low: np.ndarray,
-    gripper_high: np.ndarray,
-) -> None:  # fmt: skip
-    """A tick's command into the actuators' controls: the arm joints q clipped to [low, high] (as `clip`) into
-    q_cmd and ctrl[arm_ctrl]; the gripper's opening (0 closed, 1 open) as the position between the closed and
-    the open setpoint, clipped to each gripper actuator's range, into ctrl[gripper_ctrl]."""
-    clip(q, low, high, q_cmd)
-    for i in range(q_cmd.shape[0]):
-        ctrl[arm_ctrl[i]] = q_cmd[i]
+def actuate(q: np.ndarray, q_cmd: np.ndarray, gripper_open: float, ctrl: np.ndarray, where: np.ndarray,
+            limits: np.ndarray) -> None:  # fmt: skip
+    """A tick's command into the actuators' controls. where: the arm's n actuators (one per joint of q), then
+    the gripper's k; limits: the arm joints' lower (n) and upper (n) limits, the gripper's closed and open
+    setpoints, its actuators' lower (k) and upper (k) control limits (`mapping.Actuators.packed`: two arrays
+    instead of nine, each argument of a compiled call costing its own). The arm joints q clipped to their
+    limits (as `clip`) into q_cmd and ctrl; the gripper's opening (0 closed, 1 open) as the position between
+    the closed and the open setpoint, clipped to each gripper actuator's range."""
+    n = q.shape[0]
+    k = where.shape[0] - n
+    for i in range(n):
+        v = q[i]
+        if v < limits[i]:
+            v = limits[i]
+        elif v > limits[n + i]:
+            v = limits[n + i]
+        q_cmd[i] = v
+        ctrl[where[i]] = v
+    closed, opened = limits[2 * n], limits[2 * n + 1]
     value = closed + gripper_open * (opened - closed)
-    for k in range(gripper_ctrl.shape[0]):
+    for j in range(k):
         v = value
-        if v < gripper_low[k]:
-            v = gripper_low[k]
-        elif v > gripper_high[k]:
-            v = gripper_high[k]
-        ctrl[gripper_ctrl[k]] = v
+        if v < limits[2 * n + 2 + j]:
+            v = limits[2 * n + 2 + j]
+        elif v > limits[2 * n + 2 + k + j]:
+            v = limits[2 * n + 2 + k + j]
+        ctrl[where[n + j]] = v
 
 
 # ---- the kinematics of the chain to the end-effector site, and whole IK steps ------------------------------
@@ -716,6 +724,11 @@ def quaternion_filter(
 
 
 POSE_STATE = 2 + 2 * 3 + QUAT_STATE + 7  # a tracked pose's filters, then its filtered pose (position, quaternion)
+# `follow_pose`'s one array: the raw pose (7), the filters' state (POSE_STATE), the anchor (15), the workspace (8).
+FOLLOW_RAW, FOLLOW_STATE = 0, 7
+FOLLOW_ANCHOR = FOLLOW_STATE + POSE_STATE
+FOLLOW_WORKSPACE = FOLLOW_ANCHOR + 15
+FOLLOW_SIZE = FOLLOW_WORKSPACE + 8
 POSITION_FILTER = (2.0, 10.0, 1.0)  # min cut-off (Hz), beta (Hz per m/s), derivative cut-off (Hz)
 ORIENTATION_FILTER = (2.0, 2.0)  # min cut-off (Hz), beta (Hz per unit of quaternion rate)
 FILTER, SMOOTH, ANCHOR = 1, 2, 4  # the mode bits of `follow_pose`
@@ -723,12 +736,9 @@ FILTER, SMOOTH, ANCHOR = 1, 2, 4  # the mode bits of `follow_pose`
 
 @_kernel
 def follow_pose(
-    raw: np.ndarray,
+    follow: np.ndarray,
     t: float,
     mode: int,
-    state: np.ndarray,
-    anchor: np.ndarray,
-    workspace: np.ndarray,
     target_pos: np.ndarray,
     target_rot: np.ndarray,
     pos_out: np.ndarray,
@@ -740,7 +750,12 @@ def follow_pose(
     pos_out and rot_out (3x3). mode bits: FILTER filters this frame (each input frame once: a tick without a
     new frame reuses the filtered pose kept in state), SMOOTH uses the filtered pose (else the raw one),
     ANCHOR takes the anchor here (p0, e0 and R0^T E0 into anchor's 15 values). workspace is (low (3), high
-    (3), max_step, scale)."""
+    (3), max_step, scale). follow holds raw, state, anchor and workspace, at the FOLLOW_* offsets (one array
+    instead of four: each argument of a compiled call costs its own)."""
+    raw = follow[FOLLOW_RAW : FOLLOW_RAW + 7]
+    state = follow[FOLLOW_STATE : FOLLOW_STATE + POSE_STATE]
+    anchor = follow[FOLLOW_ANCHOR : FOLLOW_ANCHOR + 15]
+    workspace = follow[FOLLOW_WORKSPACE : FOLLOW_WORKSPACE + 8]
     filtered = state[POSE_STATE - 7 :]
     if mode & FILTER:
         pos_filter, quat_filter = POSITION_FILTER, ORIENTATION_FILTER

@@ -94,6 +94,17 @@ class Actuators(NamedTuple):
     gripper_low: np.ndarray
     gripper_high: np.ndarray
 
+    def packed(
+        self, joint_low: np.ndarray, joint_high: np.ndarray, closed: float, opened: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The two arrays `kernels.actuate` takes: where (arm then gripper actuators) and limits (the arm joints'
+        lower and upper limits, the gripper's closed and open setpoints, its actuators' lower and upper limits)."""
+        if not (len(self.arm) == len(joint_low) == len(joint_high)):
+            raise ValueError(f"{len(self.arm)} arm actuators for {len(joint_low)} arm joint limits: one per joint")
+        where = np.concatenate([self.arm, self.gripper]).astype(np.int64)
+        limits = [joint_low, joint_high, np.array([closed, opened]), self.gripper_low, self.gripper_high]
+        return where, np.concatenate(limits).astype(np.float64)
+
 
 class ControlMapping:
     """Stateful per-session mapping (clutch anchors, toggles, calibration)."""
@@ -113,6 +124,8 @@ class ControlMapping:
         self.config = config
         self.ik = ik if ik is not None else (IKSolver(desc) if config.arm != "handle" else None)
         self.dt = 0.01
+        self._driven: Actuators | None = None  # the actuators `actuate` writes to, and their packed arrays
+        self._packed: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64), np.zeros(0))
         self.reset(np.asarray(desc.home, dtype=float))
 
     def reset(self, q_arm: np.ndarray) -> None:
@@ -125,11 +138,13 @@ class ControlMapping:
         # kernels.follow_pose: its raw pose, its filters' state and filtered pose, the anchor (the pose and the
         # target where the following began), the workspace box, speed limit and translation scale.
         self._anchored = False
-        self._raw = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-        self._pose_state = np.zeros(kernels.POSE_STATE)
-        self._anchor = np.zeros(15)
+        # All in one array (`kernels.FOLLOW_*`), the raw pose a view of it.
+        self._tracking = np.zeros(kernels.FOLLOW_SIZE)
+        self._raw = self._tracking[kernels.FOLLOW_RAW : kernels.FOLLOW_RAW + 7]
+        self._raw[3] = 1.0
         scale = self.config.translation_scale if self.config.arm == "ik_controller" else 1.0
-        self._workspace = np.concatenate([self._box, [self.desc.max_ee_speed * self.dt, scale]])
+        workspace = np.concatenate([self._box, [self.desc.max_ee_speed * self.dt, scale]])
+        self._tracking[kernels.FOLLOW_WORKSPACE : kernels.FOLLOW_WORKSPACE + 8] = workspace
         self._filtered_seq = self._frame_seq = -1
         self._frame_t = 0.0
         if self.ik is not None:
@@ -167,10 +182,7 @@ class ControlMapping:
             mode |= kernels.FILTER if self.config.smoothing else 0
         mode |= kernels.SMOOTH if self.config.smoothing else 0
         pos, rot = np.empty(3), np.empty((3, 3))
-        kernels.follow_pose(
-            self._raw, self._frame_t, mode, self._pose_state, self._anchor, self._workspace, self.target_pos,
-            self.target_rot, pos, rot,
-        )  # fmt: skip
+        kernels.follow_pose(self._tracking, self._frame_t, mode, self.target_pos, self.target_rot, pos, rot)
         self._anchored = True
         self.target_pos, self.target_rot = pos, rot
 
@@ -240,10 +252,11 @@ class ControlMapping:
     def actuate(self, q_arm: np.ndarray | None, ctrl: np.ndarray, actuators: Actuators) -> None:
         """`command`, written into the actuators' controls (the gripper's opening as its setpoint, clipped to
         the actuators' ranges) in one compiled call: what a session does every tick."""
+        if actuators is not self._driven:  # a session drives one set of actuators: packed once
+            desc = self.desc
+            self._packed = actuators.packed(self.joint_low, self.joint_high, desc.gripper_closed, desc.gripper_open)
+            self._driven = actuators
         q = self.q_cmd if q_arm is None else q_arm
         self.q_cmd = q_cmd = np.empty(q.shape[0])  # a new array each tick, as `command` makes
-        desc = self.desc
-        kernels.actuate(
-            q, self.joint_low, self.joint_high, q_cmd, self.gripper, desc.gripper_closed, desc.gripper_open, ctrl,
-            *actuators,
-        )  # fmt: skip
+        where, limits = self._packed
+        kernels.actuate(q, q_cmd, self.gripper, ctrl, where, limits)
