@@ -48,6 +48,13 @@ _LIB = _library()
 ADDRESSES = np.array([ctypes.cast(getattr(_LIB, name), ctypes.c_void_p).value for name in _FUNCTIONS], dtype=np.int64)
 
 
+if not (hasattr(mujoco.MjModel, "_address") and hasattr(mujoco.MjData, "_address")):  # pragma: no cover
+    raise ConfigurationError(
+        f"mujoco {mujoco.__version__}'s bindings do not expose the mjModel*/mjData* (_address): "
+        "install the version the lock file names"
+    )
+
+
 def address(obj: mujoco.MjModel | mujoco.MjData) -> int:
     """The mjModel* or mjData* behind a bindings object (valid while the object lives)."""
     return int(obj._address)
