@@ -75,72 +75,57 @@ def _pointer(context: Any, builder: Any, value: Any, ty: Any, to: ir.Type) -> An
     return builder.inttoptr(context.cast(builder, value, ty, types.uint64), to)
 
 
-def _int(context: Any, builder: Any, value: Any, ty: Any) -> Any:
-    return context.cast(builder, value, ty, types.int32)
+# The C parameters the intrinsics pass: how each is declared, and how a numba value becomes one.
+_PARAMS: dict[str, tuple[ir.Type, Callable[[Any, Any, Any, Any], Any]]] = {
+    "ptr": (_PTR, lambda context, builder, value, ty: _pointer(context, builder, value, ty, _PTR)),
+    "doubles": (_DOUBLES, lambda context, builder, value, ty: _pointer(context, builder, value, ty, _DOUBLES)),
+    "int": (_INT, lambda context, builder, value, ty: context.cast(builder, value, ty, types.int32)),
+    "double": (_DOUBLE, lambda context, builder, value, ty: context.cast(builder, value, ty, types.float64)),
+}
 
 
-def _call(builder: Any, fn: Any, ret: ir.Type, params: list[ir.Type], values: list[Any]) -> Any:
-    target = builder.inttoptr(fn, ir.FunctionType(ret, params).as_pointer())
-    return builder.call(target, values)
+def _c_call(context: Any, builder: Any, signature: Any, args: Any, ret: ir.Type, params: tuple[str, ...]) -> Any:
+    """The call of the C function at the address args[0] with args[1:] as its params (kinds of `_PARAMS`)."""
+    t = signature.args
+    values = [_PARAMS[kind][1](context, builder, args[i + 1], t[i + 1]) for i, kind in enumerate(params)]
+    function = ir.FunctionType(ret, [_PARAMS[kind][0] for kind in params])
+    fn = builder.inttoptr(context.cast(builder, args[0], t[0], types.uint64), function.as_pointer())
+    return builder.call(fn, values)
 
 
 def _geom_distance(typingctx: Any, fn: Any, m: Any, d: Any, g1: Any, g2: Any, distmax: Any, fromto: Any) -> Any:
     """mj_geomDistance(m, d, g1, g2, distmax, fromto): `fn` its address, m, d and fromto addresses."""
     if not (_integers(fn, m, d, g1, g2, fromto) and isinstance(distmax, types.Float)):
         return None
-    sig = types.float64(fn, m, d, g1, g2, distmax, fromto)
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        t = signature.args
-        values = [
-            _pointer(context, builder, args[1], t[1], _PTR),
-            _pointer(context, builder, args[2], t[2], _PTR),
-            _int(context, builder, args[3], t[3]),
-            _int(context, builder, args[4], t[4]),
-            context.cast(builder, args[5], t[5], types.float64),
-            _pointer(context, builder, args[6], t[6], _DOUBLES),
-        ]
-        fn_value = context.cast(builder, args[0], t[0], types.uint64)
-        return _call(builder, fn_value, _DOUBLE, [_PTR, _PTR, _INT, _INT, _DOUBLE, _DOUBLES], values)
+        return _c_call(context, builder, signature, args, _DOUBLE, ("ptr", "ptr", "int", "int", "double", "doubles"))
 
-    return sig, codegen
+    return types.float64(fn, m, d, g1, g2, distmax, fromto), codegen
 
 
 def _jac_body(typingctx: Any, fn: Any, m: Any, d: Any, jacp: Any, jacr: Any, body: Any) -> Any:
     """mj_jacBody(m, d, jacp, jacr, body): `fn` its address, m, d, jacp and jacr addresses."""
     if not _integers(fn, m, d, jacp, jacr, body):
         return None
-    sig = types.void(fn, m, d, jacp, jacr, body)
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        t = signature.args
-        values = [
-            _pointer(context, builder, args[1], t[1], _PTR),
-            _pointer(context, builder, args[2], t[2], _PTR),
-            _pointer(context, builder, args[3], t[3], _DOUBLES),
-            _pointer(context, builder, args[4], t[4], _DOUBLES),
-            _int(context, builder, args[5], t[5]),
-        ]
-        fn_value = context.cast(builder, args[0], t[0], types.uint64)
-        _call(builder, fn_value, _VOID, [_PTR, _PTR, _DOUBLES, _DOUBLES, _INT], values)
+        _c_call(context, builder, signature, args, _VOID, ("ptr", "ptr", "doubles", "doubles", "int"))
         return context.get_dummy_value()
 
-    return sig, codegen
+    return types.void(fn, m, d, jacp, jacr, body), codegen
 
 
 def _model_data(typingctx: Any, fn: Any, m: Any, d: Any) -> Any:
     """A void function of (m, d), such as mj_kinematics or mj_comPos: `fn` its address."""
     if not _integers(fn, m, d):
         return None
-    sig = types.void(fn, m, d)
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        t = signature.args
-        values = [_pointer(context, builder, args[1], t[1], _PTR), _pointer(context, builder, args[2], t[2], _PTR)]
-        _call(builder, context.cast(builder, args[0], t[0], types.uint64), _VOID, [_PTR, _PTR], values)
+        _c_call(context, builder, signature, args, _VOID, ("ptr", "ptr"))
         return context.get_dummy_value()
 
-    return sig, codegen
+    return types.void(fn, m, d), codegen
 
 
 def _voidptr(typingctx: Any, value: Any) -> Any:

@@ -187,15 +187,17 @@ class TableClearance(mink.CollisionAvoidanceLimit):
     def warm_up(self, data: mujoco.MjData) -> None:
         """Run the compiled kernels once, at a configuration whose kinematics are computed, on arrays of the
         very types a tick passes: compiling them (or loading them from numba's cache) then happens when the IK
-        solver is created, not in its first tick near the table."""
+        solver is created, not in its first tick near the table. The compiled path (`native`) is one kernel;
+        the other one calls the broadphase and the rows' kernels itself."""
+        if self.native:
+            self.rows_at(data)
+            return
         self._broadphase_survivors(data)
         G, h = np.empty((1, self.model.nv)), np.empty(1)
         kernels.clearance_rows(
             np.zeros(1, dtype=np.int64), self._witness, self._dist, self._slots, self._sides_moving, data.xpos,
             self._bodies_arr, self._body_jac, self.gain, self.minimum_distance_from_collisions, G, h,
         )  # fmt: skip
-        if self.native:
-            self.rows_at(data)
 
     def _broadphase_survivors(self, data: mujoco.MjData) -> np.ndarray:
         if self._box < 0:

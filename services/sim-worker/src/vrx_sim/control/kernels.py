@@ -184,9 +184,7 @@ def table_rows(
             at = body_jac[k].ctypes.data
             mjnative.jac_body(jacobian, model, data, at, at + 3 * body_jac.shape[2] * 8, bodies[k])
     clearance_rows(active[:m], witness, dist, slots, moving, xpos, bodies, body_jac, gain, minimum_distance, G, h)
-    for j in range(m):
-        if dq.shape[0] == 0:
-            break
+    for j in range(m if dq.shape[0] else 0):
         total = 0.0
         for i in range(arm_v.shape[0]):
             total += G[j, arm_v[i]] * dq[i]
@@ -421,14 +419,9 @@ def actuate(q: np.ndarray, q_cmd: np.ndarray, gripper_open: float, ctrl: np.ndar
     the closed and the open setpoint, clipped to each gripper actuator's range."""
     n = q.shape[0]
     k = where.shape[0] - n
+    clip(q, limits[:n], limits[n : 2 * n], q_cmd)
     for i in range(n):
-        v = q[i]
-        if v < limits[i]:
-            v = limits[i]
-        elif v > limits[n + i]:
-            v = limits[n + i]
-        q_cmd[i] = v
-        ctrl[where[i]] = v
+        ctrl[where[i]] = q_cmd[i]
     closed, opened = limits[2 * n], limits[2 * n + 1]
     value = closed + gripper_open * (opened - closed)
     for j in range(k):
