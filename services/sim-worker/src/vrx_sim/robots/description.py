@@ -49,6 +49,44 @@ class AddedActuator:
     force_limit: float
 
 
+GEOM_TYPES = ("capsule", "box", "sphere", "cylinder")
+
+
+@dataclass(frozen=True)
+class CollisionGeom:
+    """A collision geom the loader adds to a body: a primitive given by its size and either a fromto segment
+    (capsules, cylinders) or a pos and quat."""
+
+    type: str
+    size: tuple[float, ...]
+    fromto: tuple[float, ...] | None = None
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class GeomReplacement:
+    """Every collision geom of one type on a body is removed and the given geoms added, with the contact
+    settings of the geoms they replace (the model's friction, condim, solref... stay the model's)."""
+
+    body: str
+    type: str
+    geoms: tuple[CollisionGeom, ...]
+
+
+@dataclass(frozen=True)
+class GeomOverride:
+    """Contact settings set on every collision geom of the bodies (what URDF cannot say; what an MJCF says
+    differently from what we need). None keeps the model's value."""
+
+    bodies: tuple[str, ...]
+    condim: int | None = None
+    friction: tuple[float, float, float] | None = None
+    solref: tuple[float, float] | None = None
+    solimp: tuple[float, float, float, float, float] | None = None
+    priority: int | None = None
+
+
 @dataclass(frozen=True)
 class RobotDescription:
     name: str
@@ -69,6 +107,8 @@ class RobotDescription:
     ik_collision_geoms: tuple[str, ...]  # robot geoms kept off the table by IK ('' = all of these bodies)
     added_sites: tuple[AddedSite, ...] = ()
     added_actuators: tuple[AddedActuator, ...] = ()
+    geom_replacements: tuple[GeomReplacement, ...] = ()  # applied first
+    geom_overrides: tuple[GeomOverride, ...] = ()  # then these, on the replaced geoms too
     prefix: str = ""  # names in the scene are prefixed by the loader to avoid clashes
 
     @property
@@ -118,6 +158,87 @@ def _pair(data: dict[str, Any], key: str, file: Path) -> tuple[str, str]:
     return names[0], names[1]
 
 
+def _numbers(where: str, entry: dict[str, Any], key: str, lengths: tuple[int, ...]) -> tuple[float, ...] | None:
+    value = entry.get(key)
+    if value is None:
+        return None
+    ok = isinstance(value, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    if not ok or len(value) not in lengths:
+        sizes = " or ".join(str(n) for n in lengths)
+        raise RobotDescriptionError(f"{where}: '{key}' must be a list of {sizes} numbers, not {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def _known_keys(where: str, entry: Any, keys: set[str]) -> dict[str, Any]:
+    if not isinstance(entry, dict):
+        raise RobotDescriptionError(f"{where}: must be a table, not {entry!r}")
+    unknown = sorted(set(entry) - keys)
+    if unknown:
+        raise RobotDescriptionError(f"{where}: unknown key {unknown[0]!r}; known keys: {', '.join(sorted(keys))}")
+    return entry
+
+
+def _geom_type(where: str, value: Any) -> str:
+    if value not in GEOM_TYPES:
+        raise RobotDescriptionError(f"{where}: type must be one of {', '.join(GEOM_TYPES)}, not {value!r}")
+    return str(value)
+
+
+def _collision_geom(where: str, entry: Any) -> CollisionGeom:
+    entry = _known_keys(where, entry, {"type", "size", "fromto", "pos", "quat"})
+    kind = _geom_type(where, entry.get("type"))
+    size = _numbers(where, entry, "size", (1, 2, 3))
+    if size is None:
+        raise RobotDescriptionError(f"{where}: missing required key 'size'")
+    fromto = _numbers(where, entry, "fromto", (6,))
+    if fromto is not None and kind not in ("capsule", "cylinder"):
+        raise RobotDescriptionError(f"{where}: 'fromto' places capsules and cylinders only, not a {kind}")
+    pos = _numbers(where, entry, "pos", (3,)) or (0.0, 0.0, 0.0)
+    quat = _numbers(where, entry, "quat", (4,)) or (1.0, 0.0, 0.0, 0.0)
+    return CollisionGeom(kind, size, fromto, pos, quat)  # type: ignore[arg-type]
+
+
+def _geom_replacements(file: Path, data: dict[str, Any]) -> tuple[GeomReplacement, ...]:
+    out = []
+    for i, entry in enumerate(data.get("geom_replace", ())):
+        where = f"{file}: geom_replace[{i}]"
+        entry = _known_keys(where, entry, {"body", "type", "geoms"})
+        if not isinstance(entry.get("body"), str):
+            raise RobotDescriptionError(f"{where}: 'body' must name the body whose geoms are replaced")
+        geoms = entry.get("geoms")
+        if not isinstance(geoms, list) or not geoms:
+            raise RobotDescriptionError(f"{where}: 'geoms' must list the geoms that replace the removed ones")
+        added = tuple(_collision_geom(f"{where}.geoms[{k}]", g) for k, g in enumerate(geoms))
+        out.append(GeomReplacement(entry["body"], _geom_type(where, entry.get("type")), added))
+    return tuple(out)
+
+
+def _geom_overrides(file: Path, data: dict[str, Any]) -> tuple[GeomOverride, ...]:
+    out = []
+    for i, entry in enumerate(data.get("geom_override", ())):
+        where = f"{file}: geom_override[{i}]"
+        entry = _known_keys(where, entry, {"bodies", "condim", "friction", "solref", "solimp", "priority"})
+        bodies = entry.get("bodies")
+        if not isinstance(bodies, list) or not bodies or not all(isinstance(b, str) for b in bodies):
+            raise RobotDescriptionError(f"{where}: 'bodies' must list the bodies whose geoms it sets")
+        condim, priority = entry.get("condim"), entry.get("priority")
+        if condim is not None and condim not in (1, 3, 4, 6):
+            raise RobotDescriptionError(f"{where}: condim must be 1, 3, 4 or 6, not {condim!r}")
+        if priority is not None and (isinstance(priority, bool) or not isinstance(priority, int)):
+            raise RobotDescriptionError(f"{where}: priority must be an integer, not {priority!r}")
+        out.append(
+            GeomOverride(
+                bodies=tuple(bodies),
+                condim=condim,
+                friction=_numbers(where, entry, "friction", (3,)),  # type: ignore[arg-type]
+                solref=_numbers(where, entry, "solref", (2,)),  # type: ignore[arg-type]
+                solimp=_numbers(where, entry, "solimp", (5,)),  # type: ignore[arg-type]
+                priority=priority,
+            )
+        )
+    return tuple(out)
+
+
 def load_description(name_or_path: str | Path) -> RobotDescription:
     """Load a robot description by name (a file in descriptions/) or by path to a TOML file."""
     path = Path(name_or_path)
@@ -160,6 +281,8 @@ def load_description(name_or_path: str | Path) -> RobotDescription:
             ik_collision_geoms=tuple(ee.get("collision_bodies", ())),
             added_sites=tuple(AddedSite(**s) for s in data.get("sites", ())),
             added_actuators=tuple(AddedActuator(**a) for a in data.get("actuators", ())),
+            geom_replacements=_geom_replacements(path, data),
+            geom_overrides=_geom_overrides(path, data),
             prefix=data.get("prefix", ""),
         )
     except KeyError as exc:

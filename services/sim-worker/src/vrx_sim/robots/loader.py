@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 
 import mujoco
+import numpy as np
 
 from vrx_sim.errors import RobotDescriptionError
 from vrx_sim.robots.description import RobotDescription
@@ -59,6 +60,74 @@ def _add_sites(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
         body.add_site(name=site.name, pos=list(site.pos), quat=list(site.quat), size=[0.01, 0.01, 0.01])
 
 
+_GEOM_TYPE = {
+    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+    "box": mujoco.mjtGeom.mjGEOM_BOX,
+    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+}
+# What a replacing geom takes over from the geoms it replaces: how it collides and how it looks.
+_COLLIDES = ("contype", "conaffinity", "condim", "friction", "solref", "solimp", "solmix", "priority", "margin", "gap")
+_INHERITED = (*_COLLIDES, "group", "rgba")
+
+
+def _colliding(body: mujoco.MjsBody) -> list[mujoco.MjsGeom]:
+    return [g for g in body.geoms if g.contype or g.conaffinity]
+
+
+def _edited_body(spec: mujoco.MjSpec, desc: RobotDescription, name: str, what: str) -> mujoco.MjsBody:
+    body = spec.body(name)
+    if body is None:
+        raise RobotDescriptionError(f"robot {desc.name!r}: {what} names body {name!r}, which the model lacks")
+    return body
+
+
+def _replace_geoms(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
+    for rep in desc.geom_replacements:
+        body = _edited_body(spec, desc, rep.body, "geom_replace")
+        old = [g for g in _colliding(body) if g.type == _GEOM_TYPE[rep.type]]
+        if not old:
+            raise RobotDescriptionError(
+                f"robot {desc.name!r}: geom_replace finds no colliding {rep.type} on body {rep.body!r}"
+            )
+        inherited = {k: np.array(getattr(old[0], k), copy=True) for k in _INHERITED}
+        for k, value in inherited.items():
+            if any(not np.array_equal(getattr(g, k), value) for g in old[1:]):
+                raise RobotDescriptionError(
+                    f"robot {desc.name!r}: the {rep.type}s geom_replace removes from {rep.body!r} differ in {k}; "
+                    "the geoms that replace them could not take theirs"
+                )
+        for g in old:
+            spec.delete(g)
+        for new in rep.geoms:
+            g = body.add_geom(type=_GEOM_TYPE[new.type], size=[*new.size, 0.0, 0.0][:3])
+            for k, value in inherited.items():
+                setattr(g, k, value.item() if value.ndim == 0 else value)
+            if new.fromto is not None:
+                g.fromto = list(new.fromto)
+            else:
+                g.pos, g.quat = list(new.pos), list(new.quat)
+
+
+def _override_geoms(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
+    for ov in desc.geom_overrides:
+        for name in ov.bodies:
+            geoms = _colliding(_edited_body(spec, desc, name, "geom_override"))
+            if not geoms:
+                raise RobotDescriptionError(f"robot {desc.name!r}: geom_override: body {name!r} has no colliding geom")
+            for g in geoms:
+                for k in ("condim", "friction", "solref", "solimp", "priority"):
+                    value = getattr(ov, k)
+                    if value is not None:
+                        setattr(g, k, list(value) if isinstance(value, tuple) else value)
+
+
+def edit_geoms(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
+    """The description's collision geom edits: its replacements first, then its contact overrides."""
+    _replace_geoms(spec, desc)
+    _override_geoms(spec, desc)
+
+
 def robot_spec(desc: RobotDescription) -> mujoco.MjSpec:
     """The robot alone, compiled-ready, base placed at desc.base_pos, every name the description uses checked."""
     src = desc.source
@@ -81,6 +150,7 @@ def robot_spec(desc: RobotDescription) -> mujoco.MjSpec:
         spec.compiler.fusestatic = False  # fused links would drop bodies the description names (IK geoms)
         _add_urdf_extras(spec, desc)
     _add_sites(spec, desc)
+    edit_geoms(spec, desc)
     roots = [b for b in spec.worldbody.bodies]
     if not roots:
         raise RobotDescriptionError(f"robot {desc.name!r}: the model has no bodies")
