@@ -59,7 +59,11 @@ def collect(
         typer.Option(help="Folder for the trajectories (MCAP, one per episode); default from VRX_SIM_DATA_DIR."),
     ] = None,
     robot: Annotated[
-        str | None, typer.Option(help="Robot description name (vrx_sim/robots/descriptions); default VRX_SIM_ROBOT.")
+        str | None,
+        typer.Option(
+            help="Robot description: a name (vrx_sim/robots/descriptions) or the path of a description TOML; "
+            "default VRX_SIM_ROBOT."
+        ),
     ] = None,
     json_line: Annotated[bool, typer.Option("--json", help="End with one JSON line of the summary.")] = False,
 ) -> None:

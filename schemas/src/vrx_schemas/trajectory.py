@@ -73,6 +73,9 @@ class EpisodeHeader:
     task_params: dict[str, Any] = field(default_factory=dict)
     campaign_id: str = ""
     layout_version: str = LAYOUT_VERSION
+    # The robot description the episode ran with, as its TOML text: the joint, actuator, site and body names that
+    # metrics and exports read go with the file, whatever descriptions a later machine has ('' in older files).
+    robot_description: str = ""
 
     def to_metadata(self) -> dict[str, str]:
         out: dict[str, str] = {}
@@ -98,6 +101,7 @@ class EpisodeHeader:
             task_params=json.loads(data.get("task_params", "{}")),
             campaign_id=data.get("campaign_id", ""),
             layout_version=data.get("layout_version", LAYOUT_VERSION),
+            robot_description=data.get("robot_description", ""),
         )
 
 

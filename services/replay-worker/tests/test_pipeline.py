@@ -21,8 +21,9 @@ from vrx_replay.pipeline import (
     replay_source,
 )
 from vrx_sim.collect import scripted_operator
+from vrx_sim.robots.description import DESCRIPTIONS_DIR, load_description
 from vrx_sim.session import SimSession
-from vrx_sim.world import shared_world
+from vrx_sim.world import build_world, shared_world
 
 TICKS = 150
 SIZE = (40, 30)
@@ -270,3 +271,23 @@ def test_a_truncated_recording_replays_as_an_interrupted_episode(recorded: Recor
     assert source.traj.truncated and 0 < len(source.traj) < TICKS + 1
     ep = replay_source(source, config(modalities=("rgb",)))
     assert ep.interrupted and not ep.success and 0 < len(ep) < int(TICKS / 100 * 30) + 1
+
+
+def test_an_episode_replays_with_the_robot_description_it_recorded(tmp_path: Path) -> None:
+    """The description goes with the trajectory: a robot tried from a file of one's own (gone by replay time,
+    unknown by name here) replays and exports its joints by the names it recorded."""
+    packaged = DESCRIPTIONS_DIR / "vrx_arm6.toml"
+    text = packaged.read_text().replace('name = "vrx_arm6"', 'name = "my_arm6"', 1)
+    text = text.replace('path = "../urdf/vrx_arm6"', f'path = "{(packaged.parent / "../urdf/vrx_arm6").resolve()}"')
+    own = tmp_path / "my_arm6.toml"
+    own.write_text(text)
+    session = SimSession(build_world(str(own), "push"), mode="controller", out_dir=tmp_path / "traj")
+    session.start_episode(1)
+    for _ in range(20):
+        session.tick()
+    session.end_episode("ended", "test over")
+    own.unlink()
+    assert session.path is not None
+    ep = replay_source(load(session.path, 10.0), config(modalities=("rgb",)))
+    assert ep.robot == "my_arm6" and len(ep) == 3
+    assert ep.state_names == (*load_description("vrx_arm6").arm_joints, "gripper")

@@ -7,7 +7,9 @@ tasks through the control mapping exactly as they do with the Panda.
 
 from __future__ import annotations
 
+import dataclasses
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -15,9 +17,12 @@ import pytest
 
 from vrx_sim.collect import collect
 from vrx_sim.control.ik import IKSolver
-from vrx_sim.errors import PhysicsError
+from vrx_sim.errors import PhysicsError, RobotDescriptionError
+from vrx_sim.metrics import episode_metrics
 from vrx_sim.physics import step_checked
-from vrx_sim.robots.description import RobotDescription, load_description
+from vrx_sim.recording import read_trajectory
+from vrx_sim.replay import kinematic_frames, replay_model
+from vrx_sim.robots.description import DESCRIPTIONS_DIR, RobotDescription, load_description, recorded_description
 from vrx_sim.robots.loader import robot_spec
 from vrx_sim.scene import RobotIndex
 from vrx_sim.tasks import TASKS
@@ -213,3 +218,40 @@ def test_noisy_control_keeps_the_physics_sound(task: str) -> None:
                 touched["table" if table in (g1, g2) else "objects"] += 1
     assert touched["table"] > 0 and touched["objects"] > 0, f"the jabs should hit table and cubes: {touched}"
     assert np.isfinite(data.qvel).all()
+
+
+# ---- a robot from a description file of one's own: its trajectories carry it --------------------------------
+
+
+def test_a_trajectory_of_a_robot_loaded_from_a_path_is_scored_and_replayed_without_that_file(tmp_path: Path) -> None:
+    """A description tried from a file before it is packaged: its episodes record the description's text, so
+    their metrics and kinematic replay need neither the file (deleted here) nor a packaged robot of that name."""
+    packaged = DESCRIPTIONS_DIR / f"{ROBOT}.toml"
+    text = packaged.read_text().replace(f'name = "{ROBOT}"', 'name = "my_arm6"', 1)
+    text = text.replace('path = "../urdf/vrx_arm6"', f'path = "{(packaged.parent / "../urdf/vrx_arm6").resolve()}"')
+    own = tmp_path / "my_arm6.toml"
+    own.write_text(text)
+    (run,) = collect("place", "controller", episodes=1, seed=3, out_dir=tmp_path / "out", robot=str(own))
+    assert run.success and run.path is not None
+    own.unlink()
+    traj = read_trajectory(run.path)
+    assert traj.header.robot == "my_arm6" and traj.header.robot_description == text
+    metrics = episode_metrics(traj)
+    assert metrics.success and metrics.grasp_success and metrics.rms_joint_acc is not None
+    recorded = recorded_description(traj.header.robot, traj.header.robot_description)
+    assert recorded.arm_joints == load_description(ROBOT).arm_joints
+    _, data = next(iter(kinematic_frames(traj)))
+    assert data.site_xpos[replay_model(traj).site(recorded.ee_site).id][2] > 0.1
+
+
+def test_a_recorded_description_has_the_names_of_the_one_loaded() -> None:
+    for name in ("panda", ROBOT):
+        loaded = load_description(name)
+        again = recorded_description(name, loaded.text)
+        assert dataclasses.replace(again, source=loaded.source) == loaded  # only the model files are not read
+        assert recorded_description(name, "") == loaded  # older files: the packaged description of that name
+
+
+def test_a_recorded_description_that_is_not_toml_is_an_error_naming_the_robot() -> None:
+    with pytest.raises(RobotDescriptionError, match=r"my_arm6.*as recorded.*TOML"):
+        recorded_description("my_arm6", "name = [")

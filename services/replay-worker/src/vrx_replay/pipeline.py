@@ -37,7 +37,7 @@ from vrx_sim.errors import VrxSimError
 from vrx_sim.recording import Trajectory, read_trajectory
 from vrx_sim.recording.reader import TrajectoryError
 from vrx_sim.replay import replay_model
-from vrx_sim.robots.description import RobotDescription, load_description
+from vrx_sim.robots.description import RobotDescription, recorded_description
 from vrx_sim.scene import RobotIndex
 
 Progress = Callable[[int, int], None]
@@ -143,7 +143,7 @@ def load(path: Path, fps: float) -> Source:
     if not traj.model_intact:
         raise ReplayError(f"{path}: the carried model does not hash to the header's model_sha256; file corrupted")
     try:
-        robot = load_description(traj.header.robot)
+        robot = recorded_description(traj.header.robot, traj.header.robot_description)
     except VrxSimError as exc:
         raise ReplayError(f"{path}: robot {traj.header.robot!r} has no description here: {exc}") from exc
     model = replay_model(traj)

@@ -47,7 +47,7 @@ import numpy as np
 from rich.table import Table
 
 from vrx_sim.recording import Trajectory
-from vrx_sim.robots.description import RobotDescription, load_description
+from vrx_sim.robots.description import RobotDescription, recorded_description
 from vrx_sim.tasks import TASKS
 from vrx_sim.world import model_from_mjb
 
@@ -121,8 +121,8 @@ _lock = threading.Lock()
 
 
 @functools.cache
-def _description(robot: str) -> RobotDescription:
-    return load_description(robot)
+def _description(robot: str, text: str) -> RobotDescription:
+    return recorded_description(robot, text)
 
 
 def _model(traj: Trajectory) -> mujoco.MjModel:
@@ -175,7 +175,7 @@ def _arm_dofs(model: mujoco.MjModel, desc: RobotDescription) -> np.ndarray[Any, 
 
 def _addresses_of(traj: Trajectory, cube: str) -> _Addresses:
     header = traj.header
-    desc = _description(header.robot)
+    desc = _description(header.robot, header.robot_description)
     key = (header.model_sha256, cube, desc.arm_joints)
     with _lock:
         found = _addresses.get(key)

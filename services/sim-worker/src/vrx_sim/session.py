@@ -182,6 +182,7 @@ class SimSession:
                 "control": self.mapping.config.__dict__,
             },
             campaign_id=self.campaign_id,
+            robot_description=w.robot.text,
         )
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)

@@ -110,6 +110,7 @@ class RobotDescription:
     geom_replacements: tuple[GeomReplacement, ...] = ()  # applied first
     geom_overrides: tuple[GeomOverride, ...] = ()  # then these, on the replaced geoms too
     prefix: str = ""  # names in the scene are prefixed by the loader to avoid clashes
+    text: str = ""  # the TOML it was read from (recorded with every episode)
 
     @property
     def dof(self) -> int:
@@ -117,7 +118,9 @@ class RobotDescription:
         return len(self.arm_joints) + 1
 
 
-def _resolve_root(src: dict[str, Any], file: Path) -> Path:
+def _resolve_root(src: dict[str, Any], file: Path, recorded: bool) -> Path:
+    if recorded:  # a description read back from a trajectory: its model is the trajectory's, no file is read
+        return Path(src.get("path", ""))
     if "package" in src:
         spec = importlib.util.find_spec(src["package"])
         if spec is None or not spec.submodule_search_locations:
@@ -247,8 +250,22 @@ def load_description(name_or_path: str | Path) -> RobotDescription:
     if not path.is_file():
         known = ", ".join(sorted(p.stem for p in DESCRIPTIONS_DIR.glob("*.toml")))
         raise RobotDescriptionError(f"no robot description {name_or_path!r}; known robots: {known}")
+    return parse_description(path.read_text(), path)
+
+
+def recorded_description(robot: str, text: str) -> RobotDescription:
+    """The description a trajectory recorded (`EpisodeHeader.robot_description`): its names, without the model
+    files it was compiled from (the trajectory carries the model). A file without one (older files) gets the
+    packaged description of its robot's name."""
+    if not text:
+        return load_description(robot)
+    return parse_description(text, Path(f"<robot {robot!r} as recorded>"), recorded=True)
+
+
+def parse_description(text: str, path: Path, recorded: bool = False) -> RobotDescription:
+    """A description from its TOML text; path names it in errors (and anchors a relative source path)."""
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RobotDescriptionError(f"{path}: not valid TOML: {exc}") from exc
     try:
@@ -256,7 +273,7 @@ def load_description(name_or_path: str | Path) -> RobotDescription:
         arm, grip, ee = data["arm"], data["gripper"], data["end_effector"]
         source = ModelSource(
             format=src["format"],
-            root=_resolve_root(src, path),
+            root=_resolve_root(src, path, recorded),
             files=tuple(src["files"]),
             meshdir=src.get("meshdir", ""),
         )
@@ -284,6 +301,7 @@ def load_description(name_or_path: str | Path) -> RobotDescription:
             geom_replacements=_geom_replacements(path, data),
             geom_overrides=_geom_overrides(path, data),
             prefix=data.get("prefix", ""),
+            text=text,
         )
     except KeyError as exc:
         raise RobotDescriptionError(f"{path}: missing required key {exc}") from exc
