@@ -247,6 +247,7 @@ def test_a_trajectory_of_a_robot_loaded_from_a_path_is_scored_and_replayed_witho
 def test_a_recorded_description_has_the_names_of_the_one_loaded() -> None:
     for name in ("panda", ROBOT):
         loaded = load_description(name)
+        assert loaded.text == (DESCRIPTIONS_DIR / f"{name}.toml").read_text()
         again = recorded_description(name, loaded.text)
         assert dataclasses.replace(again, source=loaded.source) == loaded  # only the model files are not read
         assert recorded_description(name, "") == loaded  # older files: the packaged description of that name

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib.util
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +85,10 @@ class GeomOverride:
     solref: tuple[float, float] | None = None
     solimp: tuple[float, float, float, float, float] | None = None
     priority: int | None = None
+
+
+# The contact settings a GeomOverride may set: its fields but the bodies (the TOML keys, the loader's setters).
+OVERRIDE_SETTINGS = tuple(f.name for f in fields(GeomOverride) if f.name != "bodies")
 
 
 @dataclass(frozen=True)
@@ -188,7 +192,7 @@ def _geom_type(where: str, value: Any) -> str:
 
 
 def _collision_geom(where: str, entry: Any) -> CollisionGeom:
-    entry = _known_keys(where, entry, {"type", "size", "fromto", "pos", "quat"})
+    entry = _known_keys(where, entry, {f.name for f in fields(CollisionGeom)})
     kind = _geom_type(where, entry.get("type"))
     size = _numbers(where, entry, "size", (1, 2, 3))
     if size is None:
@@ -220,7 +224,7 @@ def _geom_overrides(file: Path, data: dict[str, Any]) -> tuple[GeomOverride, ...
     out = []
     for i, entry in enumerate(data.get("geom_override", ())):
         where = f"{file}: geom_override[{i}]"
-        entry = _known_keys(where, entry, {"bodies", "condim", "friction", "solref", "solimp", "priority"})
+        entry = _known_keys(where, entry, {"bodies", *OVERRIDE_SETTINGS})
         bodies = entry.get("bodies")
         if not isinstance(bodies, list) or not bodies or not all(isinstance(b, str) for b in bodies):
             raise RobotDescriptionError(f"{where}: 'bodies' must list the bodies whose geoms it sets")

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 
 from vrx_sim.errors import RobotDescriptionError
-from vrx_sim.robots.description import RobotDescription
+from vrx_sim.robots.description import GEOM_TYPES, OVERRIDE_SETTINGS, RobotDescription
 
 _COMMENT = re.compile(r"<!--.*?-->", re.S)
 _INCLUDE_TAG = re.compile(r"</?mujocoinclude>")
@@ -60,12 +60,7 @@ def _add_sites(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
         body.add_site(name=site.name, pos=list(site.pos), quat=list(site.quat), size=[0.01, 0.01, 0.01])
 
 
-_GEOM_TYPE = {
-    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
-    "box": mujoco.mjtGeom.mjGEOM_BOX,
-    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
-    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
-}
+_GEOM_TYPE = {name: getattr(mujoco.mjtGeom, f"mjGEOM_{name.upper()}") for name in GEOM_TYPES}
 # What a replacing geom takes over from the geoms it replaces: how it collides and how it looks.
 _COLLIDES = ("contype", "conaffinity", "condim", "friction", "solref", "solimp", "solmix", "priority", "margin", "gap")
 _INHERITED = (*_COLLIDES, "group", "rgba")
@@ -116,7 +111,7 @@ def _override_geoms(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
             if not geoms:
                 raise RobotDescriptionError(f"robot {desc.name!r}: geom_override: body {name!r} has no colliding geom")
             for g in geoms:
-                for k in ("condim", "friction", "solref", "solimp", "priority"):
+                for k in OVERRIDE_SETTINGS:
                     value = getattr(ov, k)
                     if value is not None:
                         setattr(g, k, list(value) if isinstance(value, tuple) else value)
