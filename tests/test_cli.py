@@ -60,6 +60,26 @@ def test_collect_writes_one_trajectory_per_episode_and_ends_with_the_summary_lin
     assert last_json_line(again.stdout) == summary  # the same metrics, recomputed from the files
 
 
+def test_report_keeps_the_robots_of_one_folder_apart(tmp_path: Path) -> None:
+    """Two robots' episodes of one task and mode in one folder: one line each, naming its robot (pooling them
+    would report neither robot's figures)."""
+    lines = {}
+    for robot in ("panda", "vrx_arm6"):
+        out = tmp_path / robot
+        args = ("--task", "push", "--mode", "controller", "--episodes", "1", "--out", str(out), "--robot", robot)
+        run = vrobotix("collect", *args, "--json")
+        assert run.returncode == 0, run.stderr
+        lines[robot] = last_json_line(run.stdout)
+    both = vrobotix("report", str(tmp_path), "--json")
+    assert both.returncode == 0, both.stderr
+    rows = [json.loads(line) for line in both.stdout.strip().splitlines()[-2:]]
+    assert [row["robot"] for row in rows] == ["panda", "vrx_arm6"]
+    for row in rows:
+        robot = row.pop("robot")
+        assert row == lines[robot]  # each robot's own metrics, as collect printed them
+    assert "vrx_arm6" in both.stderr  # the table's columns name the robots
+
+
 def test_unknown_task_is_refused_with_the_choices() -> None:
     run = vrobotix("collect", "--task", "juggle", "--mode", "controller", "--episodes", "1")
     assert run.returncode == 2

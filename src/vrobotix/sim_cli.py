@@ -90,16 +90,23 @@ def collect(
 
 def report(
     folder: Annotated[Path, typer.Argument(help="A folder of trajectories (searched recursively).")],
-    json_line: Annotated[bool, typer.Option("--json", help="End with one JSON line per (task, mode).")] = False,
+    json_line: Annotated[
+        bool,
+        typer.Option(
+            "--json",
+            help="End with one JSON line per (task, mode), with the fields of collect's; where the folder holds "
+            "trajectories of several robots, one per (robot, task, mode), each with a leading robot field.",
+        ),
+    ] = False,
 ) -> None:
-    """Recompute the metrics table from recorded trajectories."""
-    from vrx_sim.metrics import episode_metrics, report_table, summarize
+    """Recompute the metrics table from recorded trajectories (robots, tasks and modes never pooled)."""
+    from vrx_sim.metrics import EpisodeMetrics, episode_metrics, report_table, summarize
     from vrx_sim.recording import TrajectoryError, read_trajectory
 
     files = sorted(folder.rglob("*.mcap"))
     if not files:
         raise _fail(f"no .mcap trajectories under {folder}")
-    groups: dict[tuple[str, str], list[object]] = {}
+    groups: dict[tuple[str, str, str], list[EpisodeMetrics]] = {}
     with progress() as bar:
         job = bar.add_task("reading", total=len(files), status="")
         for path in files:
@@ -108,13 +115,14 @@ def report(
             except (TrajectoryError, ValueError) as exc:
                 console.print(f"[yellow]skipped[/yellow] {path}: {exc}")
             else:
-                groups.setdefault((m.task, m.mode), []).append(m)
+                groups.setdefault((m.robot, m.task, m.mode), []).append(m)
             bar.update(job, advance=1)
-    summaries = [summarize(ms) for _, ms in sorted(groups.items())]  # type: ignore[arg-type]
+    summaries = [summarize(ms) for _, ms in sorted(groups.items())]
     console.print(report_table(summaries, title=f"{len(files)} trajectories in {folder}"))
+    several = len({s.robot for s in summaries}) > 1
     if json_line:
         for s in summaries:
-            print_json_line(s.to_json())
+            print_json_line({"robot": s.robot, **s.to_json()} if several else s.to_json())
 
 
 def demo(

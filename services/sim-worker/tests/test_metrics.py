@@ -154,6 +154,7 @@ def test_synthetic_success_metrics(tmp_path: Path, place_world: World) -> None:
     traj = read_trajectory(write_synthetic(tmp_path / "ok.mcap", place_world, _outcome(True)))
     m = episode_metrics(traj)
     assert m.task == "place" and m.mode == "controller" and m.seed == 7 and m.episode_id == "synthetic-0001"
+    assert m.robot == place_world.robot.name == "panda"
     assert m.success is True and m.grasp_success is True and m.interrupted is False
     assert m.rms_cube_acc == pytest.approx(float(np.linalg.norm(CUBE_ACC)), rel=1e-9)  # = 1.3
     assert m.rms_joint_acc == pytest.approx(expected_joint_rms(), rel=1e-9)
@@ -351,6 +352,10 @@ def test_summarize_refuses_mixes_and_empty() -> None:
         summarize([_m(), _m(), _m(mode="posture")])
     with pytest.raises(ValueError, match=r"place/controller.*push/controller"):
         summarize([_m(), _m(task="push", grasp_success=None)])
+    # one task and mode on two robots: not one cell either (the robot is named)
+    with pytest.raises(ValueError, match=r"panda: place/controller \(1\).*vrx_arm6: place/controller \(2\)"):
+        summarize([_m(robot="vrx_arm6"), _m(robot="panda"), _m(robot="vrx_arm6")])
+    assert summarize([_m(robot="vrx_arm6"), _m(robot="vrx_arm6")]).robot == "vrx_arm6"
 
 
 def test_to_json_exact_keys_and_rounding() -> None:
@@ -392,3 +397,13 @@ def test_report_table_layout() -> None:
     assert lines["Cube Error (cm)"] == ["2.52", "1.00"]
     assert "RMSE cube.a (m/s^2)" in lines and "RMSE joint.a (rad/s^2)" in lines
     assert len(table.rows) == 6
+
+
+def test_report_table_names_the_robots_where_there_are_several() -> None:
+    one = [summarize([_m(robot="panda")]), summarize([_m(robot="panda", mode="posture")])]
+    assert [str(c.header).split("\n")[0] for c in report_table(one).columns[1:]] == ["place", "place"]
+    two = [summarize([_m(robot="panda")]), summarize([_m(robot="vrx_arm6")])]
+    assert [str(c.header).split("\n")[:3] for c in report_table(two).columns[1:]] == [
+        ["panda", "place", "controller"],
+        ["vrx_arm6", "place", "controller"],
+    ]

@@ -70,11 +70,14 @@ class EpisodeMetrics:
     rms_joint_acc: float  # rad/s^2
     duration_s: float
     interrupted: bool
+    robot: str = ""  # the robot description's name (its metrics are never pooled with another robot's)
 
 
 @dataclass(frozen=True)
 class MetricsSummary:
-    """Metrics of all episodes of one (task, mode): rates are fractions 0..1, the rest means over episodes."""
+    """Metrics of all episodes of one (robot, task, mode): rates are fractions 0..1, the rest means over
+    episodes. The JSON line carries task and mode (`collect` runs one robot); `vrobotix report` names the robot
+    where a folder holds several."""
 
     task: str
     mode: str
@@ -85,6 +88,7 @@ class MetricsSummary:
     cube_error_cm: float
     rms_cube_acc: float
     rms_joint_acc: float
+    robot: str = ""
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -278,6 +282,7 @@ def episode_metrics(traj: Trajectory) -> EpisodeMetrics:
         rms_joint_acc=float(np.sqrt(np.mean(joint_acc * joint_acc))) if joint_acc.size else 0.0,
         duration_s=duration_s,
         interrupted=traj.interrupted,
+        robot=header.robot,
     )
 
 
@@ -285,18 +290,19 @@ def episode_metrics(traj: Trajectory) -> EpisodeMetrics:
 
 
 def summarize(metrics: Sequence[EpisodeMetrics]) -> MetricsSummary:
-    """Aggregates the episodes of one (task, mode); ValueError when empty or when they mix pairs."""
+    """Aggregates the episodes of one (robot, task, mode); ValueError when empty or when they mix them."""
     if not metrics:
         raise ValueError("no episodes to summarize")
-    pairs = Counter((m.task, m.mode) for m in metrics)
-    if len(pairs) > 1:
-        mix = ", ".join(f"{task}/{mode} ({n})" for (task, mode), n in sorted(pairs.items()))
-        raise ValueError(f"episodes of several task/mode pairs cannot be summarized together: {mix}")
-    (task, mode), n = next(iter(pairs.items()))
+    cells = Counter((m.robot, m.task, m.mode) for m in metrics)
+    if len(cells) > 1:
+        mix = ", ".join(f"{cell_name(*cell)} ({n})" for cell, n in sorted(cells.items()))
+        raise ValueError(f"episodes of several robot/task/mode cells cannot be summarized together: {mix}")
+    (robot, task, mode), n = next(iter(cells.items()))
     grasps = [m.grasp_success for m in metrics if m.grasp_success is not None]
     if grasps and len(grasps) != n:
         raise ValueError(f"{task}/{mode}: grasp success is known for {len(grasps)} of {n} episodes")
     return MetricsSummary(
+        robot=robot,
         task=task,
         mode=mode,
         episodes=n,
@@ -309,6 +315,11 @@ def summarize(metrics: Sequence[EpisodeMetrics]) -> MetricsSummary:
     )
 
 
+def cell_name(robot: str, task: str, mode: str) -> str:
+    """How a cell of the table is named in messages: task/mode, after the robot's name where it is known."""
+    return f"{robot}: {task}/{mode}" if robot else f"{task}/{mode}"
+
+
 def _cell(value: float | None, fmt: str) -> str:
     if value is None:
         return "N/A"
@@ -316,11 +327,14 @@ def _cell(value: float | None, fmt: str) -> str:
 
 
 def report_table(summaries: Sequence[MetricsSummary], title: str | None = None) -> Table:
-    """The paper's table layout: one row per metric, one column per (task, mode) in the order given."""
+    """The paper's table layout: one row per metric, one column per (task, mode) in the order given; the
+    columns name their robot too where the summaries are of more than one."""
     table = Table(title=title)
     table.add_column("Metric", style="bold")
+    robots = len({s.robot for s in summaries}) > 1
     for s in summaries:
-        table.add_column(f"{s.task}\n{s.mode}\n(n={s.episodes})", justify="right")
+        robot = f"{s.robot}\n" if robots else ""
+        table.add_column(f"{robot}{s.task}\n{s.mode}\n(n={s.episodes})", justify="right")
     rows: list[tuple[str, list[str]]] = [
         ("Task Success Rate %", [_cell(100.0 * s.success_rate, ".1f") for s in summaries]),
         (
@@ -337,4 +351,12 @@ def report_table(summaries: Sequence[MetricsSummary], title: str | None = None) 
     return table
 
 
-__all__ = ["EpisodeMetrics", "MetricsSummary", "clear_model_cache", "episode_metrics", "report_table", "summarize"]
+__all__ = [
+    "EpisodeMetrics",
+    "MetricsSummary",
+    "cell_name",
+    "clear_model_cache",
+    "episode_metrics",
+    "report_table",
+    "summarize",
+]
