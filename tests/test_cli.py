@@ -154,8 +154,12 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
         "zenoh_rtt_us_p50",
         "dropped_frames",
         "trajectories_uploaded",
+        "tick_busy_pct",
+        "headsets_cpu_cores",
     ):
         assert key in result, key
     assert result["operators"] == 2 and result["workers"] == 1
     assert float(result["tick_rate_p50_hz"]) > 50  # type: ignore[arg-type]
+    assert 0 < float(result["tick_busy_pct"]) <= 100  # type: ignore[arg-type]  # two sessions' ticks took time
+    assert 0 < float(result["headsets_cpu_cores"]) < 4  # type: ignore[arg-type]
     assert int(result["trajectories_uploaded"]) >= 2  # type: ignore[call-overload]  # both episodes registered

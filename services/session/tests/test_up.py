@@ -90,8 +90,11 @@ def test_bench_load_via_gateway_prints_the_load_fields() -> None:
         "zenoh_rtt_us_p50",
         "dropped_frames",
         "trajectories_uploaded",
+        "tick_busy_pct",
+        "headsets_cpu_cores",
     ):
         assert key in line, key
     assert line["via"] == "gateway" and line["operators"] == 2 and line["client_errors"] == 0
     assert line["episodes"] >= 2 and line["trajectories_uploaded"] == line["episodes"]
     assert 0 < line["input_to_state_ms_p50"] < 1000 and line["tick_rate_p50_hz"] > 10
+    assert 0 < line["tick_busy_pct"] <= 100 and 0 < line["headsets_cpu_cores"] < 4

@@ -99,6 +99,21 @@ def test_scheduler_counts_late_ticks_and_catches_up_without_skipping() -> None:
     assert st.max_lateness_ms == pytest.approx(25.0)  # tick 6: due at 60 ms, started at 85
 
 
+def test_scheduler_reports_the_share_of_the_last_second_spent_in_ticks() -> None:
+    clock = FakeClock()
+    # 3 ms of every 10 ms for two seconds, then 8 ms: the share follows the last second, not the whole run
+    sched, _, _ = run_ticks(clock, 300, lambda i: 3_000_000 if i < 200 else 8_000_000)
+    assert sched.stats().busy_pct == pytest.approx(80.0, abs=1.0)
+    sched, _, _ = run_ticks(FakeClock(), 150, lambda i: 3_000_000)
+    assert sched.stats().busy_pct == pytest.approx(30.0, abs=1.0)
+    # half a second in: the share is of the time elapsed, not of a whole second
+    sched, _, _ = run_ticks(FakeClock(), 50, lambda i: 5_000_000)
+    assert sched.stats().busy_pct == pytest.approx(50.0, abs=1.5)
+    # a tick that overruns its period (behind: the next ones run back to back) counts in full, up to 100 %
+    sched, _, _ = run_ticks(FakeClock(), 120, lambda i: 25_000_000)
+    assert sched.stats().busy_pct == pytest.approx(100.0)
+
+
 def test_idle_ticks_do_not_catch_up_and_are_never_late() -> None:
     clock = FakeClock()
     sched = DeadlineScheduler(period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep)
@@ -489,6 +504,7 @@ def test_a_full_worker_refuses_a_new_session(make_worker: Callable[..., Worker])
     load = query_load(worker.peer(), worker.runtime.worker_id)
     assert load.worker_id == worker.runtime.worker_id and load.sessions == 1 and load.capacity == 1
     assert not load.draining and load.tick_rate_hz > 10  # ticking (100 Hz unless the machine is starved)
+    assert 0 < load.tick_busy_pct < 50  # ticks with no episode to simulate: nearly all the time is left
     first.open()  # opening again is idempotent, not a second session
     first.close()
     wait_for("the session to close", lambda: not worker.runtime.sessions)

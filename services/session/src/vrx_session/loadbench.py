@@ -24,7 +24,7 @@ from vrx_session.client import GatewayClient
 from vrx_session.stack import UpStack, free_port, wait_for
 from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs, record_inputs
-from vrx_sim.worker.loadbench import RTT_KEY, LoadBenchResult, run_folder
+from vrx_sim.worker.loadbench import RTT_KEY, HeadsetCPU, LoadBenchResult, run_folder
 from vrx_sim.worker.settings import ZenohSettings
 
 INPUT_KINDS = ("scripted", "recorded")
@@ -122,13 +122,18 @@ def _gateway_run(
         time.sleep(1.0)
         rtt = _rtt_us(observer)
         rates: list[float] = []
+        busy: list[float] = []
+        headsets_cpu = HeadsetCPU()
         done = False
 
         def sample_rates() -> None:
             deadline = time.monotonic() + seconds
             while not done and time.monotonic() < deadline:
                 time.sleep(1.0)
-                rates.extend(ld.tick_rate_hz for ld in _loads(obs) if ld.sessions)
+                sampled = [ld for ld in _loads(obs) if ld.sessions]
+                rates.extend(ld.tick_rate_hz for ld in sampled)
+                busy.extend(ld.tick_busy_pct for ld in sampled)
+            headsets_cpu.stop()
 
         async def main() -> tuple[list[EpisodeReport], int]:
             sampler = asyncio.get_running_loop().run_in_executor(None, sample_rates)
@@ -137,6 +142,7 @@ def _gateway_run(
             return out
 
         gc.freeze()  # as the Zenoh benchmark: the set-up stays, full collections would stall the headsets' timing
+        headsets_cpu.start()
         reports, errors = asyncio.run(main())
         done = True
         loads = _loads(observer)
@@ -157,4 +163,6 @@ def _gateway_run(
         rtt_us=rtt,
         registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
         client_errors=errors,
+        busy=busy,
+        headsets_cpu_cores=headsets_cpu.cores,
     )

@@ -55,6 +55,12 @@ class LoadBenchResult:
     episodes: int
     episodes_succeeded: int
     client_errors: int
+    # How near the machine was to its limit: the share of wall time the busy workers' ticks took (per second,
+    # median; 100 leaves no time between ticks) and the cores the fake headsets themselves used (this process:
+    # its headsets and its Zenoh runtime). They stand in for machines elsewhere; on one machine they compete
+    # with the workers for the same cores.
+    tick_busy_pct: float
+    headsets_cpu_cores: float
 
     @classmethod
     def summarize(
@@ -69,9 +75,12 @@ class LoadBenchResult:
         rtt_us: float,
         registries: Iterable[Path],
         client_errors: int,
+        busy: Sequence[float] = (),
+        headsets_cpu_cores: float = math.nan,
     ) -> LoadBenchResult:
-        """The result of a run (either benchmark) from what it sampled: tick rates of busy workers, the workers'
-        final loads, every headset's episode reports and the workers' registries (those that exist)."""
+        """The result of a run (either benchmark) from what it sampled: tick rates and busy shares of busy
+        workers, the workers' final loads, every headset's episode reports, the workers' registries (those that
+        exist) and the cores the headsets' process used while they played (`HeadsetCPU`)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
         return cls(
             operators=operators,
@@ -87,6 +96,8 @@ class LoadBenchResult:
             episodes=len(reports),
             episodes_succeeded=sum(r.success for r in reports),
             client_errors=client_errors,
+            tick_busy_pct=float(np.median(busy)) if len(busy) else float("nan"),
+            headsets_cpu_cores=headsets_cpu_cores,
         )
 
     def to_json(self) -> dict[str, object]:
@@ -95,6 +106,29 @@ class LoadBenchResult:
             k: (round(v, 3) if math.isfinite(v) else None) if isinstance(v, float) else v
             for k, v in asdict(self).items()
         }
+
+
+class HeadsetCPU:
+    """The cores this process used (CPU seconds of every thread, user and system, per wall second) from start()
+    to the first stop(); NaN until then."""
+
+    def __init__(self) -> None:
+        self._start: tuple[float, float] | None = None
+        self.cores = math.nan
+
+    @staticmethod
+    def _now() -> tuple[float, float]:
+        t = os.times()
+        return t.user + t.system, time.monotonic()
+
+    def start(self) -> None:
+        self._start = self._now()
+
+    def stop(self) -> None:
+        if self._start is None or math.isfinite(self.cores):
+            return
+        (cpu0, wall0), (cpu1, wall1) = self._start, self._now()
+        self.cores = (cpu1 - cpu0) / (wall1 - wall0) if wall1 > wall0 else math.nan
 
 
 def _free_port() -> int:
@@ -180,6 +214,7 @@ def _zenoh_run(
                 subprocess.Popen([sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=log_file, stderr=log_file)
             )
     session: zenoh.Session | None = None
+    headsets_cpu = HeadsetCPU()
     # The headsets stand in for machines elsewhere: from here this process's threads (the headsets' and Zenoh's,
     # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
     # vrx_sim.worker.cpu). The workers started above set their own policies.
@@ -226,13 +261,20 @@ def _zenoh_run(
 
         threads = [threading.Thread(target=operator, args=(k,), daemon=True) for k in range(operators)]
         gc.freeze()  # the set-up (recordings, imports) stays: full collections would stall the headsets' timing
+        headsets_cpu.start()
         for t in threads:
             t.start()
         rates: list[float] = []  # sampled once a second while the operators play: the rate they experience
+        busy: list[float] = []
         while any(t.is_alive() for t in threads) and time.monotonic() < stop_at + 120:
             time.sleep(1.0)
             if time.monotonic() < stop_at:
-                rates += [ld.tick_rate_hz for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
+                sampled = [ld for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
+                rates += [ld.tick_rate_hz for ld in sampled]
+                busy += [ld.tick_busy_pct for ld in sampled]
+            else:
+                headsets_cpu.stop()  # the playing time is over (the first call counts)
+        headsets_cpu.stop()
         loads = [ld for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
     finally:
         for p in procs:
@@ -258,4 +300,6 @@ def _zenoh_run(
         rtt_us=rtt,
         registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
         client_errors=errors[0],
+        busy=busy,
+        headsets_cpu_cores=headsets_cpu.cores,
     )

@@ -299,6 +299,7 @@ class WorkerRuntime:
             tick_rate_hz=st.tick_rate_hz,
             late_ticks_pct=st.late_pct,
             draining=self._draining,
+            tick_busy_pct=st.busy_pct,
         )
 
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------

@@ -52,6 +52,7 @@ class SchedulerStats:
     late_pct: float  # of working ticks
     working_ticks: int
     tick_rate_hz: float  # measured from the tick starts of the last rate window (one second)
+    busy_pct: float  # of the last rate window's wall time, the share spent inside ticks (100: none left between)
     backlog: int  # ticks due now and not yet run (0 when on time)
     max_backlog: int  # the most ticks that were overdue behind a starting tick (0: never more than one late)
     max_lateness_ms: float
@@ -107,7 +108,10 @@ class DeadlineScheduler:
         self.busy_ns = 0
         self.max_busy_ns = 0
         self.tick_rate_hz = 0.0
+        self.busy_pct = 0.0
         self._starts: deque[int] = deque()
+        self._busy: deque[tuple[int, int]] = deque()  # (end, busy ns) of the ticks that ended in the rate window
+        self._window_busy_ns = 0
         # Stage timings: name -> [total ns, calls]. Pre-declared stages keep the dict from growing while another
         # thread copies it.
         self._stages: dict[str, list[int]] = {name: [0, 0] for name in stages}
@@ -165,6 +169,15 @@ class DeadlineScheduler:
         busy = now_ns - info.started_ns
         self.busy_ns += busy
         self.max_busy_ns = max(self.max_busy_ns, busy)
+        ends = self._busy
+        ends.append((now_ns, busy))
+        self._window_busy_ns += busy
+        horizon = now_ns - self.rate_window_ns
+        while ends[0][0] <= horizon:
+            self._window_busy_ns -= ends.popleft()[1]
+        assert self.t0_ns is not None
+        window = min(self.rate_window_ns, now_ns - self.t0_ns)
+        self.busy_pct = min(100.0, 100.0 * self._window_busy_ns / window) if window > 0 else 0.0
 
     def add_stage(self, name: str, ns: int, calls: int = 1) -> None:
         """Add time spent in one stage of a tick (per session: calls counts the sessions it covered)."""
@@ -185,6 +198,7 @@ class DeadlineScheduler:
             late_pct=100.0 * self.late_ticks / self.working_ticks if self.working_ticks else 0.0,
             working_ticks=self.working_ticks,
             tick_rate_hz=self.tick_rate_hz,
+            busy_pct=self.busy_pct,
             backlog=self.backlog(now) if self.started else 0,
             max_backlog=self.max_backlog,
             max_lateness_ms=max(self.max_lateness_ns, 0) / 1e6,
