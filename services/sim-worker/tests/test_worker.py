@@ -30,7 +30,7 @@ from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker import runtime as runtime_module
-from vrx_sim.worker.client import ClientError, HeadsetClient, RemoteScene
+from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
@@ -413,6 +413,67 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     st = worker.runtime.stats()
     assert st.ticks > 300 and st.stages_us["publish"] > 0
     assert gc.get_freeze_count() > 10_000  # what the worker loaded (modules, the world) is out of the collector's way
+
+
+def test_a_frame_pump_plays_recorded_inputs_for_headsets_end_to_end(make_worker: Callable[..., Worker]) -> None:
+    """The load benchmark's cheap headsets: recorded inputs, sent by one pump thread for both of them, drive
+    their episodes as their own frame threads would (72 Hz each, consecutive sequence numbers)."""
+    worker = make_worker(capacity=2)
+    recording = record_inputs("push", seed=3)
+    reports = []
+    with FramePump() as pump, worker.client() as first, worker.client() as second:
+        plays = [
+            threading.Thread(target=lambda c=c: reports.append(c.run_episode("push", 3, recorded=recording, pump=pump)))
+            for c in (first, second)
+        ]
+        for t in plays:
+            t.start()
+        for t in plays:
+            t.join(timeout=60.0)
+        hosted = [worker.runtime.sessions[c.session_id] for c in (first, second)]
+    assert len(reports) == 2 and pump.failed == 0
+    by_session = sorted(hosted, key=lambda h: h.session_id)
+    for report, h in zip(sorted(reports, key=lambda r: r.session_id), by_session, strict=True):
+        assert report.status in ("succeeded", "failed"), report.summary()  # the task's outcome, not a time-out
+        assert report.inputs_sent == pytest.approx(FRAME_HZ * report.wall_s, rel=0.15), report.summary()
+        assert h.accepted >= report.inputs_sent - 5  # every frame arrived in order (none stale or duplicated)
+        assert report.latency_ms and report.states >= 100 and report.dropped_frames <= report.states // 10
+
+
+def test_a_frame_pump_keeps_each_headset_at_its_rate_and_phase_and_stops_a_feed_at_once() -> None:
+    sent: dict[str, list[tuple[int, int]]] = {"a": [], "b": [], "bad": []}
+
+    def feed(name: str) -> Callable[[int], None]:
+        def send(k: int) -> None:
+            sent[name].append((k, time.perf_counter_ns()))
+            if name == "bad" and k == 2:
+                raise ConnectionError("publisher gone")
+
+        return send
+
+    with FramePump(frame_hz=50.0, slots=4) as pump:
+        a = pump.play(feed("a"))
+        t_a = time.perf_counter_ns()
+        time.sleep(0.0075)  # a slot (5 ms) or two later
+        pump.play(feed("b"))
+        apart_ms = (time.perf_counter_ns() - t_a) / 1e6
+        pump.play(feed("bad"))
+        time.sleep(0.5)
+        pump.stop(a)
+        stopped_at = len(sent["a"])
+        time.sleep(0.1)
+    assert len(sent["a"]) == stopped_at  # nothing after stop returned
+    for name in ("a", "b"):
+        frames = [k for k, _ in sent[name]]
+        assert frames == list(range(len(frames)))  # 0, 1, 2, ... each once
+        gaps = np.diff([t for _, t in sent[name]]) / 1e6
+        assert np.median(gaps) == pytest.approx(20.0, abs=3.0)  # 50 Hz
+    assert 22 <= len(sent["a"]) <= 28
+    # a headset that starts a slot or more later keeps its own phase: its frames are not sent with a's
+    offsets = [(tb - ta) / 1e6 % 20.0 for (_, ta), (_, tb) in zip(sent["a"][5:15], sent["b"][5:15], strict=True)]
+    if apart_ms < 15.0:  # (not four slots, a whole period, apart: a machine that stalled the test that long)
+        assert 2.5 < float(np.median(offsets)) < 17.5
+    assert [k for k, _ in sent["bad"]] == [0, 1, 2] and pump.failed == 1  # a feed that raises stops, alone
 
 
 def test_malformed_input_is_counted_and_the_session_carries_on(make_worker: Callable[..., Worker]) -> None:

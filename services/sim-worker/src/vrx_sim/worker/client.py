@@ -195,6 +195,71 @@ def count_state(
     return last_tick, measured_seq
 
 
+@dataclass(eq=False)
+class _Feed:
+    send: Callable[[int], object]  # sends frame k (0, 1, 2, ...) of one headset's episode
+    frames: int = 0
+
+
+class FramePump:
+    """One thread that sends the frames of many headsets, each at frame_hz: what each headset's own frame
+    thread sends, for one wake-up per slot instead of one per headset and frame (a benchmark's fake headsets
+    share the workers' cores: with a frame thread each, 40 headsets took 0.38-0.40 of a core here, mostly in
+    waking up; with the pump 0.25). A headset keeps a
+    phase of its own, one of `slots` per frame period (1.7 ms apart at 72 Hz and 8 slots, the next slot when
+    it starts), so that their inputs do not all arrive at the same instant."""
+
+    def __init__(self, frame_hz: float = FRAME_HZ, slots: int = 8) -> None:
+        if frame_hz <= 0 or slots < 1:
+            raise ValueError(f"a frame pump needs a positive rate and at least one slot, not {frame_hz} Hz, {slots}")
+        self.slots = slots
+        self.frame_hz = frame_hz
+        self._feeds: list[list[_Feed]] = [[] for _ in range(slots)]
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._scheduler = DeadlineScheduler(period_s=1.0 / (frame_hz * slots), tolerance_s=0.002)
+        self._thread = threading.Thread(target=self._run, name="vrx-frame-pump", daemon=True)
+        self.failed = 0  # sends that raised (their feed stops)
+
+    def __enter__(self) -> FramePump:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def play(self, send: Callable[[int], object]) -> _Feed:
+        """Call send(0), send(1), ... at frame_hz from the next slot on, until `stop`."""
+        feed = _Feed(send)
+        with self._lock:
+            self._feeds[self._scheduler.ticks % self.slots].append(feed)
+        return feed
+
+    def stop(self, feed: _Feed) -> None:
+        """No frame of feed is sent once this returns."""
+        with self._lock:
+            for slot in self._feeds:
+                if feed in slot:
+                    slot.remove(feed)
+
+    def _run(self) -> None:
+        self._scheduler.run(self._tick, self._stop.is_set, lambda: any(self._feeds))
+
+    def _tick(self, info: TickInfo) -> None:
+        with self._lock:  # held while sending: `stop` must not return with a frame of its feed in flight
+            slot = self._feeds[info.index % self.slots]
+            for feed in list(slot):
+                try:
+                    feed.send(feed.frames)
+                except Exception:
+                    log.warning("a headset's frame could not be sent: its frames stop", exc_info=True)
+                    self.failed += 1
+                    slot.remove(feed)
+                    continue
+                feed.frames += 1
+
+
 class HeadsetClient:
     def __init__(
         self,
@@ -344,10 +409,11 @@ class HeadsetClient:
         max_wall_s: float = 60.0,
         campaign_id: str = "",
         recorded: RecordedInputs | None = None,
+        pump: FramePump | None = None,
     ) -> EpisodeReport:
         """Start an episode and drive it with the scripted operator until its outcome arrives (or max_wall_s:
         then the episode is ended by a control request). With recorded inputs (of the same task and seed), play
-        them back open loop instead of running the operator."""
+        them back open loop instead of running the operator; with a pump too, the pump's thread sends them."""
         scene = RemoteScene(shared_world(robot, task), seed) if recorded is None else None
         with self._lock:
             self._latest = None
@@ -373,16 +439,16 @@ class HeadsetClient:
         t_start = time.perf_counter()
         outcome: episode_pb2.EpisodeEvent | None = None
 
-        def frame(info: TickInfo) -> None:
+        def frame(k: int) -> None:
             if operator is None:
                 assert recorded is not None
-                msg: input_pb2.OperatorInput | None = played_input(recorded, info.index, first_seq + info.index)
+                msg: input_pb2.OperatorInput | None = played_input(recorded, k, first_seq + k)
             else:
                 assert scene is not None
                 state = self.latest_state()
                 if state is not None:
                     scene.update(state)
-                msg = operator.act(info.index / self.frame_hz)
+                msg = operator.act(k / self.frame_hz)
             if msg is None:
                 return
             stamp = time.time_ns()
@@ -403,7 +469,16 @@ class HeadsetClient:
                     outcome = ev
             return outcome is not None or time.perf_counter() - t_start > max_wall_s
 
-        DeadlineScheduler(period_s=1.0 / self.frame_hz, tolerance_s=0.002).run(frame, finished)
+        if pump is not None and operator is None:
+            feed = pump.play(frame)
+            try:
+                outcome = self.wait_outcome(timeout_s=max_wall_s)
+            finally:
+                pump.stop(feed)
+        else:
+            DeadlineScheduler(period_s=1.0 / self.frame_hz, tolerance_s=0.002).run(
+                lambda info: frame(info.index), finished
+            )
         if outcome is None:
             self.end("client: time budget of the episode spent")
             outcome = self.wait_outcome(timeout_s=10.0)

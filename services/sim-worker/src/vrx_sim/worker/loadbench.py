@@ -2,9 +2,10 @@
 
 Workers run as real processes (python -m vrx_sim.worker), each listening on its own loopback port; the fake
 headsets (HeadsetClient, scripted operators at 72 Hz) run in this process, one thread each, and play episodes
-back to back for the given time. The bare Zenoh round trip (a queryable echo on the same network) is measured
-in the same run as the baseline. Workers are then drained, so their trajectories are uploaded and registered;
-the run's folder (trajectories, worker logs) is removed once they are counted (see run_folder).
+back to back for the given time; with recorded inputs one thread (FramePump) sends every headset's frames. The
+bare Zenoh round trip (a queryable echo on the same network) is measured in the same run as the baseline.
+Workers are then drained, so their trajectories are uploaded and registered; the run's folder (trajectories,
+worker logs) is removed once they are counted (see run_folder).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -33,7 +34,7 @@ from vrx.v1 import worker_pb2
 from vrx_schemas import keys
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu
-from vrx_sim.worker.client import ClientError, EpisodeReport, HeadsetClient, RecordedInputs, record_inputs
+from vrx_sim.worker.client import ClientError, EpisodeReport, FramePump, HeadsetClient, RecordedInputs, record_inputs
 from vrx_sim.worker.settings import ZenohSettings
 
 RTT_KEY = "vrx/bench/echo"
@@ -215,6 +216,8 @@ def _zenoh_run(
             )
     session: zenoh.Session | None = None
     headsets_cpu = HeadsetCPU()
+    pump: FramePump | None = None
+    stack = ExitStack()
     # The headsets stand in for machines elsewhere: from here this process's threads (the headsets' and Zenoh's,
     # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
     # vrx_sim.worker.cpu). The workers started above set their own policies.
@@ -251,7 +254,7 @@ def _zenoh_run(
                         left = max(1.0, stop_at - time.monotonic())
                         rec = recordings[(k + i) % len(recordings)] if recordings else None
                         episode_seed = rec.seed if rec is not None else seed + i
-                        report = client.run_episode(task, episode_seed, max_wall_s=left, recorded=rec)
+                        report = client.run_episode(task, episode_seed, max_wall_s=left, recorded=rec, pump=pump)
                         with lock:
                             reports.append(report)
                         i += 1
@@ -260,6 +263,8 @@ def _zenoh_run(
                     errors[0] += 1
 
         threads = [threading.Thread(target=operator, args=(k,), daemon=True) for k in range(operators)]
+        if recordings:  # recorded inputs: one thread sends every headset's frames
+            pump = stack.enter_context(FramePump())
         gc.freeze()  # the set-up (recordings, imports) stays: full collections would stall the headsets' timing
         headsets_cpu.start()
         for t in threads:
@@ -277,6 +282,7 @@ def _zenoh_run(
         headsets_cpu.stop()
         loads = [ld for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
     finally:
+        stack.close()
         for p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
