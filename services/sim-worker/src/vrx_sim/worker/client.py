@@ -413,7 +413,8 @@ class HeadsetClient:
     ) -> EpisodeReport:
         """Start an episode and drive it with the scripted operator until its outcome arrives (or max_wall_s:
         then the episode is ended by a control request). With recorded inputs (of the same task and seed), play
-        them back open loop instead of running the operator; with a pump too, the pump's thread sends them."""
+        them back open loop instead of running the operator. With a pump, the pump's thread sends the frames
+        (those of many headsets: see FramePump) instead of one of the client's own."""
         scene = RemoteScene(shared_world(robot, task), seed) if recorded is None else None
         with self._lock:
             self._latest = None
@@ -469,7 +470,7 @@ class HeadsetClient:
                     outcome = ev
             return outcome is not None or time.perf_counter() - t_start > max_wall_s
 
-        if pump is not None and operator is None:
+        if pump is not None:
             feed = pump.play(frame)
             try:
                 outcome = self.wait_outcome(timeout_s=max_wall_s)

@@ -2,7 +2,7 @@
 
 Workers run as real processes (python -m vrx_sim.worker), each listening on its own loopback port; the fake
 headsets (HeadsetClient, scripted operators at 72 Hz) run in this process, one thread each, and play episodes
-back to back for the given time; with recorded inputs one thread (FramePump) sends every headset's frames. The
+back to back for the given time, their frames sent by one thread (FramePump) for all of them. The
 bare Zenoh round trip (a queryable echo on the same network) is measured in the same run as the baseline.
 Workers are then drained, so their trajectories are uploaded and registered; the run's folder (trajectories,
 worker logs) is removed once they are counted (see run_folder).
@@ -216,7 +216,6 @@ def _zenoh_run(
             )
     session: zenoh.Session | None = None
     headsets_cpu = HeadsetCPU()
-    pump: FramePump | None = None
     stack = ExitStack()
     # The headsets stand in for machines elsewhere: from here this process's threads (the headsets' and Zenoh's,
     # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
@@ -263,8 +262,7 @@ def _zenoh_run(
                     errors[0] += 1
 
         threads = [threading.Thread(target=operator, args=(k,), daemon=True) for k in range(operators)]
-        if recordings:  # recorded inputs: one thread sends every headset's frames
-            pump = stack.enter_context(FramePump())
+        pump = stack.enter_context(FramePump())  # one thread sends every headset's frames
         gc.freeze()  # the set-up (recordings, imports) stays: full collections would stall the headsets' timing
         headsets_cpu.start()
         for t in threads:
