@@ -21,9 +21,9 @@ def mat_to_quat(m: np.ndarray) -> np.ndarray:
 
 
 def set_pose(pose: common_pb2.Pose, pos: np.ndarray, quat: np.ndarray) -> None:
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in pos)
-    o = pose.orientation
-    o.w, o.x, o.y, o.z = (float(v) for v in quat)
+    p, o = pose.position, pose.orientation
+    p.x, p.y, p.z = np.asarray(pos, dtype=float).tolist()
+    o.w, o.x, o.y, o.z = np.asarray(quat, dtype=float).tolist()
 
 
 def axis_angle_mat(axis: np.ndarray, angle: float) -> np.ndarray:

@@ -8,6 +8,7 @@ arrives late, noisy and drifting, and the finger pinch is a noisy signal. Seeded
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -21,6 +22,13 @@ from vrx_sim.operators.scripts import SCRIPTS, Action, Grip, Move, SceneView, Wa
 # The hand's rest point in the headset's world frame, and its orientation (pointing the gripper down).
 HAND_REST = np.array([0.25, -0.20, 0.95])
 HAND_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
+
+
+def _clip(value: float, low: float, high: float) -> float:
+    """float(np.clip(value, low, high)) for one number, at a twentieth of its cost (every headset frame)."""
+    return float(min(max(value, low), high))
+
+
 MAX_CORRECTIONS = 4
 
 
@@ -190,7 +198,7 @@ class ScriptedOperator:
         if t >= self._busy_until:
             self._advance(t)
         target = self.closure
-        self.grip_value += float(np.clip(target - self.grip_value, -dt / 0.15, dt / 0.15))
+        self.grip_value += _clip(target - self.grip_value, -dt / 0.15, dt / 0.15)
         return self._frame(t, dt)
 
     def _frame(self, t: float, dt: float) -> input_pb2.OperatorInput:
@@ -205,7 +213,7 @@ class ScriptedOperator:
             if reported is not None:
                 set_pose(c.pose, reported, quat)
             c.grip = 1.0 if self.clutched else 0.0
-            c.trigger = float(np.clip(self.grip_value, 0.0, 1.0))
+            c.trigger = _clip(self.grip_value, 0.0, 1.0)
         else:
             h = msg.right_hand
             h.tracked = tracked
@@ -215,12 +223,13 @@ class ScriptedOperator:
                 self._slip_until = t + 0.15
             strength = 0.2 if t < self._slip_until else self.grip_value * 0.9 + 0.05
             noisy = strength + self.rng.normal(0.0, self.model.pinch_noise)
-            h.pinch = float(np.clip(noisy, 0.0, 1.0))
+            h.pinch = _clip(float(noisy), 0.0, 1.0)
         return msg
 
     def _jittered_quat(self) -> np.ndarray:
-        sigma = np.deg2rad(self.model.orientation_noise_deg) / 2.0
+        sigma = math.radians(self.model.orientation_noise_deg) / 2.0
         if sigma == 0:
             return HAND_QUAT
-        q = HAND_QUAT + np.concatenate([[0.0], self.rng.normal(0.0, sigma, size=3)])
+        q = HAND_QUAT.copy()
+        q[1:] += self.rng.normal(0.0, sigma, size=3)
         return q / np.linalg.norm(q)
