@@ -13,10 +13,15 @@ from vrx_session.assign import NoWorker, rank_workers
 
 
 def load(
-    wid: str, sessions: int, capacity: int = 10, scenes: tuple[str, ...] = ("panda/push",), draining: bool = False
+    wid: str,
+    sessions: int,
+    capacity: int = 10,
+    scenes: tuple[str, ...] = ("panda/push",),
+    draining: bool = False,
+    busy: float = 0.0,
 ) -> worker_pb2.WorkerLoad:
     return worker_pb2.WorkerLoad(
-        worker_id=wid, sessions=sessions, capacity=capacity, scenes=list(scenes), draining=draining
+        worker_id=wid, sessions=sessions, capacity=capacity, scenes=list(scenes), draining=draining, tick_busy_pct=busy
     )
 
 
@@ -32,6 +37,18 @@ def test_least_loaded_worker_with_the_scene_comes_first_and_full_or_draining_one
     assert rank_workers(loads, "panda", "push") == ["idle", "half", "busy", "cold"]
     assert rank_workers(loads, "panda", "push", exclude=["idle"]) == ["half", "busy", "cold"]
     assert rank_workers(loads, "panda", "stack")[0] == "cold"
+
+
+def test_a_worker_whose_ticks_leave_no_time_goes_after_those_with_room() -> None:
+    loads = [
+        load("stacking", 2, busy=92.0),  # few sessions, each a costly one: its ticks take nearly all its time
+        load("pushing", 6, busy=45.0),
+        load("fresh", 6, busy=20.0),  # as many sessions, cheaper ones
+    ]
+    assert rank_workers(loads, "panda", "push") == ["fresh", "pushing", "stacking"]
+    # saturated is a last resort, not a refusal; below the threshold the session count decides
+    assert rank_workers([load("stacking", 2, busy=92.0)], "panda", "push") == ["stacking"]
+    assert rank_workers([load("a", 6, busy=10.0), load("b", 2, busy=70.0)], "panda", "push") == ["b", "a"]
 
 
 def test_no_worker_refusals_say_why() -> None:

@@ -2,8 +2,9 @@
 queryables), and the choice of a worker for a session request.
 
 rank_workers is pure: from WorkerLoad answers it orders the workers a session may go to (least loaded first,
-scenes already compiled before those that would compile on demand; full and draining workers are left out) or
-raises NoWorker saying why none fits. WorkerDirectory is the thin Zenoh adapter around it.
+scenes already compiled before those that would compile on demand, workers whose ticks leave little of each
+second after the others; full and draining workers are left out) or raises NoWorker saying why none fits.
+WorkerDirectory is the thin Zenoh adapter around it.
 """
 
 from __future__ import annotations
@@ -22,6 +23,12 @@ from vrx_sim.worker import protocol
 log = logging.getLogger("vrx_session.assign")
 
 
+# A worker whose ticks take more of each second than this (WorkerLoad.tick_busy_pct) goes after every worker with
+# room to spare, whatever its session count: the sessions it hosts cost more than their number says (stacking
+# costs twice a push's tick), or the machine it shares is busy, and one more session would start its ticks late.
+SATURATED_BUSY_PCT = 80.0
+
+
 class NoWorker(Exception):
     """No live worker can take the session; the message says what was found."""
 
@@ -32,7 +39,7 @@ def rank_workers(
     """Worker ids that can host a (robot, task) session, best first."""
     scene = f"{robot}/{task}"
     skip = set(exclude)
-    fits: list[tuple[bool, float, int, str]] = []
+    fits: list[tuple[bool, bool, float, float, int, str]] = []
     full = draining = 0
     seen = 0
     for ld in loads:
@@ -46,7 +53,9 @@ def rank_workers(
             full += 1
             continue
         compiled = scene in ld.scenes
-        fits.append((not compiled, ld.sessions / max(ld.capacity, 1), ld.sessions, ld.worker_id))
+        saturated = ld.tick_busy_pct >= SATURATED_BUSY_PCT
+        fill = ld.sessions / max(ld.capacity, 1)
+        fits.append((not compiled, saturated, fill, ld.tick_busy_pct, ld.sessions, ld.worker_id))
     if not fits:
         if not seen:
             raise NoWorker("no sim-worker is running: start one (python -m vrx_sim.worker or vrobotix up)")
