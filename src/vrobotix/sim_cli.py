@@ -100,7 +100,7 @@ def report(
     ] = False,
 ) -> None:
     """Recompute the metrics table from recorded trajectories (robots, tasks and modes never pooled)."""
-    from vrx_sim.metrics import EpisodeMetrics, episode_metrics, report_table, summarize
+    from vrx_sim.metrics import EpisodeMetrics, episode_metrics, report_table, several_robots, summarize
     from vrx_sim.recording import TrajectoryError, read_trajectory
 
     files = sorted(folder.rglob("*.mcap"))
@@ -119,7 +119,7 @@ def report(
             bar.update(job, advance=1)
     summaries = [summarize(ms) for _, ms in sorted(groups.items())]
     console.print(report_table(summaries, title=f"{len(files)} trajectories in {folder}"))
-    several = len({s.robot for s in summaries}) > 1
+    several = several_robots(summaries)
     if json_line:
         for s in summaries:
             print_json_line({"robot": s.robot, **s.to_json()} if several else s.to_json())

@@ -121,22 +121,19 @@ def _gateway_run(
         )
         time.sleep(1.0)
         rtt = _rtt_us(observer)
-        rates: list[float] = []
-        busy: list[float] = []
+        samples: list[worker_pb2.WorkerLoad] = []
         headsets_cpu = HeadsetCPU()
         done = False
 
-        def sample_rates() -> None:
+        def sample_loads() -> None:
             deadline = time.monotonic() + seconds
             while not done and time.monotonic() < deadline:
                 time.sleep(1.0)
-                sampled = [ld for ld in _loads(obs) if ld.sessions]
-                rates.extend(ld.tick_rate_hz for ld in sampled)
-                busy.extend(ld.tick_busy_pct for ld in sampled)
+                samples.extend(ld for ld in _loads(obs) if ld.sessions)
             headsets_cpu.stop()
 
         async def main() -> tuple[list[EpisodeReport], int]:
-            sampler = asyncio.get_running_loop().run_in_executor(None, sample_rates)
+            sampler = asyncio.get_running_loop().run_in_executor(None, sample_loads)
             out = await _operators(stack.url, token, operators, seconds, task, recordings)
             await sampler
             return out
@@ -157,12 +154,11 @@ def _gateway_run(
         operators=operators,
         workers=workers,
         seconds=seconds,
-        rates=rates,
+        samples=samples,
         loads=loads,
         reports=reports,
         rtt_us=rtt,
         registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
         client_errors=errors,
-        busy=busy,
         headsets_cpu_cores=headsets_cpu.cores,
     )

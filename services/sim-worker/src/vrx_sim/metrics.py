@@ -295,7 +295,9 @@ def summarize(metrics: Sequence[EpisodeMetrics]) -> MetricsSummary:
         raise ValueError("no episodes to summarize")
     cells = Counter((m.robot, m.task, m.mode) for m in metrics)
     if len(cells) > 1:
-        mix = ", ".join(f"{cell_name(*cell)} ({n})" for cell, n in sorted(cells.items()))
+        mix = ", ".join(
+            f"{robot + ': ' if robot else ''}{task}/{mode} ({n})" for (robot, task, mode), n in sorted(cells.items())
+        )
         raise ValueError(f"episodes of several robot/task/mode cells cannot be summarized together: {mix}")
     (robot, task, mode), n = next(iter(cells.items()))
     grasps = [m.grasp_success for m in metrics if m.grasp_success is not None]
@@ -315,9 +317,9 @@ def summarize(metrics: Sequence[EpisodeMetrics]) -> MetricsSummary:
     )
 
 
-def cell_name(robot: str, task: str, mode: str) -> str:
-    """How a cell of the table is named in messages: task/mode, after the robot's name where it is known."""
-    return f"{robot}: {task}/{mode}" if robot else f"{task}/{mode}"
+def several_robots(summaries: Sequence[MetricsSummary]) -> bool:
+    """Whether the summaries are of more than one robot: the table and report's JSON lines then name them."""
+    return len({s.robot for s in summaries}) > 1
 
 
 def _cell(value: float | None, fmt: str) -> str:
@@ -331,7 +333,7 @@ def report_table(summaries: Sequence[MetricsSummary], title: str | None = None) 
     columns name their robot too where the summaries are of more than one."""
     table = Table(title=title)
     table.add_column("Metric", style="bold")
-    robots = len({s.robot for s in summaries}) > 1
+    robots = several_robots(summaries)
     for s in summaries:
         robot = f"{s.robot}\n" if robots else ""
         table.add_column(f"{robot}{s.task}\n{s.mode}\n(n={s.episodes})", justify="right")
@@ -354,9 +356,9 @@ def report_table(summaries: Sequence[MetricsSummary], title: str | None = None) 
 __all__ = [
     "EpisodeMetrics",
     "MetricsSummary",
-    "cell_name",
     "clear_model_cache",
     "episode_metrics",
     "report_table",
+    "several_robots",
     "summarize",
 ]

@@ -205,9 +205,9 @@ class FramePump:
     """One thread that sends the frames of many headsets, each at frame_hz: what each headset's own frame
     thread sends, for one wake-up per slot instead of one per headset and frame (a benchmark's fake headsets
     share the workers' cores: with a frame thread each, 40 headsets took 0.38-0.40 of a core here, mostly in
-    waking up; with the pump 0.25). A headset keeps a
-    phase of its own, one of `slots` per frame period (1.7 ms apart at 72 Hz and 8 slots, the next slot when
-    it starts), so that their inputs do not all arrive at the same instant."""
+    waking up; with the pump 0.25). A headset keeps a phase of its own, one of `slots` per frame period (1.7 ms
+    apart at 72 Hz and 8 slots, the next slot when it starts), so that their inputs do not all arrive at the
+    same instant."""
 
     def __init__(self, frame_hz: float = FRAME_HZ, slots: int = 8) -> None:
         if frame_hz <= 0 or slots < 1:

@@ -70,24 +70,24 @@ class LoadBenchResult:
         operators: int,
         workers: int,
         seconds: float,
-        rates: Sequence[float],
+        samples: Sequence[worker_pb2.WorkerLoad],
         loads: Sequence[worker_pb2.WorkerLoad],
         reports: Sequence[EpisodeReport],
         rtt_us: float,
         registries: Iterable[Path],
         client_errors: int,
-        busy: Sequence[float] = (),
         headsets_cpu_cores: float = math.nan,
     ) -> LoadBenchResult:
-        """The result of a run (either benchmark) from what it sampled: tick rates and busy shares of busy
-        workers, the workers' final loads, every headset's episode reports, the workers' registries (those that
-        exist) and the cores the headsets' process used while they played (`HeadsetCPU`)."""
+        """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
+        while the headsets played (their tick rates and busy shares), the workers' final loads, every headset's
+        episode reports, the workers' registries (those that exist) and the cores the headsets' process used
+        while they played (`HeadsetCPU`)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
         return cls(
             operators=operators,
             workers=workers,
             seconds=seconds,
-            tick_rate_p50_hz=float(np.median(rates)) if rates else float("nan"),
+            tick_rate_p50_hz=float(np.median([ld.tick_rate_hz for ld in samples])) if samples else float("nan"),
             late_ticks_pct=float(np.mean([ld.late_ticks_pct for ld in loads])) if loads else float("nan"),
             input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
             input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
@@ -97,7 +97,7 @@ class LoadBenchResult:
             episodes=len(reports),
             episodes_succeeded=sum(r.success for r in reports),
             client_errors=client_errors,
-            tick_busy_pct=float(np.median(busy)) if len(busy) else float("nan"),
+            tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
             headsets_cpu_cores=headsets_cpu_cores,
         )
 
@@ -267,14 +267,11 @@ def _zenoh_run(
         headsets_cpu.start()
         for t in threads:
             t.start()
-        rates: list[float] = []  # sampled once a second while the operators play: the rate they experience
-        busy: list[float] = []
+        samples: list[worker_pb2.WorkerLoad] = []  # once a second while the operators play: what they experience
         while any(t.is_alive() for t in threads) and time.monotonic() < stop_at + 120:
             time.sleep(1.0)
             if time.monotonic() < stop_at:
-                sampled = [ld for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
-                rates += [ld.tick_rate_hz for ld in sampled]
-                busy += [ld.tick_busy_pct for ld in sampled]
+                samples += [ld for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
             else:
                 headsets_cpu.stop()  # the playing time is over (the first call counts)
         headsets_cpu.stop()
@@ -298,12 +295,11 @@ def _zenoh_run(
         operators=operators,
         workers=workers,
         seconds=seconds,
-        rates=rates,
+        samples=samples,
         loads=loads,
         reports=reports,
         rtt_us=rtt,
         registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
         client_errors=errors[0],
-        busy=busy,
         headsets_cpu_cores=headsets_cpu.cores,
     )
