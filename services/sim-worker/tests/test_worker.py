@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gc
 import hashlib
+import math
 import os
 import signal
 import socket
@@ -31,6 +32,7 @@ from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
+from vrx_sim.worker.loadbench import ProcessCPU
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
@@ -474,6 +476,39 @@ def test_a_frame_pump_keeps_each_headset_at_its_rate_and_phase_and_stops_a_feed_
     if apart_ms < 15.0:  # (not four slots, a whole period, apart: a machine that stalled the test that long)
         assert 2.5 < float(np.median(offsets)) < 17.5
     assert [k for k, _ in sent["bad"]] == [0, 1, 2] and pump.failed == 1  # a feed that raises stops, alone
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="another process's CPU is read from Linux's /proc")
+def test_process_cpu_measures_another_process_busy_or_idle_and_this_one() -> None:
+    busy = subprocess.Popen([sys.executable, "-c", "import time\nt = time.time()\nwhile time.time() - t < 30: pass"])
+    idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        time.sleep(0.5)  # both started
+        meters = [ProcessCPU(busy.pid), ProcessCPU(idle.pid), ProcessCPU()]
+        for m in meters:
+            assert math.isnan(m.cores)  # nothing measured yet
+            m.start()
+        t = time.perf_counter()
+        while time.perf_counter() - t < 1.0:  # this process busy too
+            pass
+        for m in meters:
+            m.stop()
+        first = [m.cores for m in meters]
+        time.sleep(0.3)
+        for m in meters:
+            m.stop()  # the first stop counts
+    finally:
+        busy.kill()
+        idle.kill()
+        busy.wait()
+        idle.wait()
+    busy_cores, idle_cores, own_cores = first
+    assert [m.cores for m in meters] == first
+    assert 0.3 < busy_cores <= 1.05 and idle_cores < 0.05 and 0.3 < own_cores <= 1.05
+    gone = ProcessCPU(busy.pid)  # reaped: nothing to read
+    gone.start()
+    gone.stop()
+    assert math.isnan(gone.cores)
 
 
 def test_malformed_input_is_counted_and_the_session_carries_on(make_worker: Callable[..., Worker]) -> None:

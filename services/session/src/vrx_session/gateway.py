@@ -7,8 +7,11 @@ and answered with its ControlReply; states, events and notices flow back. Frames
 close the connection (1009); sustained input far above the rate closes it (4429). Every rejection is counted by
 reason. The same HTTP port answers GET /healthz and /metrics.
 
-Outgoing messages are queued per connection (Outbox) from any thread and written by one task; a client that
-cannot keep up loses states (counted), never events or replies.
+Outgoing messages are queued per connection from any thread (Zenoh's callbacks) and written on the event loop:
+while the connection's socket takes them, they are framed and written at once, every message queued in one socket
+write (see Connection.flush: no task switch, no send context per message); a socket that does not keep up hands
+the queue to the connection's writer task, which waits on websockets' flow control. A client that cannot keep up
+loses states (counted), never events or replies.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
+from websockets.protocol import State
 
 from vrx.v1 import gateway_pb2
 from vrx_session import envelope, limits
@@ -39,6 +43,7 @@ from vrx_session.service import Request as SessionRequest
 log = logging.getLogger("vrx_session.gateway")
 
 OUTBOX_LIMIT = 256  # queued messages of one connection beyond which states are dropped
+WRITE_BUFFER_LIMIT = 64 * 1024  # bytes a socket may hold unsent before its queue waits on flow control instead
 
 
 class Waker:
@@ -64,7 +69,7 @@ class Waker:
             batch, self._dirty = self._dirty, []
             self._scheduled = False
         for conn in batch:
-            conn._wake.set()
+            conn.flush()
 
 
 class Connection:
@@ -80,7 +85,8 @@ class Connection:
         self._out: deque[bytes] = deque()
         self._lock = threading.Lock()
         self._wake = asyncio.Event()
-        self._scheduled = False
+        self._scheduled = False  # a flush is due (the waker has this connection)
+        self._writing = False  # the writer task owns the queue until it has caught up
 
     # ---- Sink -----------------------------------------------------------------------------------------------
     def push(self, data: bytes, droppable: bool = False) -> None:
@@ -101,17 +107,44 @@ class Connection:
         if binding is not None and self.closed:  # reassigned while the client left: nobody will use it
             self.service.detach(binding, close_on_worker=True)
 
-    # ---- writer task ------------------------------------------------------------------------------------------
+    # ---- writing (on the event loop) ------------------------------------------------------------------------
+    def flush(self) -> None:
+        """Write what is queued now when the socket takes it; otherwise the writer task writes it, and goes on
+        writing what is queued until it has caught up (meanwhile no flush comes: _scheduled stays set)."""
+        ws = self.ws
+        protocol, transport = getattr(ws, "protocol", None), getattr(ws, "transport", None)
+        if (
+            protocol is None
+            or transport is None
+            or protocol.state is not State.OPEN
+            or transport.is_closing()
+            or transport.get_write_buffer_size() > WRITE_BUFFER_LIMIT
+        ):
+            self._writing = True  # closing, or a client slower than its states: websockets' own path
+            self._wake.set()
+            return
+        with self._lock:
+            batch = list(self._out)
+            self._out.clear()
+            self._scheduled = False
+        for data in batch:
+            protocol.send_binary(data)  # frames the message (the protocol checks its state)
+        transport.write(b"".join(protocol.data_to_send()))  # only these frames: websockets flushes after each event
+
     async def writer(self) -> None:
         while True:
             await self._wake.wait()
             self._wake.clear()
-            with self._lock:
-                batch = list(self._out)
-                self._out.clear()
-                self._scheduled = False
-            for data in batch:
-                await self.ws.send(data)
+            while True:
+                with self._lock:
+                    if not self._out:
+                        self._writing = False  # caught up: flush writes directly again
+                        self._scheduled = False
+                        break
+                    batch = list(self._out)
+                    self._out.clear()
+                for data in batch:
+                    await self.ws.send(data)
 
 
 class Gateway:

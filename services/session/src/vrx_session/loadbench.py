@@ -24,7 +24,7 @@ from vrx_session.client import GatewayClient
 from vrx_session.stack import UpStack, free_port, wait_for
 from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs, record_inputs
-from vrx_sim.worker.loadbench import RTT_KEY, HeadsetCPU, LoadBenchResult, run_folder
+from vrx_sim.worker.loadbench import RTT_KEY, LoadBenchResult, ProcessCPU, run_folder
 from vrx_sim.worker.settings import ZenohSettings
 
 INPUT_KINDS = ("scripted", "recorded")
@@ -122,7 +122,9 @@ def _gateway_run(
         time.sleep(1.0)
         rtt = _rtt_us(observer)
         samples: list[worker_pb2.WorkerLoad] = []
-        headsets_cpu = HeadsetCPU()
+        headsets_cpu = ProcessCPU()
+        assert stack.service is not None
+        service_cpu = ProcessCPU(stack.service.pid)
         done = False
 
         def sample_loads() -> None:
@@ -131,6 +133,7 @@ def _gateway_run(
                 time.sleep(1.0)
                 samples.extend(ld for ld in _loads(obs) if ld.sessions)
             headsets_cpu.stop()
+            service_cpu.stop()
 
         async def main() -> tuple[list[EpisodeReport], int]:
             sampler = asyncio.get_running_loop().run_in_executor(None, sample_loads)
@@ -140,6 +143,7 @@ def _gateway_run(
 
         gc.freeze()  # as the Zenoh benchmark: the set-up stays, full collections would stall the headsets' timing
         headsets_cpu.start()
+        service_cpu.start()
         reports, errors = asyncio.run(main())
         done = True
         loads = _loads(observer)
@@ -161,4 +165,5 @@ def _gateway_run(
         registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
         client_errors=errors,
         headsets_cpu_cores=headsets_cpu.cores,
+        service_cpu_cores=service_cpu.cores,
     )

@@ -62,6 +62,8 @@ class LoadBenchResult:
     # with the workers for the same cores.
     tick_busy_pct: float
     headsets_cpu_cores: float
+    # Through the gateway: the cores of the session service's process (gateway, router, assignment); None direct.
+    service_cpu_cores: float
 
     @classmethod
     def summarize(
@@ -77,11 +79,12 @@ class LoadBenchResult:
         registries: Iterable[Path],
         client_errors: int,
         headsets_cpu_cores: float = math.nan,
+        service_cpu_cores: float = math.nan,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
         while the headsets played (their tick rates and busy shares), the workers' final loads, every headset's
-        episode reports, the workers' registries (those that exist) and the cores the headsets' process used
-        while they played (`HeadsetCPU`)."""
+        episode reports, the workers' registries (those that exist) and the cores the headsets' process and the
+        session service used while they played (`ProcessCPU`)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
         return cls(
             operators=operators,
@@ -99,6 +102,7 @@ class LoadBenchResult:
             client_errors=client_errors,
             tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
             headsets_cpu_cores=headsets_cpu_cores,
+            service_cpu_cores=service_cpu_cores,
         )
 
     def to_json(self) -> dict[str, object]:
@@ -109,18 +113,26 @@ class LoadBenchResult:
         }
 
 
-class HeadsetCPU:
-    """The cores this process used (CPU seconds of every thread, user and system, per wall second) from start()
-    to the first stop(); NaN until then."""
+class ProcessCPU:
+    """The cores a process used (CPU seconds of every thread, user and system, per wall second) from start() to
+    the first stop(); NaN until then, and where it cannot be read. This process by default; another one by pid
+    (read from Linux's /proc)."""
 
-    def __init__(self) -> None:
+    def __init__(self, pid: int | None = None) -> None:
+        self.pid = pid
         self._start: tuple[float, float] | None = None
         self.cores = math.nan
 
-    @staticmethod
-    def _now() -> tuple[float, float]:
-        t = os.times()
-        return t.user + t.system, time.monotonic()
+    def _now(self) -> tuple[float, float]:
+        if self.pid is None:
+            t = os.times()
+            return t.user + t.system, time.monotonic()
+        try:
+            stat = Path(f"/proc/{self.pid}/stat").read_text()
+        except OSError:  # not Linux, or the process has gone
+            return math.nan, time.monotonic()
+        fields = stat[stat.rindex(")") + 2 :].split()  # after the command name, which may hold spaces
+        return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS, time.monotonic()  # utime + stime
 
     def start(self) -> None:
         self._start = self._now()
@@ -130,6 +142,9 @@ class HeadsetCPU:
             return
         (cpu0, wall0), (cpu1, wall1) = self._start, self._now()
         self.cores = (cpu1 - cpu0) / (wall1 - wall0) if wall1 > wall0 else math.nan
+
+
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
 def _free_port() -> int:
@@ -215,7 +230,7 @@ def _zenoh_run(
                 subprocess.Popen([sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=log_file, stderr=log_file)
             )
     session: zenoh.Session | None = None
-    headsets_cpu = HeadsetCPU()
+    headsets_cpu = ProcessCPU()
     stack = ExitStack()
     # The headsets stand in for machines elsewhere: from here this process's threads (the headsets' and Zenoh's,
     # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
