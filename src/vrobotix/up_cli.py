@@ -8,21 +8,25 @@ import signal
 import time
 from pathlib import Path
 from types import FrameType
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from vrobotix.output import console, print_json_line
 
+if TYPE_CHECKING:
+    from vrx_sim.worker.loadbench import LoadBenchResult
+
 
 def up(
     workers: Annotated[int, typer.Option(min=1, help="Sim-worker processes to start.")] = 2,
     data_dir: Annotated[Path, typer.Option(help="Spools, object store, registries, tokens and logs.")] = Path("data"),
-    host: Annotated[str, typer.Option(help="Address the gateway binds (0.0.0.0 for headsets on the LAN).")] = (
-        "127.0.0.1"
-    ),
+    host: Annotated[
+        str,
+        typer.Option(help="Address the gateway and the Zenoh router bind (0.0.0.0: headsets, benchmarks on the LAN)."),
+    ] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Gateway port (WebSocket, /healthz, /metrics).")] = 8765,
-    zenoh_port: Annotated[int, typer.Option(help="Port of the embedded Zenoh router (loopback).")] = 7447,
+    zenoh_port: Annotated[int, typer.Option(help="Port of the embedded Zenoh router (on --host).")] = 7447,
     capacity: Annotated[int, typer.Option(min=1, help="Sessions per worker.")] = 20,
     operator: Annotated[str, typer.Option(help="Operator id of the development token printed at start.")] = "dev",
     api: Annotated[
@@ -95,7 +99,9 @@ def up(
 def bench_load(
     operators: Annotated[int, typer.Option(min=1, help="Fake headsets (scripted operators).")] = 8,
     seconds: Annotated[float, typer.Option(min=1.0, help="How long the operators play episodes.")] = 20.0,
-    workers: Annotated[int, typer.Option(min=1, help="Sim-worker processes started on this machine.")] = 2,
+    workers: Annotated[
+        int | None, typer.Option(min=1, help="Sim-worker processes started on this machine (default 2).")
+    ] = None,
     task: Annotated[str, typer.Option(help="Task the operators play.")] = "push",
     via: Annotated[
         str, typer.Option(help="zenoh: headsets on Zenoh directly; gateway: through the WebSocket gateway.")
@@ -103,18 +109,50 @@ def bench_load(
     inputs: Annotated[
         str, typer.Option(help="scripted: closed-loop operator per headset; recorded: its inputs played back (cheap).")
     ] = "scripted",
+    connect: Annotated[
+        str,
+        typer.Option(
+            help="Zenoh endpoints (comma-separated) of a running deployment, e.g. tcp/10.0.0.5:7447: only the "
+            "headsets run here, on its workers (with --via gateway also --url and --token)."
+        ),
+    ] = "",
+    url: Annotated[str, typer.Option(help="With --connect and --via gateway: its gateway, ws://host:port.")] = "",
+    token: Annotated[
+        str, typer.Option(envvar="VRX_BENCH_TOKEN", help="With --url: an operator token of that deployment.")
+    ] = "",
 ) -> None:
-    """Worker processes and N fake headsets (over Zenoh, or through the gateway): tick rate, late ticks, latency."""
+    """Worker processes and N fake headsets (over Zenoh, or through the gateway): tick rate, late ticks, latency.
+    With --connect, the headsets alone on this machine against a running deployment (vrobotix up elsewhere)."""
     if via not in ("zenoh", "gateway"):
         raise typer.BadParameter(f"--via must be zenoh or gateway, not {via!r}")
     if inputs not in ("scripted", "recorded"):
         raise typer.BadParameter(f"--inputs must be scripted or recorded, not {inputs!r}")
+    endpoints = [e.strip() for e in connect.split(",") if e.strip()]
+    if endpoints and workers is not None:
+        raise typer.BadParameter("--workers starts workers here; with --connect the deployment's workers play")
+    if (url or token) and not endpoints:
+        raise typer.BadParameter("--url and --token name a running deployment: give its Zenoh endpoints (--connect)")
+    if endpoints and via == "gateway" and not (url and token):
+        raise typer.BadParameter("--via gateway with --connect needs the gateway's --url and an operator --token")
+    if (url or token) and via != "gateway":
+        raise typer.BadParameter("--url and --token are the gateway's: add --via gateway")
+    n_workers = 2 if workers is None else workers
     if via == "gateway":
-        from vrx_session.loadbench import run_gateway_load_bench as run
+        from vrx_session.loadbench import run_gateway_load_bench
+
+        def run() -> LoadBenchResult:
+            return run_gateway_load_bench(
+                operators, seconds, n_workers, task, inputs, connect=endpoints, url=url, token=token
+            )
     else:
-        from vrx_sim.worker.loadbench import run_load_bench as run
-    with console.status(f"{operators} operators ({inputs}, via {via}) on {workers} workers for {seconds:.0f} s"):
-        result = run(operators=operators, seconds=seconds, workers=workers, task=task, inputs=inputs)
+        from vrx_sim.worker.loadbench import run_load_bench
+
+        def run() -> LoadBenchResult:
+            return run_load_bench(operators, seconds, n_workers, task, inputs, connect=endpoints)
+
+    where = f"the workers at {', '.join(endpoints)}" if endpoints else f"{n_workers} workers"
+    with console.status(f"{operators} operators ({inputs}, via {via}) on {where} for {seconds:.0f} s"):
+        result = run()
     console.print(
         f"{result.episodes} episodes ({result.episodes_succeeded} succeeded),"
         f" tick rate {result.tick_rate_p50_hz:.1f} Hz,"

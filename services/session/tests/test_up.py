@@ -99,3 +99,58 @@ def test_bench_load_via_gateway_prints_the_load_fields() -> None:
     assert 0 < line["input_to_state_ms_p50"] < 1000 and line["tick_rate_p50_hz"] > 10
     assert 0 < line["tick_busy_pct"] <= 100 and 0 < line["headsets_cpu_cores"] < 4
     assert 0 < line["service_cpu_cores"] < 4  # the gateway forwarded every frame and state: it used CPU
+
+
+def test_bench_load_plays_on_a_running_deployment_over_zenoh_and_through_its_gateway(tmp_path: Path) -> None:
+    """The headsets alone against workers someone else started (here `vrobotix up`'s stack on this machine; on
+    another machine in a real measurement): nothing else is started, the deployment records the episodes."""
+    from vrx_session.auth import LocalTokens
+    from vrx_session.loadbench import run_gateway_load_bench
+    from vrx_session.stack import UpStack
+    from vrx_sim.worker.loadbench import run_load_bench
+
+    data = tmp_path / "data"
+    stack = UpStack(  # bound as for headsets elsewhere; reached here through the loopback
+        data, host="0.0.0.0", workers=1, port=free_port(), zenoh_port=free_port(), capacity=4, preload="panda/push"
+    )
+    token = LocalTokens(data / "session" / "tokens.json").add("bench")
+    stack.start()
+    try:
+        direct = run_load_bench(operators=2, seconds=6, inputs="recorded", connect=[stack.endpoint])
+        gateway = run_gateway_load_bench(
+            operators=2,
+            seconds=6,
+            inputs="recorded",
+            connect=[stack.endpoint],
+            url=f"ws://127.0.0.1:{stack.port}",
+            token=token,
+        )
+    finally:
+        stack.stop()
+    for result in (direct, gateway):
+        line = result.to_json()
+        assert line["workers"] == 1 and line["client_errors"] == 0 and line["episodes"] >= 2  # type: ignore[operator]
+        assert line["trajectories_uploaded"] is None and line["service_cpu_cores"] is None  # not on this machine
+        assert 0 <= line["late_ticks_pct"] <= 100 and line["tick_rate_p50_hz"] > 10  # type: ignore[operator]
+        assert 0 < line["input_to_state_ms_p50"] < 1000  # type: ignore[operator]
+    registry = LocalRegistry(data / "workers" / "up-0" / "registry.sqlite")
+    assert len(registry.records()) == direct.episodes + gateway.episodes  # every episode recorded over there
+
+
+def test_bench_load_names_what_a_running_deployment_needs() -> None:
+    import typer
+    from typer.testing import CliRunner
+
+    from vrobotix.up_cli import bench_load
+
+    app = typer.Typer()
+    app.command()(bench_load)
+    for argv, says in (
+        (["--connect", "tcp/127.0.0.1:7447", "--workers", "2"], "--workers starts workers here"),
+        (["--url", "ws://127.0.0.1:8765", "--token", "t", "--via", "gateway"], "give its Zenoh endpoints"),
+        (["--connect", "tcp/127.0.0.1:7447", "--via", "gateway"], "needs the gateway's --url"),
+        (["--connect", "tcp/127.0.0.1:7447", "--url", "ws://127.0.0.1:8765", "--token", "t"], "add --via gateway"),
+    ):
+        result = CliRunner().invoke(app, argv)
+        assert result.exit_code == 2, (argv, result.output)
+        assert says in " ".join(result.output.replace("│", " ").split()), (argv, result.output)  # rich wraps it

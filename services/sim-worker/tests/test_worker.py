@@ -32,7 +32,7 @@ from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
-from vrx_sim.worker.loadbench import ProcessCPU
+from vrx_sim.worker.loadbench import ProcessCPU, late_share_pct, serving_workers
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
@@ -414,6 +414,9 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     assert len(traj.inputs) > 0.5 * report.inputs_sent  # applied inputs are recorded (the newest per tick)
     st = worker.runtime.stats()
     assert st.ticks > 300 and st.stages_us["publish"] > 0
+    load = query_load(worker.peer(), worker.runtime.worker_id)  # the counts behind its late share, for deltas
+    assert load.working_ticks >= 300 and load.late_ticks <= load.working_ticks
+    assert load.late_ticks_pct == pytest.approx(100 * load.late_ticks / load.working_ticks)
     assert gc.get_freeze_count() > 10_000  # what the worker loaded (modules, the world) is out of the collector's way
 
 
@@ -476,6 +479,30 @@ def test_a_frame_pump_keeps_each_headset_at_its_rate_and_phase_and_stops_a_feed_
     if apart_ms < 15.0:  # (not four slots, a whole period, apart: a machine that stalled the test that long)
         assert 2.5 < float(np.median(offsets)) < 17.5
     assert [k for k, _ in sent["bad"]] == [0, 1, 2] and pump.failed == 1  # a feed that raises stops, alone
+
+
+def test_late_share_is_that_of_the_working_ticks_between_two_loads_of_all_workers_together() -> None:
+    def load(wid: str, working: int, late: int) -> worker_pb2.WorkerLoad:
+        return worker_pb2.WorkerLoad(worker_id=wid, working_ticks=working, late_ticks=late)
+
+    before = [load("a", 1000, 500), load("b", 0, 0)]
+    after = [load("a", 1400, 510), load("b", 100, 30), load("c", 500, 0)]  # c started meanwhile
+    assert late_share_pct(before, after) == pytest.approx(100 * (10 + 30 + 0) / (400 + 100 + 500))
+    assert math.isnan(late_share_pct(after, after))  # nobody worked in between
+
+
+def test_serving_workers_fill_the_freest_workers_with_the_scene_and_say_when_places_run_out() -> None:
+    loads = [
+        worker_pb2.WorkerLoad(worker_id="a", sessions=1, capacity=3, scenes=["panda/push"]),
+        worker_pb2.WorkerLoad(worker_id="b", sessions=0, capacity=3, scenes=["panda/push", "panda/stack"]),
+        worker_pb2.WorkerLoad(worker_id="c", sessions=0, capacity=9, scenes=["panda/stack"]),
+        worker_pb2.WorkerLoad(worker_id="d", sessions=0, capacity=9, scenes=["panda/push"], draining=True),
+    ]
+    assert serving_workers(loads, "panda/push", 5) == ["b", "a", "b", "a", "b"]
+    with pytest.raises(RuntimeError, match="5 free places, not 6"):
+        serving_workers(loads, "panda/push", 6)
+    with pytest.raises(RuntimeError, match="no live worker has the panda/place scene"):
+        serving_workers(loads, "panda/place", 1)
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="another process's CPU is read from Linux's /proc")

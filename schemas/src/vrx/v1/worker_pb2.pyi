@@ -7,7 +7,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class WorkerLoad(_message.Message):
-    __slots__ = ("worker_id", "sessions", "capacity", "scenes", "tick_rate_hz", "late_ticks_pct", "draining", "tick_busy_pct")
+    __slots__ = ("worker_id", "sessions", "capacity", "scenes", "tick_rate_hz", "late_ticks_pct", "draining", "tick_busy_pct", "working_ticks", "late_ticks")
     WORKER_ID_FIELD_NUMBER: _ClassVar[int]
     SESSIONS_FIELD_NUMBER: _ClassVar[int]
     CAPACITY_FIELD_NUMBER: _ClassVar[int]
@@ -16,6 +16,8 @@ class WorkerLoad(_message.Message):
     LATE_TICKS_PCT_FIELD_NUMBER: _ClassVar[int]
     DRAINING_FIELD_NUMBER: _ClassVar[int]
     TICK_BUSY_PCT_FIELD_NUMBER: _ClassVar[int]
+    WORKING_TICKS_FIELD_NUMBER: _ClassVar[int]
+    LATE_TICKS_FIELD_NUMBER: _ClassVar[int]
     worker_id: str
     sessions: int
     capacity: int
@@ -24,4 +26,6 @@ class WorkerLoad(_message.Message):
     late_ticks_pct: float
     draining: bool
     tick_busy_pct: float
-    def __init__(self, worker_id: _Optional[str] = ..., sessions: _Optional[int] = ..., capacity: _Optional[int] = ..., scenes: _Optional[_Iterable[str]] = ..., tick_rate_hz: _Optional[float] = ..., late_ticks_pct: _Optional[float] = ..., draining: _Optional[bool] = ..., tick_busy_pct: _Optional[float] = ...) -> None: ...
+    working_ticks: int
+    late_ticks: int
+    def __init__(self, worker_id: _Optional[str] = ..., sessions: _Optional[int] = ..., capacity: _Optional[int] = ..., scenes: _Optional[_Iterable[str]] = ..., tick_rate_hz: _Optional[float] = ..., late_ticks_pct: _Optional[float] = ..., draining: _Optional[bool] = ..., tick_busy_pct: _Optional[float] = ..., working_ticks: _Optional[int] = ..., late_ticks: _Optional[int] = ...) -> None: ...

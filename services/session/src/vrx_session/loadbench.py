@@ -4,47 +4,39 @@ The same stack as `vrobotix up` (session service process with its embedded route
 gateway fake headsets (GatewayClient, scripted operators at 72 Hz) on one event loop in this process, playing
 episodes back to back for the given time. Reports the fields of the Zenoh benchmark (vrx_sim.worker.loadbench):
 the bare Zenoh round trip is measured in the same run (a query to an echo queryable through the same router),
-latency is input sent -> state received through gateway and Zenoh both ways.
+latency is input sent -> state received through gateway and Zenoh both ways. Given a running deployment's
+gateway url, a token and its router's endpoints, only the headsets run here (on another machine than the workers).
 """
 
 from __future__ import annotations
 
 import asyncio
 import gc
-import statistics
+import math
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
 from vrx.v1 import worker_pb2
-from vrx_schemas import keys
 from vrx_session.auth import LocalTokens
 from vrx_session.client import GatewayClient
 from vrx_session.stack import UpStack, free_port, wait_for
 from vrx_sim.worker import cpu
-from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs, record_inputs
-from vrx_sim.worker.loadbench import RTT_KEY, LoadBenchResult, ProcessCPU, run_folder
+from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs
+from vrx_sim.worker.loadbench import (
+    INPUT_KINDS,
+    RTT_KEY,
+    LoadBenchResult,
+    ProcessCPU,
+    all_loads,
+    recordings_for,
+    run_folder,
+    zenoh_rtt_us,
+)
 from vrx_sim.worker.settings import ZenohSettings
-
-INPUT_KINDS = ("scripted", "recorded")
-
-
-def _loads(session: zenoh.Session) -> list[worker_pb2.WorkerLoad]:
-    out = []
-    for reply in session.get(keys.ALL_WORKER_LOADS, timeout=5.0, consolidation=zenoh.ConsolidationMode.NONE):
-        if reply.ok is not None:
-            out.append(worker_pb2.WorkerLoad.FromString(reply.ok.payload.to_bytes()))
-    return out
-
-
-def _rtt_us(session: zenoh.Session, samples: int = 300) -> float:
-    times = []
-    for _ in range(samples):
-        t0 = time.perf_counter_ns()
-        if any(reply.ok is not None for reply in session.get(RTT_KEY, timeout=2.0)):
-            times.append((time.perf_counter_ns() - t0) / 1e3)
-    return float(statistics.median(times)) if times else float("nan")
 
 
 async def _operators(
@@ -75,95 +67,142 @@ async def _operators(
     return reports, errors
 
 
-def recordings_for(task: str, count: int) -> list[RecordedInputs]:
-    """Recorded operator inputs of seeds 0..count-1 (computed before the measured run)."""
-    return [record_inputs(task, seed) for seed in range(count)]
-
-
 def run_gateway_load_bench(
-    operators: int = 8, seconds: float = 20.0, workers: int = 2, task: str = "push", inputs: str = "scripted"
+    operators: int = 8,
+    seconds: float = 20.0,
+    workers: int = 2,
+    task: str = "push",
+    inputs: str = "scripted",
+    connect: Sequence[str] = (),
+    url: str = "",
+    token: str = "",
 ) -> LoadBenchResult:
     """inputs: 'scripted' (the closed-loop scripted operator per headset) or 'recorded' (its inputs recorded
-    offline and played back open loop: the cheap fake headset)."""
+    offline and played back open loop: the cheap fake headset). url, token and connect: a running deployment's
+    gateway (ws://host:port), an operator token of it and its Zenoh router's endpoints (for the workers' loads
+    and the round trip): nothing is started here but the headsets; service_cpu_cores and trajectories_uploaded
+    are then null (the service and the registries are not on this machine)."""
     if inputs not in INPUT_KINDS:
         raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
+    if (url or token or connect) and not (url and token and connect):
+        raise ValueError("a running deployment needs its gateway url, an operator token and its Zenoh endpoints")
     recordings = recordings_for(task, min(operators, 8)) if inputs == "recorded" else []
+    if url:
+        return _gateway_run(Deployment(url, token, list(connect)), operators, seconds, task, recordings)
     with run_folder("vrx-gwload-") as root:
-        return _gateway_run(root, operators, seconds, workers, task, recordings)
+        stack = UpStack(
+            root,
+            workers=workers,
+            port=free_port(),
+            zenoh_port=free_port(),
+            capacity=-(-operators // workers) + 1,
+            preload=f"panda/{task}",
+        )
+        token = LocalTokens(root / "session" / "tokens.json").add("load")
+        stack.start()
+        try:
+            assert stack.service is not None
+            here = Deployment(stack.url, token, [stack.endpoint], service_pid=stack.service.pid, workers=workers)
+            return _gateway_run(
+                here,
+                operators,
+                seconds,
+                task,
+                recordings,
+                before_count=stack.stop,
+                registries=lambda: [root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
+            )
+        finally:
+            stack.stop()
+
+
+@dataclass(frozen=True)
+class Deployment:
+    """Where the gateway headsets play: the gateway's url, an operator token, the Zenoh endpoints of its router;
+    on this machine also the service's pid (its CPU is measured) and how many workers to wait for."""
+
+    url: str
+    token: str
+    endpoints: list[str]
+    service_pid: int | None = None
+    workers: int | None = None  # None: the live workers with the scene, however many
 
 
 def _gateway_run(
-    root: Path, operators: int, seconds: float, workers: int, task: str, recordings: list[RecordedInputs]
+    where: Deployment,
+    operators: int,
+    seconds: float,
+    task: str,
+    recordings: list[RecordedInputs],
+    before_count: Callable[[], None] | None = None,
+    registries: Callable[[], list[Path]] | None = None,
 ) -> LoadBenchResult:
-    stack = UpStack(
-        root,
-        workers=workers,
-        port=free_port(),
-        zenoh_port=free_port(),
-        capacity=-(-operators // workers) + 1,
-        preload=f"panda/{task}",
-    )
-    token = LocalTokens(root / "session" / "tokens.json").add("load")
-    stack.start()
+    scene = f"panda/{task}"
     observer: zenoh.Session | None = None
     echo: zenoh.Session | None = None
     policy: int | None = None
     try:
         policy = cpu.background_thread()  # the headsets stand in for machines elsewhere, as in the Zenoh benchmark
-        observer = zenoh.open(ZenohSettings(connect=[stack.endpoint], listen=["tcp/127.0.0.1:0"]).config())
-        echo = zenoh.open(ZenohSettings(connect=[stack.endpoint], listen=["tcp/127.0.0.1:0"]).config())
+        client = ZenohSettings(mode="client", connect=where.endpoints)
+        observer = zenoh.open(client.config())
+        echo = zenoh.open(client.config())
         echo_q = echo.declare_queryable(RTT_KEY, lambda q: q.reply(RTT_KEY, b"x"))
         obs = observer
+        wanted = where.workers or 1
         wait_for(
-            f"{workers} workers with the {task} scene",
-            lambda: sum(f"panda/{task}" in ld.scenes for ld in _loads(obs)) >= workers,
+            f"{wanted} worker(s) with the {task} scene",
+            lambda: sum(scene in ld.scenes for ld in all_loads(obs)) >= wanted,
             120.0,
         )
         time.sleep(1.0)
-        rtt = _rtt_us(observer)
+        rtt = zenoh_rtt_us(observer)
+        before = all_loads(observer)
         samples: list[worker_pb2.WorkerLoad] = []
         headsets_cpu = ProcessCPU()
-        assert stack.service is not None
-        service_cpu = ProcessCPU(stack.service.pid)
+        service_cpu = ProcessCPU(where.service_pid) if where.service_pid is not None else None
         done = False
 
         def sample_loads() -> None:
             deadline = time.monotonic() + seconds
             while not done and time.monotonic() < deadline:
                 time.sleep(1.0)
-                samples.extend(ld for ld in _loads(obs) if ld.sessions)
+                samples.extend(ld for ld in all_loads(obs) if ld.sessions)
             headsets_cpu.stop()
-            service_cpu.stop()
+            if service_cpu is not None:
+                service_cpu.stop()
 
         async def main() -> tuple[list[EpisodeReport], int]:
             sampler = asyncio.get_running_loop().run_in_executor(None, sample_loads)
-            out = await _operators(stack.url, token, operators, seconds, task, recordings)
+            out = await _operators(where.url, where.token, operators, seconds, task, recordings)
             await sampler
             return out
 
         gc.freeze()  # as the Zenoh benchmark: the set-up stays, full collections would stall the headsets' timing
         headsets_cpu.start()
-        service_cpu.start()
+        if service_cpu is not None:
+            service_cpu.start()
         reports, errors = asyncio.run(main())
         done = True
-        loads = _loads(observer)
+        after = all_loads(observer)
         echo_q.undeclare()  # type: ignore[no-untyped-call]
     finally:
         cpu.set_thread_policy(policy)
-        stack.stop()
         for s in (observer, echo):
             if s is not None:
                 s.close()  # type: ignore[no-untyped-call]
+    if before_count is not None:
+        before_count()
     return LoadBenchResult.summarize(
         operators=operators,
-        workers=workers,
+        workers=len({ld.worker_id for ld in after if scene in ld.scenes}),
         seconds=seconds,
         samples=samples,
-        loads=loads,
+        before=before,
+        after=after,
         reports=reports,
         rtt_us=rtt,
-        registries=[root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
+        registries=registries() if registries is not None else None,
         client_errors=errors,
         headsets_cpu_cores=headsets_cpu.cores,
-        service_cpu_cores=service_cpu.cores,
+        service_cpu_cores=service_cpu.cores if service_cpu is not None else math.nan,
     )

@@ -199,7 +199,10 @@ class UpStack:
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.zenoh_port}"
+        """Where processes on this machine reach the router (it listens on the gateway's host too, so that
+        headsets and load benchmarks elsewhere reach it when that host is not the loopback)."""
+        local = "127.0.0.1" if self.host in ("0.0.0.0", "127.0.0.1", "localhost") else self.host
+        return f"tcp/{local}:{self.zenoh_port}"
 
     @property
     def url(self) -> str:
@@ -214,7 +217,7 @@ class UpStack:
             **os.environ,
             "VRX_SESSION_HOST": self.host,
             "VRX_SESSION_PORT": str(self.port),
-            "VRX_SESSION_ZENOH_LISTEN": self.endpoint,
+            "VRX_SESSION_ZENOH_LISTEN": f"tcp/{self.host}:{self.zenoh_port}",
             "VRX_SESSION_DATA_DIR": str(self.data_dir / "session"),
             **(
                 {"VRX_SESSION_AUTH_URL": self.api_url, "VRX_SESSION_AUTH_SERVICE_TOKEN": self.secrets["service"]}

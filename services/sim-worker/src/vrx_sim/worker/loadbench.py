@@ -5,7 +5,9 @@ headsets (HeadsetClient, scripted operators at 72 Hz) run in this process, one t
 back to back for the given time, their frames sent by one thread (FramePump) for all of them. The
 bare Zenoh round trip (a queryable echo on the same network) is measured in the same run as the baseline.
 Workers are then drained, so their trajectories are uploaded and registered; the run's folder (trajectories,
-worker logs) is removed once they are counted (see run_folder).
+worker logs) is removed once they are counted (see run_folder). With `connect` (a running deployment's Zenoh
+endpoints) no worker is started: the headsets alone run here, as Zenoh clients of that deployment's router, on
+the live workers that have the scene (the freest first), and late ticks are those of the run on those workers.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -52,7 +54,7 @@ class LoadBenchResult:
     input_to_state_ms_p99: float
     zenoh_rtt_us_p50: float
     dropped_frames: int
-    trajectories_uploaded: int
+    trajectories_uploaded: int | None  # None: the workers' registries are not reachable from here
     episodes: int
     episodes_succeeded: int
     client_errors: int
@@ -73,30 +75,36 @@ class LoadBenchResult:
         workers: int,
         seconds: float,
         samples: Sequence[worker_pb2.WorkerLoad],
-        loads: Sequence[worker_pb2.WorkerLoad],
+        before: Sequence[worker_pb2.WorkerLoad],
+        after: Sequence[worker_pb2.WorkerLoad],
         reports: Sequence[EpisodeReport],
         rtt_us: float,
-        registries: Iterable[Path],
+        registries: Iterable[Path] | None,
         client_errors: int,
         headsets_cpu_cores: float = math.nan,
         service_cpu_cores: float = math.nan,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
-        while the headsets played (their tick rates and busy shares), the workers' final loads, every headset's
-        episode reports, the workers' registries (those that exist) and the cores the headsets' process and the
-        session service used while they played (`ProcessCPU`)."""
+        while the headsets played (their tick rates and busy shares), the workers' loads before and after (late
+        ticks are those of the run: `late_share_pct`), every headset's episode reports, the workers' registries
+        (those that exist; None: not reachable from here, e.g. a deployment elsewhere) and the cores the headsets'
+        process and the session service used while they played (`ProcessCPU`)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
         return cls(
             operators=operators,
             workers=workers,
             seconds=seconds,
             tick_rate_p50_hz=float(np.median([ld.tick_rate_hz for ld in samples])) if samples else float("nan"),
-            late_ticks_pct=float(np.mean([ld.late_ticks_pct for ld in loads])) if loads else float("nan"),
+            late_ticks_pct=late_share_pct(before, after),
             input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
             input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
             zenoh_rtt_us_p50=rtt_us,
             dropped_frames=sum(r.dropped_frames for r in reports),
-            trajectories_uploaded=sum(len(LocalRegistry(p).records()) for p in registries if p.exists()),
+            trajectories_uploaded=(
+                sum(len(LocalRegistry(p).records()) for p in registries if p.exists())
+                if registries is not None
+                else None
+            ),
             episodes=len(reports),
             episodes_succeeded=sum(r.success for r in reports),
             client_errors=client_errors,
@@ -111,6 +119,12 @@ class LoadBenchResult:
             k: (round(v, 3) if math.isfinite(v) else None) if isinstance(v, float) else v
             for k, v in asdict(self).items()
         }
+
+
+def _registered(registries: Iterable[Path] | None) -> int | None:
+    if registries is None:
+        return None
+    return sum(len(LocalRegistry(p).records()) for p in registries if p.exists())
 
 
 class ProcessCPU:
@@ -164,7 +178,7 @@ def _wait_port(port: int, timeout_s: float) -> None:
     raise RuntimeError(f"a worker did not listen on port {port} within {timeout_s:.0f} s")
 
 
-def _zenoh_rtt_us(session: zenoh.Session, samples: int = 300) -> float:
+def zenoh_rtt_us(session: zenoh.Session, samples: int = 300) -> float:
     """Median round trip of a tiny query to the echo queryable (another session on the same network)."""
     times = []
     for _ in range(samples):
@@ -176,11 +190,49 @@ def _zenoh_rtt_us(session: zenoh.Session, samples: int = 300) -> float:
     return float(statistics.median(times))
 
 
-def _load(session: zenoh.Session, worker_id: str) -> worker_pb2.WorkerLoad | None:
-    for reply in session.get(keys.worker_load(worker_id), timeout=5.0):
+def all_loads(session: zenoh.Session) -> list[worker_pb2.WorkerLoad]:
+    """The load of every live worker the session reaches (one wildcard query)."""
+    out = []
+    for reply in session.get(keys.ALL_WORKER_LOADS, timeout=5.0, consolidation=zenoh.ConsolidationMode.NONE):
         if reply.ok is not None:
-            return worker_pb2.WorkerLoad.FromString(reply.ok.payload.to_bytes())
-    return None
+            out.append(worker_pb2.WorkerLoad.FromString(reply.ok.payload.to_bytes()))
+    return out
+
+
+def late_share_pct(before: Iterable[worker_pb2.WorkerLoad], after: Iterable[worker_pb2.WorkerLoad]) -> float:
+    """The share of the working ticks between two sets of loads (the same workers, later) that started late,
+    over all workers together; NaN when none worked. A worker missing from `before` counts from its start."""
+    first = {ld.worker_id: ld for ld in before}
+    late = working = 0
+    for ld in after:
+        was = first.get(ld.worker_id)
+        late += ld.late_ticks - (was.late_ticks if was is not None else 0)
+        working += ld.working_ticks - (was.working_ticks if was is not None else 0)
+    return 100.0 * late / working if working > 0 else math.nan
+
+
+def serving_workers(loads: Iterable[worker_pb2.WorkerLoad], scene: str, sessions: int) -> list[str]:
+    """Which worker each of `sessions` new sessions goes to: among the live workers that have the scene and are
+    not draining, always the one with the most free places (a deployment's own assignment does the same)."""
+    free = {ld.worker_id: ld.capacity - ld.sessions for ld in loads if scene in ld.scenes and not ld.draining}
+    if not free:
+        raise RuntimeError(f"no live worker has the {scene} scene: start the deployment with it (vrobotix up)")
+    out: list[str] = []
+    for _ in range(sessions):
+        worker = max(sorted(free), key=lambda w: free[w])
+        if free[worker] <= 0:
+            raise RuntimeError(
+                f"the workers with the {scene} scene have {len(out)} free places, not {sessions}: "
+                "fewer operators, or more workers"
+            )
+        free[worker] -= 1
+        out.append(worker)
+    return out
+
+
+def recordings_for(task: str, count: int) -> list[RecordedInputs]:
+    """Recorded operator inputs of seeds 0..count-1 (computed before the measured run)."""
+    return [record_inputs(task, seed) for seed in range(count)]
 
 
 @contextmanager
@@ -197,20 +249,31 @@ def run_folder(prefix: str) -> Iterator[Path]:
 
 
 def run_load_bench(
-    operators: int = 8, seconds: float = 20.0, workers: int = 2, task: str = "push", inputs: str = "scripted"
+    operators: int = 8,
+    seconds: float = 20.0,
+    workers: int = 2,
+    task: str = "push",
+    inputs: str = "scripted",
+    connect: Sequence[str] = (),
 ) -> LoadBenchResult:
     """inputs: 'scripted' (the closed-loop scripted operator per headset) or 'recorded' (its inputs recorded
-    offline before the run and played back open loop: a fake headset that costs little more than its I/O)."""
+    offline before the run and played back open loop: a fake headset that costs little more than its I/O).
+    connect: Zenoh endpoints of a running deployment (its router or workers, e.g. on another machine): no worker
+    is started, the headsets play on the deployment's workers and only they run here; the trajectories they
+    record stay in the deployment (trajectories_uploaded is null)."""
     if inputs not in INPUT_KINDS:
         raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
-    recordings = [record_inputs(task, seed) for seed in range(min(operators, 8))] if inputs == "recorded" else []
+    recordings = recordings_for(task, min(operators, 8)) if inputs == "recorded" else []
+    if connect:
+        return _play(list(connect), None, operators, seconds, task, recordings)
     with run_folder("vrx-load-") as root:
-        return _zenoh_run(root, operators, seconds, workers, task, recordings)
+        return _local_run(root, operators, seconds, workers, task, recordings)
 
 
-def _zenoh_run(
+def _local_run(
     root: Path, operators: int, seconds: float, workers: int, task: str, recordings: list[RecordedInputs]
 ) -> LoadBenchResult:
+    """Worker processes on this machine (drained at the end, so that their trajectories are uploaded)."""
     ports = [_free_port() for _ in range(workers)]
     capacity = -(-operators // workers) + 1
     procs = []
@@ -229,40 +292,94 @@ def _zenoh_run(
             procs.append(
                 subprocess.Popen([sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=log_file, stderr=log_file)
             )
+
+    def drain() -> None:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=90)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+    try:
+        for port in ports:
+            _wait_port(port, 60)
+        return _play(
+            [f"tcp/127.0.0.1:{p}" for p in ports],
+            [f"load-{i}" for i in range(workers)],
+            operators,
+            seconds,
+            task,
+            recordings,
+            before_count=drain,
+            registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
+        )
+    finally:
+        drain()
+
+
+def _play(
+    endpoints: list[str],
+    worker_ids: list[str] | None,
+    operators: int,
+    seconds: float,
+    task: str,
+    recordings: list[RecordedInputs],
+    before_count: Callable[[], None] | None = None,
+    registries: list[Path] | None = None,
+) -> LoadBenchResult:
+    """N headsets over Zenoh on the workers reached through `endpoints` (worker_ids: wait for these to list the
+    scene; None: the deployment's live workers that have it); before_count runs once they have played and their
+    workers' loads are taken, before the registries (None: not reachable from here) are counted."""
+    scene = f"panda/{task}"
     session: zenoh.Session | None = None
     headsets_cpu = ProcessCPU()
     stack = ExitStack()
     # The headsets stand in for machines elsewhere: from here this process's threads (the headsets' and Zenoh's,
     # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
-    # vrx_sim.worker.cpu). The workers started above set their own policies.
+    # vrx_sim.worker.cpu). The workers set their own policies.
     policy = cpu.background_thread()
     echo_port = _free_port()
-    echo = zenoh.open(ZenohSettings(connect=[], listen=[f"tcp/127.0.0.1:{echo_port}"]).config())
+    # The baseline: a query to an echo in this process, through the same network as the headsets' messages
+    # (directly on this machine; through the deployment's router when it is elsewhere).
+    # A deployment elsewhere is joined as Zenoh clients of its router, as headsets would be.
+    remote = worker_ids is None
+    if remote:
+        echo_conf = ZenohSettings(mode="client", connect=endpoints)
+        conf = ZenohSettings(mode="client", connect=endpoints)
+    else:
+        echo_conf = ZenohSettings(connect=[], listen=[f"tcp/127.0.0.1:{echo_port}"])
+        conf = ZenohSettings(connect=[*endpoints, f"tcp/127.0.0.1:{echo_port}"], listen=["tcp/127.0.0.1:0"])
+    echo = zenoh.open(echo_conf.config())
     echo_queryable = echo.declare_queryable(RTT_KEY, lambda q: q.reply(RTT_KEY, b"x"))
     try:
-        for port in ports:
-            _wait_port(port, 60)
-        endpoints = [f"tcp/127.0.0.1:{p}" for p in [*ports, echo_port]]
-        session = zenoh.open(ZenohSettings(connect=endpoints, listen=["tcp/127.0.0.1:0"]).config())
-        for i in range(workers):  # wait until every worker lists the scene (compiled, its first episode warmed)
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
-                ld = _load(session, f"load-{i}")
-                if ld is not None and f"panda/{task}" in ld.scenes:
-                    break
-                time.sleep(0.3)
+        session = zenoh.open(conf.config())
+        z = session
+        deadline = time.monotonic() + 60
+        while True:  # every worker lists the scene (compiled, its first episode warmed)
+            loads = all_loads(z)
+            ready = {ld.worker_id for ld in loads if scene in ld.scenes}
+            if (ready and remote) or (worker_ids is not None and ready >= set(worker_ids)):
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no worker with the {scene} scene answered through {', '.join(endpoints)}")
+            time.sleep(0.3)
         time.sleep(2.0)
-        rtt = _zenoh_rtt_us(session)
+        rtt = zenoh_rtt_us(z)
+        before = all_loads(z)
+        assigned = serving_workers(before, scene, operators) if remote else []
         reports: list[EpisodeReport] = []
         errors = [0]
         lock = threading.Lock()
         stop_at = time.monotonic() + seconds
 
         def operator(k: int) -> None:
-            assert session is not None
             seed = 1000 * k
+            worker = assigned[k] if worker_ids is None else worker_ids[k % len(worker_ids)]
             try:
-                with HeadsetClient(session, f"load-{k % workers}", operator_id=f"load-op-{k}") as client:
+                with HeadsetClient(z, worker, operator_id=f"load-op-{k}") as client:
                     i = 0
                     while time.monotonic() < stop_at:
                         left = max(1.0, stop_at - time.monotonic())
@@ -286,35 +403,30 @@ def _zenoh_run(
         while any(t.is_alive() for t in threads) and time.monotonic() < stop_at + 120:
             time.sleep(1.0)
             if time.monotonic() < stop_at:
-                samples += [ld for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
+                samples += [ld for ld in all_loads(z) if ld.sessions]
             else:
                 headsets_cpu.stop()  # the playing time is over (the first call counts)
         headsets_cpu.stop()
-        loads = [ld for i in range(workers) if (ld := _load(session, f"load-{i}")) is not None]
+        after = all_loads(z)
     finally:
         stack.close()
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=90)
-            except subprocess.TimeoutExpired:
-                p.kill()
         if session is not None:
             session.close()  # type: ignore[no-untyped-call]
         cpu.set_thread_policy(policy)
         echo_queryable.undeclare()  # type: ignore[no-untyped-call]
         echo.close()  # type: ignore[no-untyped-call]
+    if before_count is not None:
+        before_count()
     return LoadBenchResult.summarize(
         operators=operators,
-        workers=workers,
+        workers=len(set(assigned)) if remote else len(worker_ids or []),
         seconds=seconds,
         samples=samples,
-        loads=loads,
+        before=before,
+        after=after,
         reports=reports,
         rtt_us=rtt,
-        registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
+        registries=registries,
         client_errors=errors[0],
         headsets_cpu_cores=headsets_cpu.cores,
     )

@@ -300,6 +300,8 @@ class WorkerRuntime:
             late_ticks_pct=st.late_pct,
             draining=self._draining,
             tick_busy_pct=st.busy_pct,
+            working_ticks=st.working_ticks,
+            late_ticks=st.late_ticks,
         )
 
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------
