@@ -100,11 +100,7 @@ class LoadBenchResult:
             input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
             zenoh_rtt_us_p50=rtt_us,
             dropped_frames=sum(r.dropped_frames for r in reports),
-            trajectories_uploaded=(
-                sum(len(LocalRegistry(p).records()) for p in registries if p.exists())
-                if registries is not None
-                else None
-            ),
+            trajectories_uploaded=_registered(registries),
             episodes=len(reports),
             episodes_succeeded=sum(r.success for r in reports),
             client_errors=client_errors,
