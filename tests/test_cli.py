@@ -161,6 +161,7 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert result["operators"] == 2 and result["workers"] == 1
     assert float(result["tick_rate_p50_hz"]) > 50  # type: ignore[arg-type]
     assert 0 < float(result["tick_busy_pct"]) <= 100  # type: ignore[arg-type]  # two sessions' ticks took time
+    assert 0 < float(result["tick_oncpu_pct"]) <= 100  # type: ignore[arg-type]
     assert 0 < float(result["headsets_cpu_cores"]) < 4  # type: ignore[arg-type]
     assert result["service_cpu_cores"] is None  # no session service between headsets and workers
     assert int(result["trajectories_uploaded"]) >= 2  # type: ignore[call-overload]  # both episodes registered

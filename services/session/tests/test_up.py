@@ -98,6 +98,7 @@ def test_bench_load_via_gateway_prints_the_load_fields() -> None:
     assert line["episodes"] >= 2 and line["trajectories_uploaded"] == line["episodes"]
     assert 0 < line["input_to_state_ms_p50"] < 1000 and line["tick_rate_p50_hz"] > 10
     assert 0 < line["tick_busy_pct"] <= 100 and 0 < line["headsets_cpu_cores"] < 4
+    assert 0 < line["tick_oncpu_pct"] <= 100
     assert 0 < line["service_cpu_cores"] < 4  # the gateway forwarded every frame and state: it used CPU
 
 

@@ -116,6 +116,28 @@ def test_scheduler_reports_the_share_of_the_last_second_spent_in_ticks() -> None
     assert sched.stats().busy_pct == pytest.approx(100.0)
 
 
+def test_scheduler_reports_the_share_of_tick_time_its_thread_ran() -> None:
+    clock = FakeClock()
+    cpu = [0]  # the tick thread's CPU clock: what it ran of each tick's wall time
+    sched = DeadlineScheduler(
+        period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep, cpu_clock=lambda: cpu[0]
+    )
+    ran = 0
+
+    def tick(info: TickInfo) -> None:
+        nonlocal ran
+        ran += 1
+        preempted = info.index >= 100  # the second second: 4 ms of work stretched over 8 ms by other threads
+        clock.now += 8_000_000 if preempted else 4_000_000
+        cpu[0] += 4_000_000
+
+    sched.run(tick, lambda: ran >= 100)
+    assert sched.stats().oncpu_pct == pytest.approx(100.0)  # its own work: all of the tick on the CPU
+    sched.run(tick, lambda: ran >= 200)
+    st = sched.stats()
+    assert st.oncpu_pct == pytest.approx(50.0, abs=1.0) and st.busy_pct == pytest.approx(80.0, abs=1.0)
+
+
 def test_idle_ticks_do_not_catch_up_and_are_never_late() -> None:
     clock = FakeClock()
     sched = DeadlineScheduler(period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep)

@@ -63,6 +63,8 @@ class LoadBenchResult:
     # its headsets and its Zenoh runtime). They stand in for machines elsewhere; on one machine they compete
     # with the workers for the same cores.
     tick_busy_pct: float
+    # Of that tick time, the share the tick threads ran (median): below 100 they waited for the cores or the GIL.
+    tick_oncpu_pct: float
     headsets_cpu_cores: float
     # Through the gateway: the cores of the session service's process (gateway, router, assignment); None direct.
     service_cpu_cores: float
@@ -105,6 +107,7 @@ class LoadBenchResult:
             episodes_succeeded=sum(r.success for r in reports),
             client_errors=client_errors,
             tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
+            tick_oncpu_pct=float(np.median([ld.tick_oncpu_pct for ld in samples])) if samples else float("nan"),
             headsets_cpu_cores=headsets_cpu_cores,
             service_cpu_cores=service_cpu_cores,
         )

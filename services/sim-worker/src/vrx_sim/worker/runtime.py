@@ -302,6 +302,7 @@ class WorkerRuntime:
             tick_busy_pct=st.busy_pct,
             working_ticks=st.working_ticks,
             late_ticks=st.late_ticks,
+            tick_oncpu_pct=st.oncpu_pct,
         )
 
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------

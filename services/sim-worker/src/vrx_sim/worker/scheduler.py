@@ -11,8 +11,13 @@ that finds the loop behind does not make it catch up (the deadlines are re-ancho
 ticks are neither counted late nor counted in the late percentage (which is the share of working ticks that
 started late: what operators see).
 
-The logic is separate from time: the clock (integer nanoseconds) and the sleep are passed in, so tests drive
-the scheduler with a fake clock and production uses time.perf_counter_ns and time.sleep.
+How much of a tick's wall time the tick thread was running (`oncpu_pct`, from the thread's CPU clock) tells
+what made it long: near 100 the tick's own work; below, the thread waited meanwhile: preempted by other threads
+of the machine (more runnable threads than cores) or waiting for the GIL that another thread of the process
+held, time no change to the tick's own code wins back.
+
+The logic is separate from time: the clocks (integer nanoseconds) and the sleep are passed in, so tests drive
+the scheduler with fake clocks and production uses time.perf_counter_ns, time.thread_time_ns and time.sleep.
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ class SchedulerStats:
     working_ticks: int
     tick_rate_hz: float  # measured from the tick starts of the last rate window (one second)
     busy_pct: float  # of the last rate window's wall time, the share spent inside ticks (100: none left between)
+    oncpu_pct: float  # of the last rate window's tick time, the share the tick thread ran (the rest: it waited)
     backlog: int  # ticks due now and not yet run (0 when on time)
     max_backlog: int  # the most ticks that were overdue behind a starting tick (0: never more than one late)
     max_lateness_ms: float
@@ -80,6 +86,7 @@ class DeadlineScheduler:
         tolerance_s: float = 0.001,
         clock: Clock = time.perf_counter_ns,
         sleep: Sleep = time.sleep,
+        cpu_clock: Clock = time.thread_time_ns,
         rate_window_s: float = 1.0,
         stages: Iterable[str] = (),
         spin: bool = False,
@@ -91,6 +98,7 @@ class DeadlineScheduler:
         self.tolerance_ns = round(tolerance_s * NS_PER_S)
         self.clock = clock
         self.sleep = sleep
+        self.cpu_clock = cpu_clock
         self.rate_window_ns = round(rate_window_s * NS_PER_S)
         # Between working ticks, yield the CPU in a loop instead of sleeping: on the virtual machines measured
         # here a tick after a pause costs more than back to back, least after yielding (one session every 10 ms:
@@ -109,9 +117,12 @@ class DeadlineScheduler:
         self.max_busy_ns = 0
         self.tick_rate_hz = 0.0
         self.busy_pct = 0.0
+        self.oncpu_pct = 0.0
         self._starts: deque[int] = deque()
-        self._busy: deque[tuple[int, int]] = deque()  # (end, busy ns) of the ticks that ended in the rate window
+        # (end, busy ns, on-CPU ns) of the ticks that ended in the rate window
+        self._busy: deque[tuple[int, int, int]] = deque()
         self._window_busy_ns = 0
+        self._window_cpu_ns = 0
         # Stage timings: name -> [total ns, calls]. Pre-declared stages keep the dict from growing while another
         # thread copies it.
         self._stages: dict[str, list[int]] = {name: [0, 0] for name in stages}
@@ -165,19 +176,26 @@ class DeadlineScheduler:
         self.tick_rate_hz = (len(starts) - 1) * NS_PER_S / span if span > 0 else 0.0
         return info
 
-    def end(self, info: TickInfo, now_ns: int) -> None:
+    def end(self, info: TickInfo, now_ns: int, cpu_ns: int | None = None) -> None:
+        """Account for the end of a tick at now_ns; cpu_ns: the tick thread's CPU time during it (None: all)."""
         busy = now_ns - info.started_ns
+        cpu = busy if cpu_ns is None else min(cpu_ns, busy)
         self.busy_ns += busy
         self.max_busy_ns = max(self.max_busy_ns, busy)
         ends = self._busy
-        ends.append((now_ns, busy))
+        ends.append((now_ns, busy, cpu))
         self._window_busy_ns += busy
+        self._window_cpu_ns += cpu
         horizon = now_ns - self.rate_window_ns
         while ends[0][0] <= horizon:
-            self._window_busy_ns -= ends.popleft()[1]
+            _, gone_busy, gone_cpu = ends.popleft()
+            self._window_busy_ns -= gone_busy
+            self._window_cpu_ns -= gone_cpu
         assert self.t0_ns is not None
         window = min(self.rate_window_ns, now_ns - self.t0_ns)
         self.busy_pct = min(100.0, 100.0 * self._window_busy_ns / window) if window > 0 else 0.0
+        busy_in_window = self._window_busy_ns
+        self.oncpu_pct = 100.0 * self._window_cpu_ns / busy_in_window if busy_in_window > 0 else 100.0
 
     def add_stage(self, name: str, ns: int, calls: int = 1) -> None:
         """Add time spent in one stage of a tick (per session: calls counts the sessions it covered)."""
@@ -199,6 +217,7 @@ class DeadlineScheduler:
             working_ticks=self.working_ticks,
             tick_rate_hz=self.tick_rate_hz,
             busy_pct=self.busy_pct,
+            oncpu_pct=self.oncpu_pct,
             backlog=self.backlog(now) if self.started else 0,
             max_backlog=self.max_backlog,
             max_lateness_ms=max(self.max_lateness_ns, 0) / 1e6,
@@ -221,8 +240,9 @@ class DeadlineScheduler:
                 self.sleep(wait / NS_PER_S)
             now = self.clock()
         info = self.begin(now, working)
+        cpu0 = self.cpu_clock()
         tick(info)
-        self.end(info, self.clock())
+        self.end(info, self.clock(), self.cpu_clock() - cpu0)
         return info
 
     def run(
