@@ -340,15 +340,14 @@ def _play(
     # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
     # vrx_sim.worker.cpu). The workers set their own policies.
     policy = cpu.background_thread()
-    echo_port = _free_port()
-    # The baseline: a query to an echo in this process, through the same network as the headsets' messages
-    # (directly on this machine; through the deployment's router when it is elsewhere).
-    # A deployment elsewhere is joined as Zenoh clients of its router, as headsets would be.
+    # The baseline: a query to an echo in this process, through the same network as the headsets' messages:
+    # directly on this machine; a deployment elsewhere is joined as Zenoh clients of its router, as headsets
+    # would be, the echo too.
     remote = worker_ids is None
     if remote:
-        echo_conf = ZenohSettings(mode="client", connect=endpoints)
-        conf = ZenohSettings(mode="client", connect=endpoints)
+        conf = echo_conf = ZenohSettings(mode="client", connect=endpoints)
     else:
+        echo_port = _free_port()
         echo_conf = ZenohSettings(connect=[], listen=[f"tcp/127.0.0.1:{echo_port}"])
         conf = ZenohSettings(connect=[*endpoints, f"tcp/127.0.0.1:{echo_port}"], listen=["tcp/127.0.0.1:0"])
     echo = zenoh.open(echo_conf.config())
@@ -368,7 +367,11 @@ def _play(
         time.sleep(2.0)
         rtt = zenoh_rtt_us(z)
         before = all_loads(z)
-        assigned = serving_workers(before, scene, operators) if remote else []
+        assigned = (  # the worker of each headset
+            serving_workers(before, scene, operators)
+            if worker_ids is None
+            else [worker_ids[k % len(worker_ids)] for k in range(operators)]
+        )
         reports: list[EpisodeReport] = []
         errors = [0]
         lock = threading.Lock()
@@ -376,9 +379,8 @@ def _play(
 
         def operator(k: int) -> None:
             seed = 1000 * k
-            worker = assigned[k] if worker_ids is None else worker_ids[k % len(worker_ids)]
             try:
-                with HeadsetClient(z, worker, operator_id=f"load-op-{k}") as client:
+                with HeadsetClient(z, assigned[k], operator_id=f"load-op-{k}") as client:
                     i = 0
                     while time.monotonic() < stop_at:
                         left = max(1.0, stop_at - time.monotonic())

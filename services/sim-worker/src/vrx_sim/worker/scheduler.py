@@ -194,8 +194,7 @@ class DeadlineScheduler:
         assert self.t0_ns is not None
         window = min(self.rate_window_ns, now_ns - self.t0_ns)
         self.busy_pct = min(100.0, 100.0 * self._window_busy_ns / window) if window > 0 else 0.0
-        busy_in_window = self._window_busy_ns
-        self.oncpu_pct = 100.0 * self._window_cpu_ns / busy_in_window if busy_in_window > 0 else 100.0
+        self.oncpu_pct = 100.0 * self._window_cpu_ns / self._window_busy_ns if self._window_busy_ns > 0 else 100.0
 
     def add_stage(self, name: str, ns: int, calls: int = 1) -> None:
         """Add time spent in one stage of a tick (per session: calls counts the sessions it covered)."""
