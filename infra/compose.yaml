@@ -86,8 +86,14 @@ services:
     command: ["python", "-m", "vrx_sim.worker"]
     depends_on: [session]
     stop_grace_period: 90s  # SIGTERM drains: running episodes finish and upload
+    # The tick thread runs real-time where the host allows it (cgroup v2, or cgroup v1 with --cpu-rt-runtime);
+    # refused, the worker logs why and ticks under the fair scheduler (vrx_sim.worker.cpu).
+    cap_add: [SYS_NICE]
+    ulimits:
+      rtprio: 99
     environment:
       <<: *s3
+      VRX_WORKER_REALTIME_PRIORITY: "10"
       VRX_ZENOH_MODE: peer
       VRX_ZENOH_CONNECT: tcp/session:7447
       VRX_SIM_DATA_DIR: /data

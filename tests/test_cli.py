@@ -164,4 +164,6 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert 0 < float(result["tick_oncpu_pct"]) <= 100  # type: ignore[arg-type]
     assert 0 < float(result["headsets_cpu_cores"]) < 4  # type: ignore[arg-type]
     assert result["service_cpu_cores"] is None  # no session service between headsets and workers
+    assert 0 <= float(result["bare_late_ticks_pct"]) <= 100  # type: ignore[arg-type]  # the probe ran beside them
+    assert result["realtime"] is False  # the workers' default: the fair scheduler
     assert int(result["trajectories_uploaded"]) >= 2  # type: ignore[call-overload]  # both episodes registered

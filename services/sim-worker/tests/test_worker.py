@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import gc
 import hashlib
+import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -29,7 +31,7 @@ from vrx_sim.recording import read_trajectory
 from vrx_sim.session import SimSession, TickResult
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
-from vrx_sim.worker import cpu, protocol
+from vrx_sim.worker import cpu, protocol, wakeprobe
 from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
 from vrx_sim.worker.loadbench import ProcessCPU, late_share_pct, serving_workers
@@ -238,6 +240,82 @@ def test_the_tick_thread_leaves_the_batch_policy_its_process_gives_every_thread(
     assert tick is not None and tick.native_id is not None and send is not None and send.native_id is not None
     assert cpu.policy_of_thread(send.native_id) == os.SCHED_BATCH
     assert cpu.policy_of_thread(tick.native_id) == (os.SCHED_OTHER if batch_helpers else os.SCHED_BATCH)
+
+
+def _in_a_thread(fn: Callable[[], object]) -> object:
+    """fn's result, run on a thread of its own (whose policy dies with it, not this process's main thread's)."""
+    out: list[object] = []
+    t = threading.Thread(target=lambda: out.append(fn()))
+    t.start()
+    t.join()
+    return out[0]
+
+
+REALTIME_ALLOWED = hasattr(os, "SCHED_FIFO") and bool(_in_a_thread(lambda: cpu.realtime_thread(1)))
+
+
+@pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
+def test_a_real_time_policy_is_set_on_the_calling_thread_and_a_bad_priority_is_refused_naming_it(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    def granted() -> tuple[bool, int | None]:
+        return cpu.realtime_thread(7), cpu.policy_of_thread(0)
+
+    def refused() -> tuple[bool, int | None]:
+        return cpu.realtime_thread(100), cpu.policy_of_thread(0)
+
+    assert _in_a_thread(granted) == (True, os.SCHED_FIFO)
+    assert _in_a_thread(refused) == (False, os.SCHED_OTHER)  # it keeps the policy it had
+    assert "SCHED_FIFO 100" in caplog.text and "VRX_WORKER_REALTIME_PRIORITY=0" in caplog.text
+
+
+@pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
+def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_states_itself(
+    make_worker: Callable[..., Worker], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    worker = make_worker(capacity=2, realtime_priority=5)
+    runtime = worker.runtime
+    wait_for("ticks", lambda: runtime.scheduler.ticks > 5)
+    tick = runtime._thread
+    assert tick is not None and tick.native_id is not None
+    assert cpu.policy_of_thread(tick.native_id) == os.SCHED_FIFO and runtime.realtime
+    assert not runtime.scheduler.spin  # a yielding real-time thread would leave its core to nobody else
+    handed: list[int] = []
+    flush = runtime._flush_sends
+    monkeypatch.setattr(runtime, "_flush_sends", lambda: (handed.append(len(runtime._batch)), flush()))
+    with worker.client() as client:
+        report = client.run_episode("push", seed=5, max_wall_s=40.0)
+    assert report.status in ("succeeded", "failed"), report.summary()
+    assert report.states >= 300 and report.dropped_frames <= report.states // 10, report.summary()
+    assert handed and sum(handed) <= 1  # of every put and undeclaring, only the undeclaring went to the sender
+    assert query_load(worker.peer(), runtime.worker_id).realtime
+
+
+def test_a_process_refused_real_time_says_what_to_grant_and_ticks_under_the_fair_scheduler(tmp_path: Path) -> None:
+    """The refusal a container without CAP_SYS_NICE gets: the probe (the workers' own call) without that
+    capability (setpriv drops it from a process this one starts; that needs root)."""
+    setpriv = shutil.which("setpriv")
+    if os.geteuid() != 0 or setpriv is None:
+        pytest.skip("dropping a capability from a process needs root and setpriv (util-linux)")
+    env = {**os.environ, "VRX_WORKER_REALTIME_PRIORITY": "5"}
+    drop = ["--bounding-set=-sys_nice", "--inh-caps=-sys_nice"]
+    probe = [sys.executable, "-m", "vrx_sim.worker.wakeprobe", "--seconds", "0.3"]
+    run = subprocess.run([setpriv, *drop, *probe], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    line = json.loads(run.stdout.strip().splitlines()[-1])
+    assert line["realtime"] is False and line["ticks"] >= 20
+    assert "could not run the tick thread real-time" in run.stderr and "CAP_SYS_NICE" in run.stderr
+
+
+def test_the_bare_deadline_probe_ticks_for_its_time_and_counts_late_starts_as_the_workers_do() -> None:
+    line = wakeprobe.probe(0.5)
+    assert 45 <= int(line["ticks"]) <= 52  # type: ignore[call-overload]  # 100 Hz, tick 0 due at the start
+    assert 0 <= int(line["late_ticks"]) <= int(line["ticks"])  # type: ignore[call-overload]
+    assert line["realtime"] is False and 0 <= float(line["late_pct"]) <= 100  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="1-99"):
+        wakeprobe.probe(0.1, priority=120)
+    busy = _in_a_thread(lambda: wakeprobe.probe(0.3, tolerance_ms=0.0))  # a tolerance of 0: even 1 us is late
+    assert int(busy["late_ticks"]) > 0  # type: ignore[index]
 
 
 def test_scheduler_reports_backlog_and_stage_timings() -> None:

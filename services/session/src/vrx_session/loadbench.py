@@ -31,6 +31,7 @@ from vrx_sim.worker.loadbench import (
     RTT_KEY,
     LoadBenchResult,
     ProcessCPU,
+    WakeProbe,
     all_loads,
     recordings_for,
     run_folder,
@@ -141,6 +142,7 @@ def _gateway_run(
     observer: zenoh.Session | None = None
     echo: zenoh.Session | None = None
     policy: int | None = None
+    probe = WakeProbe(seconds)  # the bare deadline beside the workers: on this machine only
     try:
         policy = cpu.background_thread()  # the headsets stand in for machines elsewhere, as in the Zenoh benchmark
         client = ZenohSettings(mode="client", connect=where.endpoints)
@@ -178,14 +180,18 @@ def _gateway_run(
             return out
 
         gc.freeze()  # as the Zenoh benchmark: the set-up stays, full collections would stall the headsets' timing
+        if where.service_pid is not None:
+            probe.start()
         headsets_cpu.start()
         if service_cpu is not None:
             service_cpu.start()
         reports, errors = asyncio.run(main())
         done = True
         after = all_loads(observer)
+        bare_late = probe.late_pct()
         echo_q.undeclare()  # type: ignore[no-untyped-call]
     finally:
+        probe.close()
         cpu.set_thread_policy(policy)
         for s in (observer, echo):
             if s is not None:
@@ -205,4 +211,5 @@ def _gateway_run(
         client_errors=errors,
         headsets_cpu_cores=headsets_cpu.cores,
         service_cpu_cores=service_cpu.cores if service_cpu is not None else math.nan,
+        bare_late_ticks_pct=bare_late,
     )

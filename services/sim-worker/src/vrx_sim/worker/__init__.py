@@ -3,7 +3,8 @@
 | module | role |
 |---|---|
 | `scheduler.py` | DeadlineScheduler: drift-free 100 Hz deadlines, late ticks, catch-up, tick rate, stage timings |
-| `cpu.py` | CPU policies: every thread but the tick thread SCHED_BATCH, so their wake-ups never preempt a tick |
+| `cpu.py` | CPU policies: helpers SCHED_BATCH (never preempting a tick); the tick thread real-time where granted |
+| `wakeprobe.py` | the bare deadline: a thread with no work woken every tick (the load benchmark's baseline) |
 | `render.py` | SessionState (body poses after mj_kinematics, float32), serialised straight from MjData; poses back |
 | `protocol.py` | the worker-level keys (open/close a session) and the ControlMode <-> mode names |
 | `runtime.py` | WorkerRuntime: hosted sessions, their Zenoh input/state/control/events, load, liveliness, drain |

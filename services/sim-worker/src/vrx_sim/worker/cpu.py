@@ -9,9 +9,15 @@ of the same code running alone (596 us against 250 us per session tick, stage by
 A thread under SCHED_BATCH never preempts on waking: it runs when the tick thread sleeps, or at the scheduler's
 tick. The worker's process starts SCHED_BATCH (every thread it starts inherits it: Zenoh's, the uploader, the
 preparation thread), and the tick thread alone goes back to SCHED_OTHER. No privilege is needed for either, and
-a batch thread is not starved (unlike a real-time tick thread, which starved Zenoh's I/O threads here:
-p99 latency 243 ms, 477 states dropped at 40 operators). Where the policies do not exist (not Linux) nothing
-changes.
+a batch thread is not starved. Where the policies do not exist (not Linux) nothing changes.
+
+Where the deployment grants it (root, or CAP_SYS_NICE with an rtprio limit: see infra/compose.yaml), the tick
+thread can run real-time instead (`realtime_thread`, VRX_WORKER_REALTIME_PRIORITY), as robot control loops do:
+then no thread of the fair scheduler delays it at all, however many are runnable (at 40 operators on 2 cores
+the share of its tick time it ran went from ~70 % to ~98 %). A real-time thread must sleep between ticks
+(a yield lets only threads of its own priority run); it then leaves the cores to everyone else between ticks.
+It is off by default: where the ticks take most of the cores, the threads it preempts (Zenoh's I/O, the
+headsets') starve instead (p99 latency of 130-240 ms, when the ticks cost twice what they do now).
 """
 
 from __future__ import annotations
@@ -41,6 +47,27 @@ def background_thread() -> int | None:
     before = policy_of_thread(0)
     batch = getattr(os, "SCHED_BATCH", None)
     return before if batch is not None and set_thread_policy(batch) else None
+
+
+def realtime_thread(priority: int) -> bool:
+    """The calling thread runs SCHED_FIFO at `priority` (1-99) from now on. False where that is refused (no
+    privilege, no such policy): it then keeps its policy, and the refusal is logged with what to grant."""
+    fifo = getattr(os, "SCHED_FIFO", None)
+    setter = getattr(os, "sched_setscheduler", None)
+    if fifo is None or setter is None:
+        log.warning("no real-time policy on this OS: the tick thread keeps its policy")
+        return False
+    try:
+        setter(0, fifo, os.sched_param(priority))
+    except (OSError, OverflowError) as exc:
+        log.warning(
+            "could not run the tick thread real-time (SCHED_FIFO %s): %s; grant CAP_SYS_NICE and an rtprio limit "
+            "(docker: cap_add SYS_NICE, ulimits rtprio) or set VRX_WORKER_REALTIME_PRIORITY=0",
+            priority,
+            exc,
+        )
+        return False
+    return True
 
 
 def deadline_thread() -> bool:

@@ -3,7 +3,8 @@
 Workers run as real processes (python -m vrx_sim.worker), each listening on its own loopback port; the fake
 headsets (HeadsetClient, scripted operators at 72 Hz) run in this process, one thread each, and play episodes
 back to back for the given time, their frames sent by one thread (FramePump) for all of them. The
-bare Zenoh round trip (a queryable echo on the same network) is measured in the same run as the baseline.
+bare Zenoh round trip (a queryable echo on the same network) is measured in the same run as the baseline, and so
+is the bare deadline (`WakeProbe`: how late a thread with no work starts its ticks beside the workers).
 Workers are then drained, so their trajectories are uploaded and registered; the run's folder (trajectories,
 worker logs) is removed once they are counted (see run_folder). With `connect` (a running deployment's Zenoh
 endpoints) no worker is started: the headsets alone run here, as Zenoh clients of that deployment's router, on
@@ -13,6 +14,8 @@ the live workers that have the scene (the freest first), and late ticks are thos
 from __future__ import annotations
 
 import gc
+import json
+import logging
 import math
 import os
 import shutil
@@ -39,6 +42,8 @@ from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, FramePump, HeadsetClient, RecordedInputs, record_inputs
 from vrx_sim.worker.settings import ZenohSettings
 
+log = logging.getLogger(__name__)
+
 RTT_KEY = "vrx/bench/echo"
 INPUT_KINDS = ("scripted", "recorded")
 
@@ -50,6 +55,9 @@ class LoadBenchResult:
     seconds: float
     tick_rate_p50_hz: float
     late_ticks_pct: float
+    # The baseline of late_ticks_pct: the late share of a thread that does nothing but wake for each deadline,
+    # under the workers' policy, beside them for the run (`WakeProbe`); None where the workers are elsewhere.
+    bare_late_ticks_pct: float
     input_to_state_ms_p50: float
     input_to_state_ms_p99: float
     zenoh_rtt_us_p50: float
@@ -65,6 +73,7 @@ class LoadBenchResult:
     tick_busy_pct: float
     # Of that tick time, the share the tick threads ran (median): below 100 they waited for the cores or the GIL.
     tick_oncpu_pct: float
+    realtime: bool | None  # every busy worker's tick thread ran real-time (VRX_WORKER_REALTIME_PRIORITY)
     headsets_cpu_cores: float
     # Through the gateway: the cores of the session service's process (gateway, router, assignment); None direct.
     service_cpu_cores: float
@@ -85,12 +94,14 @@ class LoadBenchResult:
         client_errors: int,
         headsets_cpu_cores: float = math.nan,
         service_cpu_cores: float = math.nan,
+        bare_late_ticks_pct: float = math.nan,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
         while the headsets played (their tick rates and busy shares), the workers' loads before and after (late
         ticks are those of the run: `late_share_pct`), every headset's episode reports, the workers' registries
         (those that exist; None: not reachable from here, e.g. a deployment elsewhere) and the cores the headsets'
-        process and the session service used while they played (`ProcessCPU`)."""
+        process and the session service used while they played (`ProcessCPU`), and the late share of the bare
+        deadline beside the workers (`WakeProbe`)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
         return cls(
             operators=operators,
@@ -98,6 +109,7 @@ class LoadBenchResult:
             seconds=seconds,
             tick_rate_p50_hz=float(np.median([ld.tick_rate_hz for ld in samples])) if samples else float("nan"),
             late_ticks_pct=late_share_pct(before, after),
+            bare_late_ticks_pct=bare_late_ticks_pct,
             input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
             input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
             zenoh_rtt_us_p50=rtt_us,
@@ -108,6 +120,7 @@ class LoadBenchResult:
             client_errors=client_errors,
             tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
             tick_oncpu_pct=float(np.median([ld.tick_oncpu_pct for ld in samples])) if samples else float("nan"),
+            realtime=all(ld.realtime for ld in samples) if samples else None,
             headsets_cpu_cores=headsets_cpu_cores,
             service_cpu_cores=service_cpu_cores,
         )
@@ -158,6 +171,42 @@ class ProcessCPU:
 
 
 _CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+class WakeProbe:
+    """`python -m vrx_sim.worker.wakeprobe` for the playing time: the bare deadline beside the workers, under
+    their policy (the same environment: VRX_WORKER_REALTIME_PRIORITY, VRX_WORKER_LATE_TOLERANCE_MS)."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+        self._proc: subprocess.Popen[str] | None = None
+
+    def start(self) -> None:
+        cmd = [sys.executable, "-m", "vrx_sim.worker.wakeprobe", "--seconds", str(self.seconds)]
+        self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def late_pct(self) -> float:
+        """Its late share once it is done (NaN, with the reason logged, if it failed or never started)."""
+        proc = self._proc
+        if proc is None:
+            return math.nan
+        try:
+            out, err = proc.communicate(timeout=self.seconds + 60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            log.warning("the bare-deadline probe did not finish: no baseline for the late ticks")
+            return math.nan
+        lines = out.strip().splitlines()
+        if proc.returncode != 0 or not lines:
+            log.warning("the bare-deadline probe failed (exit %s): %s", proc.returncode, err.strip()[-500:])
+            return math.nan
+        return float(json.loads(lines[-1])["late_pct"])
+
+    def close(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.communicate()
 
 
 def _free_port() -> int:
@@ -335,6 +384,8 @@ def _play(
     scene = f"panda/{task}"
     session: zenoh.Session | None = None
     headsets_cpu = ProcessCPU()
+    remote = worker_ids is None
+    probe = WakeProbe(seconds)  # beside the workers: on this machine only
     stack = ExitStack()
     # The headsets stand in for machines elsewhere: from here this process's threads (the headsets' and Zenoh's,
     # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
@@ -343,7 +394,6 @@ def _play(
     # The baseline: a query to an echo in this process, through the same network as the headsets' messages:
     # directly on this machine; a deployment elsewhere is joined as Zenoh clients of its router, as headsets
     # would be, the echo too.
-    remote = worker_ids is None
     if remote:
         conf = echo_conf = ZenohSettings(mode="client", connect=endpoints)
     else:
@@ -397,6 +447,9 @@ def _play(
         threads = [threading.Thread(target=operator, args=(k,), daemon=True) for k in range(operators)]
         pump = stack.enter_context(FramePump())  # one thread sends every headset's frames
         gc.freeze()  # the set-up (recordings, imports) stays: full collections would stall the headsets' timing
+        stack.callback(probe.close)
+        if not remote:
+            probe.start()
         headsets_cpu.start()
         for t in threads:
             t.start()
@@ -409,6 +462,7 @@ def _play(
                 headsets_cpu.stop()  # the playing time is over (the first call counts)
         headsets_cpu.stop()
         after = all_loads(z)
+        bare_late = probe.late_pct()
     finally:
         stack.close()
         if session is not None:
@@ -430,4 +484,5 @@ def _play(
         registries=registries,
         client_errors=errors[0],
         headsets_cpu_cores=headsets_cpu.cores,
+        bare_late_ticks_pct=bare_late,
     )

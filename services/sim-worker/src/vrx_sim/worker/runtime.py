@@ -214,6 +214,7 @@ class WorkerRuntime:
         self._outgoing: queue.SimpleQueue[list[Callable[[], object]] | None] = queue.SimpleQueue()
         self._batch: list[Callable[[], object]] = []
         self._sender: threading.Thread | None = None
+        self.realtime = False  # the tick thread runs real-time (then it puts its states itself: see _send)
         self._scenes: set[str] = set()
         self._draining = False
         self._drain_deadline_ns: int | None = None
@@ -303,6 +304,7 @@ class WorkerRuntime:
             working_ticks=st.working_ticks,
             late_ticks=st.late_ticks,
             tick_oncpu_pct=st.oncpu_pct,
+            realtime=self.realtime,
         )
 
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------
@@ -462,8 +464,20 @@ class WorkerRuntime:
         the states on the tick thread at 20 operators cut p99 latency to 14-16 ms while late ticks went from 5 %
         to 16-29 %, so they stay here. One FIFO keeps every session's states, events and finally the undeclaring
         of its entities in the order the tick thread made them; the calls go over as one list twice per tick
-        (see _flush_sends), so the two threads rarely trade the GIL."""
-        if publisher is not None:
+        (see _flush_sends), so the two threads rarely trade the GIL.
+
+        A real-time tick thread puts them itself: the Zenoh threads a put wakes cannot preempt it, and no sending
+        thread then holds the GIL when the tick thread wakes for its deadline (a batch thread holding it while
+        the fair scheduler has it waiting made real-time ticks late; 40 operators: late ticks 11 -> 6.6 %, p99
+        49 -> 33 ms). The undeclaring still goes through the FIFO, after the puts already made."""
+        if publisher is None:
+            return
+        if self.realtime:
+            try:
+                publisher.put(payload)
+            except Exception:  # as in the sending thread: a publisher that is gone, nobody listens any more
+                log.debug("a put of the tick thread failed", exc_info=True)
+        else:
             self._batch.append(functools.partial(publisher.put, payload))
 
     def _flush_sends(self) -> None:
@@ -485,7 +499,12 @@ class WorkerRuntime:
 
     # ---- tick thread ---------------------------------------------------------------------------------------
     def _run(self) -> None:
-        if self.worker_settings.batch_helpers:
+        ws = self.worker_settings
+        if ws.realtime_priority and cpu.realtime_thread(ws.realtime_priority):
+            self.realtime = True
+            self.scheduler.spin = False  # yielding, a real-time thread would leave its core to nobody else
+            log.info("tick thread runs real-time", extra={"priority": ws.realtime_priority})
+        elif ws.batch_helpers:
             cpu.deadline_thread()
         try:
             self.scheduler.run(self._tick, self._drained, self._working)

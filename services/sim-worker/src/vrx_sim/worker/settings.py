@@ -87,6 +87,14 @@ class WorkerSettings(BaseSettings):
         "1.9x at most). The worker "
         "then holds its core while it has sessions; false: sleep, for machines shared with other work.",
     )
+    realtime_priority: int = Field(
+        0,
+        ge=0,
+        le=99,
+        description="1-99: the tick thread runs real-time (SCHED_FIFO at this priority; needs CAP_SYS_NICE or "
+        "root), sleeps between ticks and puts its sessions' states itself (see vrx_sim.worker.cpu); refused, it "
+        "logs why and runs as with 0. 0: the fair scheduler (batch_helpers, spin_wait).",
+    )
     preload: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="'robot/task' scenes compiled at start (comma-separated), e.g. panda/push."
     )
