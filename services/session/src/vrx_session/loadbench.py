@@ -212,4 +212,5 @@ def _gateway_run(
         headsets_cpu_cores=headsets_cpu.cores,
         service_cpu_cores=service_cpu.cores if service_cpu is not None else math.nan,
         bare_late_ticks_pct=bare_late,
+        one_clock=where.service_pid is not None,
     )

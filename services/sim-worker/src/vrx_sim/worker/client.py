@@ -73,12 +73,15 @@ class EpisodeReport:
     last_tick: int = 0
     wall_s: float = 0.0
     latency_ms: list[float] = field(default_factory=list, repr=False)
+    # Of each latency, the leg from the state's making (its worker stamp) to its arrival: the way back
+    # (the worker's sending, the network, this client's receiving). Both ends' wall clocks: one machine's only.
+    return_ms: list[float] = field(default_factory=list, repr=False)
 
     def latency(self, q: float) -> float:
         return float(np.percentile(self.latency_ms, q)) if self.latency_ms else math.nan
 
     def summary(self) -> dict[str, Any]:
-        out = {k: v for k, v in asdict(self).items() if k != "latency_ms"}
+        out = {k: v for k, v in asdict(self).items() if k not in ("latency_ms", "return_ms")}
         out |= {
             "latency_samples": len(self.latency_ms),
             "latency_p50_ms": round(self.latency(50), 3),
@@ -192,6 +195,7 @@ def count_state(
     if seq > measured_seq and seq in sent_stamps:
         measured_seq = seq
         report.latency_ms.append((now_ns - state.input_stamp_ns) / 1e6)
+        report.return_ms.append((now_ns - state.state_stamp_ns) / 1e6)
     return last_tick, measured_seq
 
 

@@ -60,6 +60,10 @@ class LoadBenchResult:
     bare_late_ticks_pct: float
     input_to_state_ms_p50: float
     input_to_state_ms_p99: float
+    # Of those latencies, the p99 of the way back: from the state's making on its worker to its arrival (the
+    # sending, the network, the headset's receiving; the rest is the input's way there, its wait for the tick and
+    # the tick). None where the workers are elsewhere (two machines' clocks).
+    state_return_ms_p99: float
     zenoh_rtt_us_p50: float
     dropped_frames: int
     trajectories_uploaded: int | None  # None: the workers' registries are not reachable from here
@@ -95,14 +99,17 @@ class LoadBenchResult:
         headsets_cpu_cores: float = math.nan,
         service_cpu_cores: float = math.nan,
         bare_late_ticks_pct: float = math.nan,
+        one_clock: bool = True,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
         while the headsets played (their tick rates and busy shares), the workers' loads before and after (late
         ticks are those of the run: `late_share_pct`), every headset's episode reports, the workers' registries
         (those that exist; None: not reachable from here, e.g. a deployment elsewhere) and the cores the headsets'
         process and the session service used while they played (`ProcessCPU`), and the late share of the bare
-        deadline beside the workers (`WakeProbe`)."""
+        deadline beside the workers (`WakeProbe`); one_clock: the workers are on this machine (their stamps and
+        the headsets' clock compare)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
+        returns = np.array([ms for r in reports for ms in r.return_ms]) if one_clock else np.array([])
         return cls(
             operators=operators,
             workers=workers,
@@ -112,6 +119,7 @@ class LoadBenchResult:
             bare_late_ticks_pct=bare_late_ticks_pct,
             input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
             input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
+            state_return_ms_p99=float(np.percentile(returns, 99)) if returns.size else float("nan"),
             zenoh_rtt_us_p50=rtt_us,
             dropped_frames=sum(r.dropped_frames for r in reports),
             trajectories_uploaded=_registered(registries),
@@ -485,4 +493,5 @@ def _play(
         client_errors=errors[0],
         headsets_cpu_cores=headsets_cpu.cores,
         bare_late_ticks_pct=bare_late,
+        one_clock=not remote,
     )
