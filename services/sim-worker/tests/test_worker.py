@@ -34,7 +34,7 @@ from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol, wakeprobe
 from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
-from vrx_sim.worker.loadbench import ProcessCPU, late_share_pct, serving_workers
+from vrx_sim.worker.loadbench import ProcessCPU, WakeProbe, late_share_pct, serving_workers
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
@@ -316,6 +316,20 @@ def test_the_bare_deadline_probe_ticks_for_its_time_and_counts_late_starts_as_th
         wakeprobe.probe(0.1, priority=120)
     busy = _in_a_thread(lambda: wakeprobe.probe(0.3, tolerance_ms=0.0))  # a tolerance of 0: even 1 us is late
     assert int(busy["late_ticks"]) > 0  # type: ignore[index]
+
+
+def test_the_load_benchmarks_probe_reports_its_late_share_or_says_why_it_has_none(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    probe = WakeProbe(0.3)
+    assert math.isnan(probe.late_pct())  # never started: no baseline, nothing to wait for
+    probe.start()
+    assert 0 <= probe.late_pct() <= 100
+    monkeypatch.setenv("VRX_WORKER_LATE_TOLERANCE_MS", "-1")  # a setting the probe refuses, as a worker would
+    broken = WakeProbe(0.3)
+    broken.start()
+    assert math.isnan(broken.late_pct())
+    assert "probe failed" in caplog.text and "late_tolerance_ms" in caplog.text  # the reason, from its stderr
 
 
 def test_scheduler_reports_backlog_and_stage_timings() -> None:
