@@ -28,17 +28,23 @@ import os
 log = logging.getLogger(__name__)
 
 
+def _apply(policy: int, priority: int = 0) -> Exception | None:
+    """Sets the calling thread's policy (the OS call exists: the callers check); the refusal, None if granted."""
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+    except (OSError, OverflowError) as exc:  # e.g. a sandbox that forbids it: the thread keeps its policy
+        return exc
+    return None
+
+
 def set_thread_policy(policy: int | None) -> bool:
     """The calling thread runs under `policy` (an os.SCHED_* value) from now on; None or no such OS call: no-op."""
-    setter = getattr(os, "sched_setscheduler", None)
-    if policy is None or setter is None:
+    if policy is None or not hasattr(os, "sched_setscheduler"):
         return False
-    try:
-        setter(0, policy, os.sched_param(0))
-    except OSError as exc:  # e.g. a sandbox that forbids it: the thread keeps its policy
-        log.warning("could not set the CPU policy %s: %s", policy, exc)
-        return False
-    return True
+    refused = _apply(policy)
+    if refused is not None:
+        log.warning("could not set the CPU policy %s: %s", policy, refused)
+    return refused is None
 
 
 def background_thread() -> int | None:
@@ -53,21 +59,18 @@ def realtime_thread(priority: int) -> bool:
     """The calling thread runs SCHED_FIFO at `priority` (1-99) from now on. False where that is refused (no
     privilege, no such policy): it then keeps its policy, and the refusal is logged with what to grant."""
     fifo = getattr(os, "SCHED_FIFO", None)
-    setter = getattr(os, "sched_setscheduler", None)
-    if fifo is None or setter is None:
+    if fifo is None or not hasattr(os, "sched_setscheduler"):
         log.warning("no real-time policy on this OS: the tick thread keeps its policy")
         return False
-    try:
-        setter(0, fifo, os.sched_param(priority))
-    except (OSError, OverflowError) as exc:
+    refused = _apply(fifo, priority)
+    if refused is not None:
         log.warning(
             "could not run the tick thread real-time (SCHED_FIFO %s): %s; grant CAP_SYS_NICE and an rtprio limit "
             "(docker: cap_add SYS_NICE, ulimits rtprio) or set VRX_WORKER_REALTIME_PRIORITY=0",
             priority,
-            exc,
+            refused,
         )
-        return False
-    return True
+    return refused is None
 
 
 def deadline_thread() -> bool:
