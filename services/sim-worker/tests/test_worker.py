@@ -314,8 +314,10 @@ def test_the_bare_deadline_probe_ticks_for_its_time_and_counts_late_starts_as_th
     assert line["realtime"] is False and 0 <= float(line["late_pct"]) <= 100  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="1-99"):
         wakeprobe.probe(0.1, priority=120)
-    busy = _in_a_thread(lambda: wakeprobe.probe(0.3, tolerance_ms=0.0))  # a tolerance of 0: even 1 us is late
-    assert int(busy["late_ticks"]) > 0  # type: ignore[index]
+    # A tolerance of 0: a tick that starts even 1 ns after its deadline is late, and a wake-up from a sleep
+    # always comes after it: all but (at most) tick 0, due at the start, are late.
+    strict = _in_a_thread(lambda: wakeprobe.probe(0.3, tolerance_ms=0.0))
+    assert int(strict["late_ticks"]) >= 0.9 * int(strict["ticks"]) > 0  # type: ignore[index]
 
 
 def test_the_load_benchmarks_probe_reports_its_late_share_or_says_why_it_has_none(
