@@ -68,6 +68,18 @@ def test_up_serves_an_episode_into_the_object_store_and_registry(tmp_path: Path)
             proc.wait()
 
 
+def test_up_spreads_its_workers_ticks_over_the_period(tmp_path: Path) -> None:
+    from vrx_session.stack import UpStack
+    from vrx_sim.worker.settings import WorkerSettings
+
+    stack = UpStack(tmp_path / "data", workers=4, port=free_port(), zenoh_port=free_port())
+    phases = [
+        WorkerSettings(worker_id=w, tick_phase=stack.worker_process_env(w)["VRX_WORKER_TICK_PHASE"]).tick_phase
+        for w in stack.worker_ids()
+    ]  # type: ignore[arg-type]
+    assert phases == [0.0, 0.25, 0.5, 0.75]
+
+
 def test_bench_load_via_gateway_prints_the_load_fields() -> None:
     import typer
     from typer.testing import CliRunner

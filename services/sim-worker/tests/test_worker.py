@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gc
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -38,7 +39,7 @@ from vrx_sim.worker.loadbench import ProcessCPU, WakeProbe, late_share_pct, serv
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
-from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
+from vrx_sim.worker.settings import WorkerSettings, ZenohSettings, spread_phase
 from vrx_sim.world import shared_world
 
 PERIOD_NS = 10_000_000
@@ -162,6 +163,40 @@ def test_idle_ticks_do_not_catch_up_and_are_never_late() -> None:
     clock.now += 35_000_000
     sched.run_once(tick, working=True)
     assert infos[-1].late and sched.stats(clock.now).late_pct == pytest.approx(20.0)  # 1 of 5 working ticks
+
+
+def test_phased_schedulers_tick_on_their_grid_of_the_clock_and_stay_on_it_after_stalls() -> None:
+    clock = FakeClock()
+    clock.now += 3_141_592  # an arbitrary start: the grid is the clock's, not the start's
+    scheds = [
+        DeadlineScheduler(
+            period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep, phase=float(spread_phase(k, 4))
+        )
+        for k in range(4)
+    ]
+    infos: list[list[TickInfo]] = [[] for _ in scheds]
+    for k, sched in enumerate(scheds):
+
+        def tick(info: TickInfo, k: int = k) -> None:
+            infos[k].append(info)
+            clock.now += 103_700_000 if len(infos[k]) == 2 else 1_000_000  # the second tick stalls, off the grid
+
+        for _ in range(4):
+            sched.run_once(tick, working=False)  # after the stall the idle loop re-anchors: on the grid again
+        for _ in range(3):
+            sched.run_once(tick, working=True)
+    for k, ticks in enumerate(infos):
+        assert {i.deadline_ns % PERIOD_NS for i in ticks} == {k * PERIOD_NS // 4}  # 0, 2.5, 5, 7.5 ms
+        assert all(b.deadline_ns - a.deadline_ns >= PERIOD_NS for a, b in itertools.pairwise(ticks))
+        assert not any(i.late for i in ticks)
+    clock.now += 35_000_000  # working ticks that fall behind catch up on the same grid, counted late
+    sched = scheds[1]
+    sched.run_once(lambda info: infos[1].append(info), working=True)
+    assert infos[1][-1].late and infos[1][-1].deadline_ns % PERIOD_NS == PERIOD_NS // 4
+    with pytest.raises(ValueError, match=r"0 <= phase < 1, not 1\.0"):
+        DeadlineScheduler(phase=1.0)
+    with pytest.raises(ValueError, match="worker index 2 is not one of 2"):
+        spread_phase(2, 2)
 
 
 def test_spinning_scheduler_yields_between_working_ticks_and_sleeps_between_idle_ones() -> None:
@@ -509,7 +544,7 @@ def wait_for(what: str, cond: Callable[[], object], timeout_s: float = WAIT_S) -
 
 def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[..., Worker]) -> None:
     gc.unfreeze()  # what other tests froze in this process: the freeze below must be the worker's
-    worker = make_worker(capacity=2)
+    worker = make_worker(capacity=2, tick_phase=0.25)
     with worker.client() as client:
         report = client.run_episode("push", seed=3, max_wall_s=40.0)
     # an outcome came back over the events key, states streamed, inputs were applied
@@ -533,6 +568,9 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     load = query_load(worker.peer(), worker.runtime.worker_id)  # the counts behind its late share, for deltas
     assert load.working_ticks >= 300 and load.late_ticks <= load.working_ticks
     assert load.late_ticks_pct == pytest.approx(100 * load.late_ticks / load.working_ticks)
+    # its ticks fell on its phase of the clock's 10 ms grid, 2.5 ms in, and its load says so
+    assert load.HasField("tick_phase") and load.tick_phase == 0.25
+    assert worker.runtime.scheduler.next_deadline_ns % PERIOD_NS == PERIOD_NS // 4
     assert gc.get_freeze_count() > 10_000  # what the worker loaded (modules, the world) is out of the collector's way
 
 

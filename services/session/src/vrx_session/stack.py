@@ -229,23 +229,28 @@ class UpStack:
     def worker_ids(self) -> list[str]:
         return [f"up-{i}" for i in range(self.workers)]
 
-    def _spawn_worker(self, worker_id: str) -> subprocess.Popen[bytes]:
+    def worker_process_env(self, worker_id: str) -> dict[str, str]:
+        """The environment of one of this stack's workers: its own spool, the shared store, its tick phase."""
         from vrx_sim.storage import default_store_url
+        from vrx_sim.worker.settings import spread_phase
 
-        env = worker_env(
+        return worker_env(
             self.endpoint,
             worker_id,
             self.data_dir / "workers" / worker_id,
             self.capacity,
             self.preload,
             VRX_SIM_STORE_URL=default_store_url(self.data_dir),
+            VRX_WORKER_TICK_PHASE=spread_phase(self.worker_ids().index(worker_id), self.workers),
             **(
                 {"VRX_WORKER_API_URL": self.api_url, "VRX_WORKER_SERVICE_TOKEN": self.secrets["service"]}
                 if self.api_url
                 else {}
             ),
         )
-        return spawn_worker(env, self.logs / f"{worker_id}.log")
+
+    def _spawn_worker(self, worker_id: str) -> subprocess.Popen[bytes]:
+        return spawn_worker(self.worker_process_env(worker_id), self.logs / f"{worker_id}.log")
 
     def _start_api(self, timeout_s: float) -> None:
         self.api = spawn([sys.executable, "-m", "vrx_api"], self.api_env(), self.logs / "api.log")

@@ -40,7 +40,7 @@ from vrx_schemas import keys
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, FramePump, HeadsetClient, RecordedInputs, record_inputs
-from vrx_sim.worker.settings import ZenohSettings
+from vrx_sim.worker.settings import ZenohSettings, spread_phase
 
 log = logging.getLogger(__name__)
 
@@ -339,6 +339,7 @@ def _local_run(
             "VRX_ZENOH_LISTEN": f"tcp/127.0.0.1:{port}",
             "VRX_WORKER_WORKER_ID": f"load-{i}",
             "VRX_WORKER_CAPACITY": str(capacity),
+            "VRX_WORKER_TICK_PHASE": spread_phase(i, workers),
             "VRX_WORKER_PRELOAD": f"panda/{task}",
             "VRX_WORKER_DRAIN_TIMEOUT_S": "5",
             "VRX_SIM_DATA_DIR": str(root / f"worker{i}"),

@@ -203,6 +203,7 @@ class WorkerRuntime:
             sleep=sleep,
             stages=STAGES,
             spin=self.worker_settings.spin_wait,
+            phase=self.worker_settings.tick_phase,
         )
         self.sessions: dict[str, HostedSession] = {}  # registry, under _lock (reserved on open, removed on close)
         self._lock = threading.Lock()
@@ -305,6 +306,7 @@ class WorkerRuntime:
             late_ticks=st.late_ticks,
             tick_oncpu_pct=st.oncpu_pct,
             realtime=self.realtime,
+            tick_phase=self.worker_settings.tick_phase,
         )
 
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------

@@ -6,8 +6,13 @@ that starts more than `tolerance` after its deadline is counted late; when the l
 GC pause, a loaded machine), the due ticks run back to back until it has caught up: ticks are never skipped,
 so simulated time and wall time stay equal and every input is applied in the tick it was due.
 
+With a phase (a fraction of the period), the deadlines lie on a grid of the clock itself: every tick is due at a
+time t with t mod period = phase * period. Processes of one host read the same monotonic clock, so workers given
+the phases 0, 1/n, ... take turns: their ticks start apart instead of meeting by chance on the same cores.
+
 A tick with no work (the caller says so: no session running) is idle: nothing is simulated in it, so an idle tick
-that finds the loop behind does not make it catch up (the deadlines are re-anchored at that moment), and idle
+that finds the loop behind does not make it catch up (the deadlines are re-anchored at that moment, on the grid
+when there is a phase), and idle
 ticks are neither counted late nor counted in the late percentage (which is the share of working ticks that
 started late: what operators see).
 
@@ -91,10 +96,14 @@ class DeadlineScheduler:
         stages: Iterable[str] = (),
         spin: bool = False,
         yield_cpu: Callable[[], None] = _YIELD_CPU,
+        phase: float | None = None,
     ) -> None:
         if period_s <= 0:
             raise ValueError(f"period must be positive, not {period_s}")
+        if phase is not None and not 0.0 <= phase < 1.0:
+            raise ValueError(f"a phase is a fraction of the period, 0 <= phase < 1, not {phase}")
         self.period_ns = round(period_s * NS_PER_S)
+        self.phase_ns = None if phase is None else round(phase * self.period_ns) % self.period_ns
         self.tolerance_ns = round(tolerance_s * NS_PER_S)
         self.clock = clock
         self.sleep = sleep
@@ -129,9 +138,14 @@ class DeadlineScheduler:
 
     # ---- pure logic: everything takes `now` --------------------------------------------------------------
     def start(self, now_ns: int | None = None) -> None:
-        """Tick 0 is due now (or at now_ns)."""
-        self.t0_ns = self.clock() if now_ns is None else now_ns
+        """Tick 0 is due now (or at now_ns); with a phase, at the first time of the grid from then on."""
+        now = self.clock() if now_ns is None else now_ns
+        self.t0_ns = now if self.phase_ns is None else now + (self.phase_ns - now) % self.period_ns
         self.next_deadline_ns = self.t0_ns
+
+    def _anchor(self, now_ns: int) -> int:
+        """The deadline an idle tick at now_ns re-anchors to: now, or the grid's last time up to now."""
+        return now_ns if self.phase_ns is None else now_ns - (now_ns - self.phase_ns) % self.period_ns
 
     @property
     def started(self) -> bool:
@@ -155,7 +169,7 @@ class DeadlineScheduler:
         if self.t0_ns is None:
             self.start(now_ns)
         if not working and now_ns - self.next_deadline_ns > self.tolerance_ns:
-            self.next_deadline_ns = now_ns
+            self.next_deadline_ns = self._anchor(now_ns)
         deadline = self.next_deadline_ns
         lateness = now_ns - deadline
         late = working and lateness > self.tolerance_ns

@@ -34,6 +34,14 @@ def _split(value: object) -> object:
     return value
 
 
+def spread_phase(index: int, count: int) -> str:
+    """VRX_WORKER_TICK_PHASE of worker `index` of the `count` on one host: their ticks spread evenly over the
+    period."""
+    if not 0 <= index < count:
+        raise ValueError(f"worker index {index} is not one of {count}")
+    return repr(index / count)
+
+
 class ZenohSettings(BaseSettings):
     """How this process joins the Zenoh network. Multicast scouting is off by default: peers find each other
     through the explicit endpoints only, which makes loopback tests and deployments deterministic."""
@@ -94,6 +102,14 @@ class WorkerSettings(BaseSettings):
         description="1-99: the tick thread runs real-time (SCHED_FIFO at this priority; needs CAP_SYS_NICE or "
         "root), sleeps between ticks and puts its sessions' states itself (see vrx_sim.worker.cpu); refused, it "
         "logs why and runs as with 0. 0: the fair scheduler (batch_helpers, spin_wait).",
+    )
+    tick_phase: float | None = Field(
+        None,
+        ge=0.0,
+        lt=1.0,
+        description="Where in the tick period this worker's ticks fall, as a fraction of it, on the host's "
+        "monotonic clock: the workers of one host at 0, 1/n, 2/n, ... take turns on its cores instead of meeting "
+        "on them by chance (`vrobotix up` and the load benchmark set it). Unset: from the worker's start.",
     )
     preload: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="'robot/task' scenes compiled at start (comma-separated), e.g. panda/push."

@@ -7,8 +7,9 @@ shared with anyone), and prints one JSON line: its ticks, the late ones (the wor
 VRX_WORKER_LATE_TOLERANCE_MS after the deadline), their share and the worst lateness. The load benchmark runs it
 beside the workers as the baseline of `late_ticks_pct`: what the machine itself (its kernel, its hypervisor,
 everything else running) does to a deadline, whatever the tick's code. Measured here: no late tick with the cores
-busy computing; with the load benchmark running, a real-time probe started 4-7 % of its ticks 1-5 ms late (this
-kernel preempts no kernel code, PREEMPT_NONE, and ticks at 250 Hz).
+busy computing; with the load benchmark running, a real-time probe started 1.4-7 % of its ticks 1-5 ms late
+while each episode file's 12 MB model was written in one call and fsynced (this kernel preempts no kernel code,
+PREEMPT_NONE, and ticks at 250 Hz), 0.1-0.3 % since it is written in slices the kernel writes back as they go.
 """
 
 from __future__ import annotations
