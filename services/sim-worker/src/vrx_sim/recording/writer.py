@@ -59,7 +59,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
-from vrx_sim.files import fsync_path
+from vrx_sim.files import fsync_path, write_through
 from vrx_sim.protowire import as_uint8
 from vrx_sim.recording import ticks
 
@@ -335,10 +335,10 @@ class TrajectoryWriter:
         self.digest: tuple[str, int] | None = None  # (sha256, size) of the file, once closed
         try:
             # The file opens with the part every episode of this model shares (magic, header, the model
-            # attachments: 12 MB), written as it is, its sha256 taken over from the shared part; everything after
-            # goes through the file's running hash, so a closed file's checksum costs nothing to know.
-            for piece in prefix.pieces:
-                self._raw.write(piece)
+            # attachments: 12 MB), written as it is (in slices the kernel writes back as they go: see
+            # files.write_through), its sha256 taken over from the shared part; everything after goes through the
+            # file's running hash, so a closed file's checksum costs nothing to know.
+            write_through(self._raw, prefix.pieces)
             self._file = _HashingFile(self._raw, prefix.sha256.copy())
             # The writer's own chunking stays on, so that the summary carries chunk indexes, but it never sees a
             # message, so it never writes a chunk: the Schema and Channel records it keeps for its first chunk
