@@ -308,6 +308,7 @@ def test_a_real_time_policy_is_set_on_the_calling_thread_and_a_bad_priority_is_r
 def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_states_itself(
     make_worker: Callable[..., Worker], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    switch_s = sys.getswitchinterval()
     worker = make_worker(capacity=2, realtime_priority=5)
     runtime = worker.runtime
     wait_for("ticks", lambda: runtime.scheduler.ticks > 5)
@@ -315,6 +316,7 @@ def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_stat
     assert tick is not None and tick.native_id is not None
     assert cpu.policy_of_thread(tick.native_id) == os.SCHED_FIFO and runtime.realtime
     assert not runtime.scheduler.spin  # a yielding real-time thread would leave its core to nobody else
+    assert sys.getswitchinterval() == pytest.approx(0.0005)  # a tick waiting for the GIL gets it within 0.5 ms
     handed: list[int] = []
     flush = runtime._flush_sends
     monkeypatch.setattr(runtime, "_flush_sends", lambda: (handed.append(len(runtime._batch)), flush()))
@@ -324,6 +326,8 @@ def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_stat
     assert report.states >= 300 and report.dropped_frames <= report.states // 10, report.summary()
     assert handed and sum(handed) <= 1  # of every put and undeclaring, only the undeclaring went to the sender
     assert query_load(worker.peer(), runtime.worker_id).realtime
+    runtime.close()
+    assert sys.getswitchinterval() == pytest.approx(switch_s)  # the process's own interval again
 
 
 def test_a_process_refused_real_time_says_what_to_grant_and_ticks_under_the_fair_scheduler(tmp_path: Path) -> None:

@@ -103,6 +103,14 @@ class WorkerSettings(BaseSettings):
         "root), sleeps between ticks and puts its sessions' states itself (see vrx_sim.worker.cpu); refused, it "
         "logs why and runs as with 0. 0: the fair scheduler (batch_helpers, spin_wait).",
     )
+    realtime_gil_switch_ms: float = Field(
+        0.5,
+        gt=0.0,
+        le=100.0,
+        description="With a real-time tick thread: the interval after which a thread waiting for the GIL asks its "
+        "holder to hand it over (Python's default 5 ms; a real-time tick woken while a helper thread held the GIL "
+        "waited up to that long). The process's interval is this while the tick thread runs real-time.",
+    )
     tick_phase: float | None = Field(
         None,
         ge=0.0,
