@@ -12,9 +12,8 @@ the phases 0, 1/n, ... take turns: their ticks start apart instead of meeting by
 
 A tick with no work (the caller says so: no session running) is idle: nothing is simulated in it, so an idle tick
 that finds the loop behind does not make it catch up (the deadlines are re-anchored at that moment, on the grid
-when there is a phase), and idle
-ticks are neither counted late nor counted in the late percentage (which is the share of working ticks that
-started late: what operators see).
+when there is a phase), and idle ticks are neither counted late nor counted in the late percentage (which is the
+share of working ticks that started late: what operators see).
 
 How much of a tick's wall time the tick thread was running (`oncpu_pct`, from the thread's CPU clock) tells
 what made it long: near 100 the tick's own work; below, the thread waited meanwhile: preempted by other threads
