@@ -31,6 +31,7 @@ from vrx_sim.worker.loadbench import (
     RTT_KEY,
     LoadBenchResult,
     ProcessCPU,
+    RttProbe,
     WakeProbe,
     all_loads,
     recordings_for,
@@ -185,7 +186,8 @@ def _gateway_run(
         headsets_cpu.start()
         if service_cpu is not None:
             service_cpu.start()
-        reports, errors = asyncio.run(main())
+        with RttProbe(observer, until=time.monotonic() + seconds) as loaded:
+            reports, errors = asyncio.run(main())
         done = True
         after = all_loads(observer)
         bare_late = probe.late_pct()
@@ -207,6 +209,7 @@ def _gateway_run(
         after=after,
         reports=reports,
         rtt_us=rtt,
+        loaded_rtt_us=loaded.rtt_us,
         registries=registries() if registries is not None else None,
         client_errors=errors,
         headsets_cpu_cores=headsets_cpu.cores,

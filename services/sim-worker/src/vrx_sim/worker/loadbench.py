@@ -45,6 +45,7 @@ from vrx_sim.worker.settings import ZenohSettings, spread_phase
 log = logging.getLogger(__name__)
 
 RTT_KEY = "vrx/bench/echo"
+RTT_PROBE_PERIOD_S = 0.02
 INPUT_KINDS = ("scripted", "recorded")
 
 
@@ -65,6 +66,11 @@ class LoadBenchResult:
     # the tick). None where the workers are elsewhere (two machines' clocks).
     state_return_ms_p99: float
     zenoh_rtt_us_p50: float
+    # The same round trip while the headsets play (a query every RTT_PROBE_PERIOD_S from the headsets' process,
+    # under their policy): what the machine's load alone makes of a message through that network and back,
+    # nothing of the workers' ticks in it. The baseline of the latencies: their tail over this one's is ours.
+    zenoh_rtt_loaded_ms_p50: float
+    zenoh_rtt_loaded_ms_p99: float
     dropped_frames: int
     trajectories_uploaded: int | None  # None: the workers' registries are not reachable from here
     episodes: int
@@ -94,6 +100,7 @@ class LoadBenchResult:
         after: Sequence[worker_pb2.WorkerLoad],
         reports: Sequence[EpisodeReport],
         rtt_us: float,
+        loaded_rtt_us: Sequence[float] = (),
         registries: Iterable[Path] | None,
         client_errors: int,
         headsets_cpu_cores: float = math.nan,
@@ -117,10 +124,12 @@ class LoadBenchResult:
             tick_rate_p50_hz=float(np.median([ld.tick_rate_hz for ld in samples])) if samples else float("nan"),
             late_ticks_pct=late_share_pct(before, after),
             bare_late_ticks_pct=bare_late_ticks_pct,
-            input_to_state_ms_p50=float(np.percentile(latencies, 50)) if latencies.size else float("nan"),
-            input_to_state_ms_p99=float(np.percentile(latencies, 99)) if latencies.size else float("nan"),
-            state_return_ms_p99=float(np.percentile(returns, 99)) if returns.size else float("nan"),
+            input_to_state_ms_p50=_percentile(latencies, 50),
+            input_to_state_ms_p99=_percentile(latencies, 99),
+            state_return_ms_p99=_percentile(returns, 99),
             zenoh_rtt_us_p50=rtt_us,
+            zenoh_rtt_loaded_ms_p50=_percentile(loaded_rtt_us, 50) / 1e3,
+            zenoh_rtt_loaded_ms_p99=_percentile(loaded_rtt_us, 99) / 1e3,
             dropped_frames=sum(r.dropped_frames for r in reports),
             trajectories_uploaded=_registered(registries),
             episodes=len(reports),
@@ -139,6 +148,10 @@ class LoadBenchResult:
             k: (round(v, 3) if math.isfinite(v) else None) if isinstance(v, float) else v
             for k, v in asdict(self).items()
         }
+
+
+def _percentile(values: Sequence[float] | np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q)) if len(values) else math.nan
 
 
 def _registered(registries: Iterable[Path] | None) -> int | None:
@@ -234,16 +247,46 @@ def _wait_port(port: int, timeout_s: float) -> None:
     raise RuntimeError(f"a worker did not listen on port {port} within {timeout_s:.0f} s")
 
 
+def echo_rtt_us(session: zenoh.Session) -> float | None:
+    """One round trip of a tiny query to the echo queryable, in us; None when no reply came."""
+    t0 = time.perf_counter_ns()
+    if any(reply.ok is not None for reply in session.get(RTT_KEY, timeout=2.0)):
+        return (time.perf_counter_ns() - t0) / 1e3
+    return None
+
+
 def zenoh_rtt_us(session: zenoh.Session, samples: int = 300) -> float:
     """Median round trip of a tiny query to the echo queryable (another session on the same network)."""
-    times = []
-    for _ in range(samples):
-        t0 = time.perf_counter_ns()
-        if any(reply.ok is not None for reply in session.get(RTT_KEY, timeout=2.0)):
-            times.append((time.perf_counter_ns() - t0) / 1e3)
+    times = [t for _ in range(samples) if (t := echo_rtt_us(session)) is not None]
     if len(times) < samples // 2:
         raise RuntimeError(f"the Zenoh echo answered {len(times)} of {samples} queries")
     return float(statistics.median(times))
+
+
+class RttProbe:
+    """The echo's round trip, once every `period_s` on a thread of its own, until `until` (time.monotonic) or the
+    end of its context: while the headsets play."""
+
+    def __init__(self, session: zenoh.Session, until: float, period_s: float = RTT_PROBE_PERIOD_S) -> None:
+        self.session = session
+        self.until = until
+        self.period_s = period_s
+        self.rtt_us: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vrx-rtt-probe", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s) and time.monotonic() < self.until:
+            if (rtt := echo_rtt_us(self.session)) is not None:
+                self.rtt_us.append(rtt)
+
+    def __enter__(self) -> RttProbe:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def all_loads(session: zenoh.Session) -> list[worker_pb2.WorkerLoad]:
@@ -460,6 +503,7 @@ def _play(
         if not remote:
             probe.start()
         headsets_cpu.start()
+        loaded = stack.enter_context(RttProbe(z, until=stop_at))
         for t in threads:
             t.start()
         samples: list[worker_pb2.WorkerLoad] = []  # once a second while the operators play: what they experience
@@ -490,6 +534,7 @@ def _play(
         after=after,
         reports=reports,
         rtt_us=rtt,
+        loaded_rtt_us=loaded.rtt_us,
         registries=registries,
         client_errors=errors[0],
         headsets_cpu_cores=headsets_cpu.cores,
