@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -10,6 +12,7 @@ from vrx.v1 import common_pb2, episode_pb2, gateway_pb2, input_pb2, state_pb2, w
 from vrx_schemas import keys
 from vrx_session import envelope, limits
 from vrx_session.assign import NoWorker, rank_workers
+from vrx_session.settings import SessionSettings
 
 
 def load(
@@ -135,3 +138,14 @@ def test_recorded_inputs_replay_the_scripted_operator_with_fresh_sequence_number
     held = played_input(rec, 10_000, seq=502)  # past the end: the last frame is held
     assert held.seq == 502 and held.right.pose == rec.frames[-1].right.pose
     assert rec.frames[0].seq != 501  # the recording itself is left as it was
+
+
+def test_the_services_zenoh_config_file_is_tuned_under_its_router_settings(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "zenoh.json5"
+    path.write_text('{ mode: "peer", transport: { link: { tx: { queue: { size: { data: 16 } } } } } }')
+    monkeypatch.setenv("VRX_SESSION_ZENOH_CONFIG_FILE", str(path))
+    conf = SessionSettings(zenoh_listen=["tcp/127.0.0.1:0"]).zenoh_config()
+    assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 16  # the file's tuning
+    assert json.loads(conf.get_json("mode")) == "router"  # the embedded router, over the file's "peer"

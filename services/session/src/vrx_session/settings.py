@@ -6,15 +6,14 @@ tcp/127.0.0.1:7447); `zenoh_mode=peer` or `client` with `zenoh_connect` joins an
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import zenoh
-from pydantic import Field, field_validator
+from pydantic import Field, FilePath, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from vrx_sim.worker.settings import _split
+from vrx_sim.worker.settings import CONFIG_FILE_HELP, ZenohMode, _split, zenoh_config
 
 
 class SessionSettings(BaseSettings):
@@ -23,13 +22,14 @@ class SessionSettings(BaseSettings):
     host: str = Field("127.0.0.1", description="Address the WebSocket gateway and its HTTP endpoints bind.")
     port: int = Field(8765, ge=0, le=65535, description="Port of the gateway (WebSocket, /healthz, /metrics).")
     data_dir: Path = Field(Path("data/session"), description="Tokens file and resume secret of the embedded default.")
-    zenoh_mode: Literal["router", "peer", "client"] = Field("router", description="router: the embedded router.")
+    zenoh_mode: ZenohMode = Field("router", description="router: the embedded router.")
     zenoh_listen: Annotated[list[str], NoDecode] = Field(
         default_factory=lambda: ["tcp/127.0.0.1:7447"], description="Zenoh endpoints to listen on (comma-separated)."
     )
     zenoh_connect: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="Zenoh endpoints to connect to (a zenohd network), comma-separated."
     )
+    zenoh_config_file: FilePath | None = Field(None, description=CONFIG_FILE_HELP)
     tokens_file: Path | None = Field(None, description="LocalTokens file (JSON); default data_dir/tokens.json.")
     auth_url: str = Field("", description="API base URL: verify tokens with POST {auth_url}/api/v1/auth/verify.")
     auth_service_token: str = Field("", description="Bearer token of this service towards the API.")
@@ -58,11 +58,4 @@ class SessionSettings(BaseSettings):
         return self.tokens_file or self.data_dir / "tokens.json"
 
     def zenoh_config(self) -> zenoh.Config:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.zenoh_mode))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        if self.zenoh_listen:
-            conf.insert_json5("listen/endpoints", json.dumps(self.zenoh_listen))
-        if self.zenoh_connect:
-            conf.insert_json5("connect/endpoints", json.dumps(self.zenoh_connect))
-        return conf
+        return zenoh_config(self.zenoh_mode, self.zenoh_listen, self.zenoh_connect, config_file=self.zenoh_config_file)

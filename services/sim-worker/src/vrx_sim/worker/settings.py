@@ -10,10 +10,12 @@ import json
 import os
 import re
 import socket
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Annotated, Literal
 
 import zenoh
-from pydantic import Field, field_validator
+from pydantic import Field, FilePath, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 _NOT_ID = re.compile(r"[^A-Za-z0-9_\-]")
@@ -42,13 +44,44 @@ def spread_phase(index: int, count: int) -> str:
     return repr(index / count)
 
 
+ZenohMode = Literal["peer", "client", "router"]
+CONFIG_FILE_HELP = (
+    "A Zenoh configuration file (JSON5, Zenoh's own format: transport queues and batching, TLS, access control) "
+    "to start from; the mode, endpoints and scouting settings are applied on top of it."
+)
+
+
+def zenoh_config(
+    mode: ZenohMode,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    multicast_scouting: bool = False,
+    config_file: Path | None = None,
+) -> zenoh.Config:
+    """The Zenoh configuration of one of our processes: `config_file` (if any), then these settings over it."""
+    if config_file is None:
+        conf = zenoh.Config()
+    else:
+        try:
+            conf = zenoh.Config.from_file(str(config_file))
+        except Exception as exc:  # zenoh.ZError: not JSON5, or keys and values Zenoh does not know
+            raise ValueError(f"the Zenoh configuration file {config_file} cannot be used: {exc}") from exc
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
+
+
 class ZenohSettings(BaseSettings):
     """How this process joins the Zenoh network. Multicast scouting is off by default: peers find each other
     through the explicit endpoints only, which makes loopback tests and deployments deterministic."""
 
     model_config = SettingsConfigDict(env_prefix="VRX_ZENOH_", env_file=".env", extra="ignore")
 
-    mode: Literal["peer", "client", "router"] = Field("peer", description="Zenoh session mode.")
+    mode: ZenohMode = Field("peer", description="Zenoh session mode.")
     connect: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="Endpoints to connect to, e.g. tcp/127.0.0.1:7447 (comma-separated)."
     )
@@ -56,6 +89,7 @@ class ZenohSettings(BaseSettings):
         default_factory=list, description="Endpoints to listen on; empty: Zenoh's default for the mode."
     )
     multicast_scouting: bool = Field(False, description="Discover peers by UDP multicast (off: explicit only).")
+    config_file: FilePath | None = Field(None, description=CONFIG_FILE_HELP)
 
     @field_validator("connect", "listen", mode="before")
     @classmethod
@@ -63,14 +97,7 @@ class ZenohSettings(BaseSettings):
         return _split(value)
 
     def config(self) -> zenoh.Config:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-        if self.connect:
-            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-        if self.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(self.listen))
-        return conf
+        return zenoh_config(self.mode, self.listen, self.connect, self.multicast_scouting, self.config_file)
 
 
 class WorkerSettings(BaseSettings):
