@@ -144,8 +144,8 @@ def test_the_services_zenoh_config_file_is_tuned_under_its_router_settings(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     path = tmp_path / "zenoh.json5"
-    path.write_text('{ mode: "peer", transport: { link: { tx: { queue: { size: { data: 16 } } } } } }')
+    path.write_text('{ mode: "peer", transport: { link: { tx: { queue: { size: { data: 6 } } } } } }')
     monkeypatch.setenv("VRX_SESSION_ZENOH_CONFIG_FILE", str(path))
     conf = SessionSettings(zenoh_listen=["tcp/127.0.0.1:0"]).zenoh_config()
-    assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 16  # the file's tuning
+    assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 6  # the file's tuning
     assert json.loads(conf.get_json("mode")) == "router"  # the embedded router, over the file's "peer"

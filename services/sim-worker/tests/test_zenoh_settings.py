@@ -10,16 +10,27 @@ import pytest
 import zenoh
 from pydantic import ValidationError
 
-from vrx_sim.worker.settings import ZenohSettings
+from vrx_sim.worker.settings import DATA_QUEUE_BATCHES, DATA_QUEUE_KEY, ZenohSettings
 
-TUNED = '{ mode: "client", transport: { link: { tx: { queue: { size: { data: 16 } } } } } }  // JSON5'
+TUNED = '{ mode: "client", transport: { link: { tx: { queue: { size: { data: 5 } } } } } }  // JSON5'
+
+
+def test_the_data_queue_is_deeper_than_zenohs_unless_a_file_sets_it(tmp_path: Path) -> None:
+    default = json.loads(zenoh.Config().get_json(DATA_QUEUE_KEY))
+    assert default < DATA_QUEUE_BATCHES  # ours is deeper than Zenoh's own
+    assert json.loads(ZenohSettings().config().get_json(DATA_QUEUE_KEY)) == DATA_QUEUE_BATCHES
+    other = tmp_path / "tls.json5"  # a file about something else keeps our depth
+    other.write_text("{ transport: { link: { tx: { batch_size: 32768 } } } }")
+    conf = ZenohSettings(config_file=other).config()
+    assert json.loads(conf.get_json(DATA_QUEUE_KEY)) == DATA_QUEUE_BATCHES
+    assert json.loads(conf.get_json("transport/link/tx/batch_size")) == 32768
 
 
 def test_a_config_file_is_the_start_and_our_settings_go_over_it(tmp_path: Path) -> None:
     path = tmp_path / "zenoh.json5"
     path.write_text(TUNED)
     conf = ZenohSettings(config_file=path, listen=["tcp/127.0.0.1:0"]).config()
-    assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 16  # the file's tuning
+    assert json.loads(conf.get_json(DATA_QUEUE_KEY)) == 5  # the file's tuning
     assert json.loads(conf.get_json("mode")) == "peer"  # ours, over the file's "client"
     assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
     session = zenoh.open(conf)  # Zenoh takes it
