@@ -52,3 +52,5 @@ def test_the_environment_names_the_file(tmp_path: Path, monkeypatch: pytest.Monk
     path.write_text(TUNED)
     monkeypatch.setenv("VRX_ZENOH_CONFIG_FILE", str(path))
     assert ZenohSettings().config_file == path
+    monkeypatch.setenv("VRX_ZENOH_CONFIG_FILE", "")  # left blank (as compose files do): no file
+    assert ZenohSettings().config_file is None

@@ -13,7 +13,7 @@ import zenoh
 from pydantic import Field, FilePath, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from vrx_sim.worker.settings import CONFIG_FILE_HELP, ZenohMode, _split, zenoh_config
+from vrx_sim.worker.settings import CONFIG_FILE_HELP, ZenohMode, _split, _unset_if_empty, zenoh_config
 
 
 class SessionSettings(BaseSettings):
@@ -52,6 +52,11 @@ class SessionSettings(BaseSettings):
     @classmethod
     def _lists(cls, value: object) -> object:
         return _split(value)
+
+    @field_validator("zenoh_config_file", mode="before")
+    @classmethod
+    def _no_file(cls, value: object) -> object:
+        return _unset_if_empty(value)
 
     @property
     def tokens_path(self) -> Path:

@@ -36,6 +36,11 @@ def _split(value: object) -> object:
     return value
 
 
+def _unset_if_empty(value: object) -> object:
+    """An empty variable (VRX_ZENOH_CONFIG_FILE=) means no file, as in compose files that leave one blank."""
+    return None if isinstance(value, str) and not value.strip() else value
+
+
 def spread_phase(index: int, count: int) -> str:
     """VRX_WORKER_TICK_PHASE of worker `index` of the `count` on one host: their ticks spread evenly over the
     period."""
@@ -105,6 +110,11 @@ class ZenohSettings(BaseSettings):
     @classmethod
     def _lists(cls, value: object) -> object:
         return _split(value)
+
+    @field_validator("config_file", mode="before")
+    @classmethod
+    def _no_file(cls, value: object) -> object:
+        return _unset_if_empty(value)
 
     def config(self) -> zenoh.Config:
         return zenoh_config(self.mode, self.listen, self.connect, self.multicast_scouting, self.config_file)
