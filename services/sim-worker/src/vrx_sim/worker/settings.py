@@ -53,7 +53,7 @@ ZenohMode = Literal["peer", "client", "router"]
 # Batches Zenoh may queue on a link for data-priority messages (states, events, inputs) before it drops what is
 # put (Zenoh's default: 2). When a worker's or a headset's threads wait for a core, a worker's states pile up: at
 # 40 operators here, 7 of 22 runs with Zenoh's 2 dropped 4-201 states; with 16 (about 250 ms of one worker's
-# states), none of 5, one of them through a 348 ms stall. Batches are allocated as they fill.
+# states), none of 10, one of them through a 348 ms stall. Batches are allocated as they fill.
 DATA_QUEUE_KEY = "transport/link/tx/queue/size/data"
 DATA_QUEUE_BATCHES = 16
 CONFIG_FILE_HELP = (
@@ -71,7 +71,6 @@ def zenoh_config(
 ) -> zenoh.Config:
     """The Zenoh configuration of one of our processes: `config_file` (if any), then these settings over it. The
     data queue is DATA_QUEUE_BATCHES deep unless the file sets another depth than Zenoh's default."""
-    zenoh_default = zenoh.Config()
     if config_file is None:
         conf = zenoh.Config()
     else:
@@ -79,8 +78,8 @@ def zenoh_config(
             conf = zenoh.Config.from_file(str(config_file))
         except Exception as exc:  # zenoh.ZError: not JSON5, or keys and values Zenoh does not know
             raise ValueError(f"the Zenoh configuration file {config_file} cannot be used: {exc}") from exc
-    if conf.get_json(DATA_QUEUE_KEY) == zenoh_default.get_json(DATA_QUEUE_KEY):
-        conf.insert_json5(DATA_QUEUE_KEY, str(DATA_QUEUE_BATCHES))
+    if config_file is None or conf.get_json(DATA_QUEUE_KEY) == zenoh.Config().get_json(DATA_QUEUE_KEY):
+        conf.insert_json5(DATA_QUEUE_KEY, str(DATA_QUEUE_BATCHES))  # no file, or one that leaves Zenoh's depth
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
     if connect:
