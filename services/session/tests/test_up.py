@@ -114,6 +114,7 @@ def test_bench_load_via_gateway_prints_the_load_fields() -> None:
     assert 0 < line["state_return_ms_p99"] <= line["input_to_state_ms_p99"]  # the way back is part of each
     assert 0 < line["zenoh_rtt_loaded_ms_p50"] <= line["zenoh_rtt_loaded_ms_p99"]  # measured while they played
     assert 0 < line["service_cpu_cores"] < 4  # the gateway forwarded every frame and state: it used CPU
+    assert line["headsets_realtime"] is False  # beside fair-scheduled workers the headsets never preempt them
 
 
 def test_bench_load_plays_on_a_running_deployment_over_zenoh_and_through_its_gateway(tmp_path: Path) -> None:

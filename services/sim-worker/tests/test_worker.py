@@ -35,7 +35,7 @@ from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol, wakeprobe
 from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
-from vrx_sim.worker.loadbench import ProcessCPU, WakeProbe, late_share_pct, serving_workers
+from vrx_sim.worker.loadbench import ProcessCPU, WakeProbe, headsets_thread, late_share_pct, serving_workers
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
@@ -233,10 +233,12 @@ def test_spinning_scheduler_yields_between_working_ticks_and_sleeps_between_idle
 def test_a_tick_hands_its_states_over_midway_and_at_its_end(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sessions: int, flushed_after: list[int]
 ) -> None:
-    """The first half's states go out while the second half ticks (below 4 sessions, once at the end)."""
+    """Ticked as one group, the first half's states go out while the second half ticks (below 4 sessions, once at
+    the end)."""
     zs = zenoh.open(ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"]).config())
     try:
-        runtime = WorkerRuntime(SimWorkerSettings(data_dir=tmp_path), zs, "midway", capacity=sessions)
+        ws = WorkerSettings(worker_id="midway", tick_group=0)  # one group however many sessions
+        runtime = WorkerRuntime(SimWorkerSettings(data_dir=tmp_path), zs, "midway", sessions, worker_settings=ws)
         ticked: list[object] = []
         flushes: list[int] = []
         monkeypatch.setattr(runtime, "_take_inputs", lambda hosted: hosted)  # each one's stand-in simulation
@@ -247,6 +249,46 @@ def test_a_tick_hands_its_states_over_midway_and_at_its_end(
         runtime._ticking = [object() for _ in range(sessions)]  # type: ignore[misc]
         runtime._tick(TickInfo(1, 0, 0, False))
         assert ticked == runtime._ticking and flushes == flushed_after
+    finally:
+        zs.close()  # type: ignore[no-untyped-call]
+
+
+@pytest.mark.parametrize(
+    ("sessions", "group", "steps"),
+    [
+        (5, 2, "i0 i1 a2 t0 t1 f | i2 i3 a2 t2 t3 f | i4 a1 t4 f | f"),
+        (4, 4, "i0 i1 i2 i3 a4 t0 t1 f t2 t3 f"),  # no more sessions than a group: one group, flushed midway
+        (3, 0, "i0 i1 i2 a3 t0 t1 t2 f"),
+    ],
+)
+def test_a_tick_in_groups_takes_each_groups_inputs_just_before_its_physics_and_sends_its_states_after(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sessions: int, group: int, steps: str
+) -> None:
+    """An input that arrives while the earlier groups tick is applied in this tick, and a group's states do not
+    wait for the later groups' physics."""
+    zs = zenoh.open(ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"]).config())
+    try:
+        ws = WorkerSettings(worker_id="groups", tick_group=group)
+        runtime = WorkerRuntime(SimWorkerSettings(data_dir=tmp_path), zs, "groups", sessions, worker_settings=ws)
+        hosted = list(range(sessions))
+        done: list[str] = []
+
+        def took(k: int) -> int:
+            done.append(f"i{k}")
+            return k
+
+        def advanced(sims: list[int]) -> list[None]:
+            done.append(f"a{len(sims)}")
+            return [None] * len(sims)
+
+        monkeypatch.setattr(runtime, "_take_inputs", took)  # each session's stand-in simulation is its number
+        monkeypatch.setattr(runtime_module, "_stage_ns", lambda _sim: (0, 0, 0, 0))
+        monkeypatch.setattr(runtime_module, "advance_many", advanced)
+        monkeypatch.setattr(runtime, "_tick_session", lambda h, _sim, _seen, _step: done.append(f"t{h}"))
+        monkeypatch.setattr(runtime, "_flush_sends", lambda: done.append("f"))
+        runtime._ticking = hosted  # type: ignore[assignment]
+        runtime._tick(TickInfo(1, 0, 0, False))
+        assert " ".join(done) == steps.replace(" |", "")
     finally:
         zs.close()  # type: ignore[no-untyped-call]
 
@@ -328,6 +370,29 @@ def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_stat
     assert query_load(worker.peer(), runtime.worker_id).realtime
     runtime.close()
     assert sys.getswitchinterval() == pytest.approx(switch_s)  # the process's own interval again
+
+
+@pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
+@pytest.mark.parametrize(("workers_priority", "expected"), [("7", (os.SCHED_FIFO, 6)), ("1", (os.SCHED_FIFO, 1))])
+def test_fake_headsets_run_real_time_just_below_real_time_workers(
+    monkeypatch: pytest.MonkeyPatch, workers_priority: str, expected: tuple[int, int]
+) -> None:
+    monkeypatch.setenv("VRX_WORKER_REALTIME_PRIORITY", workers_priority)
+
+    def policy() -> tuple[object, int | None, int]:
+        return headsets_thread(), cpu.policy_of_thread(0), os.sched_getparam(0).sched_priority
+
+    assert _in_a_thread(policy) == ((os.SCHED_OTHER, True), *expected)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="no SCHED_BATCH on this OS")
+def test_fake_headsets_beside_fair_scheduled_workers_never_preempt_them(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("VRX_WORKER_REALTIME_PRIORITY", raising=False)
+
+    def policy() -> tuple[object, int | None]:
+        return headsets_thread(), cpu.policy_of_thread(0)
+
+    assert _in_a_thread(policy) == ((os.SCHED_OTHER, False), os.SCHED_BATCH)
 
 
 def test_a_process_refused_real_time_says_what_to_grant_and_ticks_under_the_fair_scheduler(tmp_path: Path) -> None:
@@ -578,10 +643,14 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     assert gc.get_freeze_count() > 10_000  # what the worker loaded (modules, the world) is out of the collector's way
 
 
-def test_a_frame_pump_plays_recorded_inputs_for_headsets_end_to_end(make_worker: Callable[..., Worker]) -> None:
+@pytest.mark.parametrize("tick_group", [5, 1])
+def test_a_frame_pump_plays_recorded_inputs_for_headsets_end_to_end(
+    make_worker: Callable[..., Worker], tick_group: int
+) -> None:
     """The load benchmark's cheap headsets: recorded inputs, sent by one pump thread for both of them, drive
-    their episodes as their own frame threads would (72 Hz each, consecutive sequence numbers)."""
-    worker = make_worker(capacity=2)
+    their episodes as their own frame threads would (72 Hz each, consecutive sequence numbers); the two sessions
+    ticked as one group or as a group each."""
+    worker = make_worker(capacity=2, tick_group=tick_group)
     recording = record_inputs("push", seed=3)
     reports = []
     with FramePump() as pump, worker.client() as first, worker.client() as second:

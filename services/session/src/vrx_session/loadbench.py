@@ -145,7 +145,11 @@ def _gateway_run(
     policy: int | None = None
     probe = WakeProbe(seconds)  # the bare deadline beside the workers: on this machine only
     try:
-        policy = cpu.background_thread()  # the headsets stand in for machines elsewhere, as in the Zenoh benchmark
+        # The headsets stand in for machines elsewhere, as in the Zenoh benchmark, but stay SCHED_BATCH beside
+        # real-time workers too (see vrx_sim.worker.loadbench.headsets_thread): real-time, they preempt the
+        # gateway, fair-scheduled between them and the workers. 40 operators, two alternating pairs: p99
+        # input-to-state 102 / 904 ms real-time against 61 / 170 ms SCHED_BATCH.
+        policy = cpu.background_thread()
         client = ZenohSettings(mode="client", connect=where.endpoints)
         observer = zenoh.open(client.config())
         echo = zenoh.open(client.config())
@@ -216,4 +220,5 @@ def _gateway_run(
         service_cpu_cores=service_cpu.cores if service_cpu is not None else math.nan,
         bare_late_ticks_pct=bare_late,
         one_clock=where.service_pid is not None,
+        headsets_realtime=False,
     )

@@ -55,18 +55,19 @@ def background_thread() -> int | None:
     return before if batch is not None and set_thread_policy(batch) else None
 
 
-def realtime_thread(priority: int) -> bool:
+def realtime_thread(priority: int, what: str = "the tick thread") -> bool:
     """The calling thread runs SCHED_FIFO at `priority` (1-99) from now on. False where that is refused (no
     privilege, no such policy): it then keeps its policy, and the refusal is logged with what to grant."""
     fifo = getattr(os, "SCHED_FIFO", None)
     if fifo is None or not hasattr(os, "sched_setscheduler"):
-        log.warning("no real-time policy on this OS: the tick thread keeps its policy")
+        log.warning("no real-time policy on this OS: %s keeps its policy", what)
         return False
     refused = _apply(fifo, priority)
     if refused is not None:
         log.warning(
-            "could not run the tick thread real-time (SCHED_FIFO %s): %s; grant CAP_SYS_NICE and an rtprio limit "
+            "could not run %s real-time (SCHED_FIFO %s): %s; grant CAP_SYS_NICE and an rtprio limit "
             "(docker: cap_add SYS_NICE, ulimits rtprio) or set VRX_WORKER_REALTIME_PRIORITY=0",
+            what,
             priority,
             refused,
         )

@@ -40,7 +40,7 @@ from vrx_schemas import keys
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, FramePump, HeadsetClient, RecordedInputs, record_inputs
-from vrx_sim.worker.settings import ZenohSettings, spread_phase
+from vrx_sim.worker.settings import WorkerSettings, ZenohSettings, spread_phase
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +85,7 @@ class LoadBenchResult:
     tick_oncpu_pct: float
     realtime: bool | None  # every busy worker's tick thread ran real-time (VRX_WORKER_REALTIME_PRIORITY)
     headsets_cpu_cores: float
+    headsets_realtime: bool | None  # the headsets' process ran real-time (`headsets_thread`); None: not said
     # Through the gateway: the cores of the session service's process (gateway, router, assignment); None direct.
     service_cpu_cores: float
 
@@ -104,6 +105,7 @@ class LoadBenchResult:
         registries: Iterable[Path] | None,
         client_errors: int,
         headsets_cpu_cores: float = math.nan,
+        headsets_realtime: bool | None = None,
         service_cpu_cores: float = math.nan,
         bare_late_ticks_pct: float = math.nan,
         one_clock: bool = True,
@@ -139,6 +141,7 @@ class LoadBenchResult:
             tick_oncpu_pct=float(np.median([ld.tick_oncpu_pct for ld in samples])) if samples else float("nan"),
             realtime=all(ld.realtime for ld in samples) if samples else None,
             headsets_cpu_cores=headsets_cpu_cores,
+            headsets_realtime=headsets_realtime,
             service_cpu_cores=service_cpu_cores,
         )
 
@@ -287,6 +290,27 @@ class RttProbe:
     def __exit__(self, *_exc: object) -> None:
         self._stop.set()
         self._thread.join()
+
+
+def headsets_thread() -> tuple[int | None, bool]:
+    """Sets the policy of the fake headsets' process on the calling thread, before any of the process's threads
+    (the headsets', Zenoh's runtime) starts: they inherit it. Returns the policy the thread had (for
+    cpu.set_thread_policy) and whether the headsets run real-time.
+
+    The headsets stand in for machines elsewhere, each with a core of its own for the moment a state arrives.
+    Where the workers' tick threads run real-time (VRX_WORKER_REALTIME_PRIORITY, read as the workers read it),
+    the headsets run real-time one priority below them: they never delay a tick, and the workers' other threads
+    (uploads, Zenoh's I/O) and everything else on the machine no longer delay them. Under SCHED_BATCH, at 40
+    operators, 2 real-time workers and 16 Zenoh batches per link, the way back of a state took 35-113 ms at the
+    p99 (three runs) and the loaded round trip 46-139 ms, the headsets waiting for a core; real-time, 3-7 ms
+    and 1-4 ms, with no frame dropped. Otherwise (fair-scheduled workers) SCHED_BATCH: the headsets never
+    preempt a worker's tick thread when they wake (see vrx_sim.worker.cpu)."""
+    before = cpu.policy_of_thread(0)
+    priority = WorkerSettings(worker_id="headsets").realtime_priority
+    if priority and cpu.realtime_thread(max(1, priority - 1), what="the fake headsets"):
+        return before, True
+    cpu.background_thread()
+    return before, False
 
 
 def all_loads(session: zenoh.Session) -> list[worker_pb2.WorkerLoad]:
@@ -439,10 +463,7 @@ def _play(
     remote = worker_ids is None
     probe = WakeProbe(seconds)  # beside the workers: on this machine only
     stack = ExitStack()
-    # The headsets stand in for machines elsewhere: from here this process's threads (the headsets' and Zenoh's,
-    # whose runtime starts with the first session) never preempt a worker's tick thread when they wake (see
-    # vrx_sim.worker.cpu). The workers set their own policies.
-    policy = cpu.background_thread()
+    policy, headsets_realtime = headsets_thread()
     # The baseline: a query to an echo in this process, through the same network as the headsets' messages:
     # directly on this machine; a deployment elsewhere is joined as Zenoh clients of its router, as headsets
     # would be, the echo too.
@@ -540,4 +561,5 @@ def _play(
         headsets_cpu_cores=headsets_cpu.cores,
         bare_late_ticks_pct=bare_late,
         one_clock=not remote,
+        headsets_realtime=headsets_realtime,
     )

@@ -532,25 +532,36 @@ class WorkerRuntime:
         self._process_commands()
         sched.add_stage("commands", clock() - t0)
         ticking = self._ticking
-        # The states of the first half go out while the second half ticks: a state no longer waits for the whole
-        # round (20 operators: p50 input-to-state 9.2-9.6 -> 8.5 ms, p99 26-28 -> 21-23 ms, late ticks as before).
-        t1 = clock()
-        running = [(h, sim) for h in ticking if (sim := self._take_inputs(h)) is not None]
-        if ticking:
-            sched.add_stage("inputs", clock() - t1, len(ticking))
-        sims = [sim for _, sim in running]
-        seen = [_stage_ns(sim) for sim in sims]
-        stepped = advance_many(sims)
-        midway = (len(running) - 1) // 2 if len(running) >= MIDWAY_FLUSH_MIN_SESSIONS else -1
-        for k, ((hosted, sim), before, step) in enumerate(zip(running, seen, stepped, strict=True)):
-            self._tick_session(hosted, sim, before, step)
-            if k == midway:
+        group = self.worker_settings.tick_group
+        if group and len(ticking) > group:
+            for start in range(0, len(ticking), group):
+                self._tick_group(ticking[start : start + group], flush_midway=False)
                 self._flush_sends()
+        else:
+            self._tick_group(ticking, flush_midway=True)
         if info.index % self.physics.tick_hz == 0:
             self._reap_idle()
         self._flush_sends()
         if info.index % self._stats_every == 0 and info.index and self._ticking:
             log.info("tick stats", extra={"sessions": len(self._ticking), **self.scheduler.stats().to_json()})
+
+    def _tick_group(self, group: list[HostedSession], flush_midway: bool) -> None:
+        """Inputs, `advance_many` and each session's end of tick (recording, state) for a group of sessions."""
+        clock, sched = time.perf_counter_ns, self.scheduler
+        # The states of the first half go out while the second half ticks: a state no longer waits for the whole
+        # round (20 operators: p50 input-to-state 9.2-9.6 -> 8.5 ms, p99 26-28 -> 21-23 ms, late ticks as before).
+        t1 = clock()
+        running = [(h, sim) for h in group if (sim := self._take_inputs(h)) is not None]
+        if group:
+            sched.add_stage("inputs", clock() - t1, len(group))
+        sims = [sim for _, sim in running]
+        seen = [_stage_ns(sim) for sim in sims]
+        stepped = advance_many(sims)
+        midway = (len(running) - 1) // 2 if flush_midway and len(running) >= MIDWAY_FLUSH_MIN_SESSIONS else -1
+        for k, ((hosted, sim), before, step) in enumerate(zip(running, seen, stepped, strict=True)):
+            self._tick_session(hosted, sim, before, step)
+            if k == midway:
+                self._flush_sends()
 
     def _inputs(self, hosted: HostedSession) -> list[tuple[input_pb2.OperatorInput, bytes]]:
         """The inputs that arrived since the last tick, parsed, with their bytes (the recorder keeps those);

@@ -165,6 +165,15 @@ class WorkerSettings(BaseSettings):
         "monotonic clock: the workers of one host at 0, 1/n, 2/n, ... take turns on its cores instead of meeting "
         "on them by chance (`vrobotix up` and the load benchmark set it). Unset: from the worker's start.",
     )
+    tick_group: int = Field(
+        5,
+        ge=0,
+        description="Sessions ticked as one group: each group takes its inputs just before its physics and sends "
+        "its states right after, so an input that arrives while the earlier groups tick is applied in this tick "
+        "and a state does not wait for the later groups' physics (40 operators, 2 real-time workers, three "
+        "alternating pairs: p50 input-to-state 7.3 against 9.5 ms, p99 15.6 against 19.3 ms, late ticks no "
+        "higher). 0: one group (phase-by-phase batching over every session, its states out midway and at the end).",
+    )
     preload: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="'robot/task' scenes compiled at start (comma-separated), e.g. panda/push."
     )
