@@ -900,13 +900,30 @@ def test_liveliness_token_is_visible_until_the_worker_stops(make_worker: Callabl
     wait_for("the token to go", lambda: token not in live_workers(observer))
 
 
-def test_worker_process_serves_until_sigterm_then_exits_cleanly(tmp_path: Path) -> None:
+RT_ONLY = pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
+
+
+@pytest.mark.parametrize(
+    ("priority", "realtime_zenoh", "zenoh_policy"),
+    [
+        ("0", "true", (getattr(os, "SCHED_BATCH", None), 0)),
+        pytest.param("5", "false", (getattr(os, "SCHED_BATCH", None), 0), marks=RT_ONLY),
+        pytest.param("5", "true", (getattr(os, "SCHED_FIFO", None), 4), marks=RT_ONLY),
+    ],
+)
+def test_worker_process_serves_until_sigterm_then_exits_cleanly(
+    tmp_path: Path, priority: str, realtime_zenoh: str, zenoh_policy: tuple[int | None, int]
+) -> None:
+    """Its Zenoh threads are helpers (SCHED_BATCH, vrx_sim.worker.cpu) unless the tick thread runs real-time and
+    VRX_WORKER_REALTIME_ZENOH asks for them to run real-time too, one priority below it."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = {
         **os.environ,
         "VRX_ZENOH_LISTEN": endpoint,
         "VRX_WORKER_WORKER_ID": "proc-worker",
         "VRX_WORKER_CAPACITY": "3",
+        "VRX_WORKER_REALTIME_PRIORITY": priority,
+        "VRX_WORKER_REALTIME_ZENOH": realtime_zenoh,
         "VRX_SIM_DATA_DIR": str(tmp_path),
     }
     proc = subprocess.Popen(
@@ -923,13 +940,24 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(tmp_path: Path) 
             started = client.start("push", seed=2)
             assert started.ok, started.error
             wait_for("a state", lambda: (st := client.latest_state()) is not None and st.tick > 20, 30)
-            if hasattr(os, "SCHED_BATCH"):  # the process's threads are batch (vrx_sim.worker.cpu): Zenoh's too
+            if zenoh_policy[0] is not None:
+                threads = {
+                    int(t.name): (t / "comm").read_text() for t in Path(f"/proc/{proc.pid}/task").iterdir()
+                }  # fmt: skip
                 zenoh_threads = [
-                    int(t.name) for t in Path(f"/proc/{proc.pid}/task").iterdir()
-                    if (t / "comm").read_text().startswith(("tx-", "rx-", "net-", "acc-", "app-"))
-                ]  # fmt: skip
+                    tid for tid, name in threads.items() if name.startswith(("tx-", "rx-", "net-", "acc-", "app-"))
+                ]
                 assert zenoh_threads
-                assert {cpu.policy_of_thread(tid) for tid in zenoh_threads} == {os.SCHED_BATCH}
+                policies = {(cpu.policy_of_thread(tid), os.sched_getparam(tid).sched_priority) for tid in zenoh_threads}
+                assert policies == {zenoh_policy}
+                others = {
+                    (cpu.policy_of_thread(tid), os.sched_getparam(tid).sched_priority)
+                    for tid in threads
+                    if tid not in zenoh_threads
+                }
+                assert (os.SCHED_BATCH, 0) in others  # the helpers: uploads, preparation, sending
+                fifo = {prio for policy, prio in others if policy == getattr(os, "SCHED_FIFO", None)}
+                assert fifo == ({int(priority)} if priority != "0" else set())  # the tick thread alone, if any
             ended = client.end("test over")
             assert ended.ok, ended.error
         proc.send_signal(signal.SIGTERM)

@@ -157,6 +157,15 @@ class WorkerSettings(BaseSettings):
         "holder to hand it over (Python's default 5 ms; a real-time tick woken while a helper thread held the GIL "
         "waited up to that long). The process's interval is this while the tick thread runs real-time.",
     )
+    realtime_zenoh: bool = Field(
+        False,
+        description="With a real-time tick thread: Zenoh's threads (its runtime, started with the worker's "
+        "session) run real-time one priority below it, so that inputs reach the tick and states leave while the "
+        "cores are busy. For operators that reach the workers over Zenoh (40 operators, 2 workers, five "
+        "alternating pairs: p99 input-to-state 13.2-29.2 against 16.3-27.9 ms, four of five lower, late ticks no "
+        "higher); not where a gateway shares the workers' cores: it then waits behind them (p99 143 / 156 against "
+        "85 / 68 ms, two pairs). False: SCHED_BATCH, as every other helper.",
+    )
     tick_phase: float | None = Field(
         None,
         ge=0.0,
