@@ -165,7 +165,7 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert 0 < float(result["headsets_cpu_cores"]) < 4  # type: ignore[arg-type]
     assert result["service_cpu_cores"] is None  # no session service between headsets and workers
     assert 0 <= float(result["bare_late_ticks_pct"]) <= 100  # type: ignore[arg-type]  # the probe ran beside them
-    assert result["realtime"] is False  # the workers' default: the fair scheduler
+    assert result["realtime"] is False and result["zenoh_realtime"] is False  # the workers' default: fair
     assert result["headsets_realtime"] is False  # beside fair-scheduled workers the headsets never preempt them
     # the way back is part of each latency: its p99 is at most theirs
     assert 0 < float(result["state_return_ms_p99"]) <= float(result["input_to_state_ms_p99"])  # type: ignore[arg-type]

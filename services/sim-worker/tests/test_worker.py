@@ -935,7 +935,8 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
         observer = open_peer(endpoint)
         token = keys.worker_liveliness("proc-worker")
         wait_for("the worker process's token", lambda: token in live_workers(observer), 30)
-        assert query_load(observer, "proc-worker").capacity == 3
+        load = query_load(observer, "proc-worker")
+        assert load.capacity == 3 and load.zenoh_realtime == (zenoh_policy[0] == getattr(os, "SCHED_FIFO", None))
         with HeadsetClient(observer, "proc-worker") as client:
             started = client.start("push", seed=2)
             assert started.ok, started.error

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x13vrx/v1/worker.proto\x12\x06vrx.v1\"\xa7\x02\n\nWorkerLoad\x12\x11\n\tworker_id\x18\x01 \x01(\t\x12\x10\n\x08sessions\x18\x02 \x01(\r\x12\x10\n\x08\x63\x61pacity\x18\x03 \x01(\r\x12\x0e\n\x06scenes\x18\x04 \x03(\t\x12\x14\n\x0ctick_rate_hz\x18\x05 \x01(\x01\x12\x16\n\x0elate_ticks_pct\x18\x06 \x01(\x01\x12\x10\n\x08\x64raining\x18\x07 \x01(\x08\x12\x15\n\rtick_busy_pct\x18\x08 \x01(\x01\x12\x15\n\rworking_ticks\x18\t \x01(\x04\x12\x12\n\nlate_ticks\x18\n \x01(\x04\x12\x16\n\x0etick_oncpu_pct\x18\x0b \x01(\x01\x12\x10\n\x08realtime\x18\x0c \x01(\x08\x12\x17\n\ntick_phase\x18\r \x01(\x01H\x00\x88\x01\x01\x42\r\n\x0b_tick_phaseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x13vrx/v1/worker.proto\x12\x06vrx.v1\"\xbf\x02\n\nWorkerLoad\x12\x11\n\tworker_id\x18\x01 \x01(\t\x12\x10\n\x08sessions\x18\x02 \x01(\r\x12\x10\n\x08\x63\x61pacity\x18\x03 \x01(\r\x12\x0e\n\x06scenes\x18\x04 \x03(\t\x12\x14\n\x0ctick_rate_hz\x18\x05 \x01(\x01\x12\x16\n\x0elate_ticks_pct\x18\x06 \x01(\x01\x12\x10\n\x08\x64raining\x18\x07 \x01(\x08\x12\x15\n\rtick_busy_pct\x18\x08 \x01(\x01\x12\x15\n\rworking_ticks\x18\t \x01(\x04\x12\x12\n\nlate_ticks\x18\n \x01(\x04\x12\x16\n\x0etick_oncpu_pct\x18\x0b \x01(\x01\x12\x10\n\x08realtime\x18\x0c \x01(\x08\x12\x17\n\ntick_phase\x18\r \x01(\x01H\x00\x88\x01\x01\x12\x16\n\x0ezenoh_realtime\x18\x0e \x01(\x08\x42\r\n\x0b_tick_phaseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -32,5 +32,5 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'vrx.v1.worker_pb2', _global
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_WORKERLOAD']._serialized_start=32
-  _globals['_WORKERLOAD']._serialized_end=327
+  _globals['_WORKERLOAD']._serialized_end=351
 # @@protoc_insertion_point(module_scope)

@@ -30,18 +30,18 @@ log = logging.getLogger("vrx_sim.worker")
 UPLOAD_DRAIN_S = 10.0
 
 
-def open_zenoh(zenoh_settings: ZenohSettings, worker_settings: WorkerSettings) -> zenoh.Session:
-    """The worker's Zenoh session. Zenoh's runtime threads start with it and take the policy of the thread that
-    opens it: real-time one priority below the tick thread where the tick thread runs real-time and
-    `realtime_zenoh` says so, else the process's (SCHED_BATCH). Before, the inputs waited in the kernel and the
-    states in Zenoh's queues for a core while the real-time ticks and the real-time headsets of the load
-    benchmark ran."""
+def open_zenoh(zenoh_settings: ZenohSettings, worker_settings: WorkerSettings) -> tuple[zenoh.Session, bool]:
+    """The worker's Zenoh session, and whether its threads run real-time. Zenoh's runtime threads start with it
+    and take the policy of the thread that opens it: real-time one priority below the tick thread where the tick
+    thread runs real-time and `realtime_zenoh` says so, else the process's (SCHED_BATCH). Otherwise the inputs
+    waited in the kernel and the states in Zenoh's queues for a core while the real-time ticks and the real-time
+    headsets of the load benchmark ran."""
     priority = worker_settings.realtime_priority
     before = cpu.policy_of_thread(0)
     realtime = bool(priority) and worker_settings.realtime_zenoh
     realtime = realtime and cpu.realtime_thread(max(1, priority - 1), what="Zenoh's threads")
     try:
-        return zenoh.open(zenoh_settings.config())
+        return zenoh.open(zenoh_settings.config()), realtime
     finally:
         if realtime:
             cpu.set_thread_policy(before)  # the threads started from here on: helpers again
@@ -68,7 +68,7 @@ def main() -> int:
     uploads_stop = threading.Event()
     uploads = threading.Thread(target=uploader.run, args=(uploads_stop.is_set,), name="vrx-upload", daemon=True)
     uploads.start()
-    session = open_zenoh(zenoh_settings, worker_settings)
+    session, zenoh_realtime = open_zenoh(zenoh_settings, worker_settings)
     runtime = WorkerRuntime(
         sim_settings,
         session,
@@ -76,6 +76,7 @@ def main() -> int:
         capacity=worker_settings.capacity,
         worker_settings=worker_settings,
         spool=spool,
+        zenoh_realtime=zenoh_realtime,
     )
     signals = 0
 

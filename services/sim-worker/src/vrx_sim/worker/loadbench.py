@@ -84,6 +84,7 @@ class LoadBenchResult:
     # Of that tick time, the share the tick threads ran (median): below 100 they waited for the cores or the GIL.
     tick_oncpu_pct: float
     realtime: bool | None  # every busy worker's tick thread ran real-time (VRX_WORKER_REALTIME_PRIORITY)
+    zenoh_realtime: bool | None  # and every one's Zenoh threads (VRX_WORKER_REALTIME_ZENOH)
     headsets_cpu_cores: float
     headsets_realtime: bool | None  # the headsets' process ran real-time (`headsets_thread`); None: not said
     # Through the gateway: the cores of the session service's process (gateway, router, assignment); None direct.
@@ -140,6 +141,7 @@ class LoadBenchResult:
             tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
             tick_oncpu_pct=float(np.median([ld.tick_oncpu_pct for ld in samples])) if samples else float("nan"),
             realtime=all(ld.realtime for ld in samples) if samples else None,
+            zenoh_realtime=all(ld.zenoh_realtime for ld in samples) if samples else None,
             headsets_cpu_cores=headsets_cpu_cores,
             headsets_realtime=headsets_realtime,
             service_cpu_cores=service_cpu_cores,

@@ -187,6 +187,7 @@ class WorkerRuntime:
         clock: Callable[[], int] = time.perf_counter_ns,
         sleep: Callable[[float], None] = time.sleep,
         spool: Spool | None = None,
+        zenoh_realtime: bool = False,
     ) -> None:
         keys.worker_liveliness(worker_id)  # validates the id
         self.spool = spool  # sessions write into spool/recording and commit closed files for upload
@@ -217,6 +218,7 @@ class WorkerRuntime:
         self._batch: list[Callable[[], object]] = []
         self._sender: threading.Thread | None = None
         self.realtime = False  # the tick thread runs real-time (then it puts its states itself: see _send)
+        self.zenoh_realtime = zenoh_realtime  # the session's Zenoh threads run real-time (worker.__main__.open_zenoh)
         self._scenes: set[str] = set()
         self._draining = False
         self._drain_deadline_ns: int | None = None
@@ -308,6 +310,7 @@ class WorkerRuntime:
             tick_oncpu_pct=st.oncpu_pct,
             realtime=self.realtime,
             tick_phase=self.worker_settings.tick_phase,
+            zenoh_realtime=self.zenoh_realtime,
         )
 
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------
