@@ -980,6 +980,21 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
             observer.close()  # type: ignore[no-untyped-call]
 
 
+def test_a_compiled_scene_leaves_nothing_for_a_tick_thread_to_compile(tmp_path: Path) -> None:
+    """In a fresh process (numba's dispatchers are per process): the state encoder's kernel is loaded by the
+    scene's warm-up, not by the first state a tick thread encodes."""
+    code = (
+        "from vrx_sim.worker import render, runtime; from vrx_sim.world import shared_world; "
+        "before = len(render._write_session_state.signatures); "
+        "runtime.warm_up_scene(shared_world('panda', 'push')); "
+        "print(before, len(render._write_session_state.signatures))"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    before, after = map(int, run.stdout.split())
+    assert before == 0 and after >= 1
+
+
 def test_session_state_says_when_the_cube_is_grasped() -> None:
     sim = SimSession(shared_world("panda", "place"))
     sim.start_episode(seed=3)

@@ -29,6 +29,7 @@ from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs
 from vrx_sim.worker.loadbench import (
     INPUT_KINDS,
     RTT_KEY,
+    START_SPACING_S,
     LoadBenchResult,
     ProcessCPU,
     RttProbe,
@@ -51,7 +52,7 @@ async def _operators(
     async def operator(k: int) -> None:
         nonlocal errors
         seed = 1000 * k
-        await asyncio.sleep(0.05 * k)  # people do not all press start in the same millisecond
+        await asyncio.sleep(START_SPACING_S * k)  # people do not all press start in the same millisecond
         try:
             async with GatewayClient(url, token, timeout_s=30.0) as client:
                 await client.open_session(task)

@@ -351,15 +351,17 @@ class SimSession:
         )  # fmt: skip
 
 
-def warm_up(world: World) -> None:
+def warm_up(world: World) -> tuple[SimSession, TickResult]:
     """Computes what the first episode of a world would otherwise compute lazily, on whichever thread starts it:
     the compressed model attachment and its hash, the IK model, the compiled IK kernels (numba compiles or
     loads them at first use), the task's code paths. A worker runs this when it compiles a scene, so that no
-    tick thread waits on it (in a worker it was a quarter of the CPU of its first seconds, holding the GIL)."""
+    tick thread waits on it (in a worker it was a quarter of the CPU of its first seconds, holding the GIL).
+    Returns the session it ticked and the tick's result, for what the caller warms up beyond the session."""
     _ = world.model_mjb_zst, world.model_sha256
     session = SimSession(world)
     session.start_episode(0)
-    tick_many([session])
+    (result,) = tick_many([session])
+    return session, result
 
 
 def control_many(sessions: Sequence[SimSession]) -> tuple[list[np.ndarray | Exception | None], int]:

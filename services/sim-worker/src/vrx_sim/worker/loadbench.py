@@ -294,6 +294,13 @@ class RttProbe:
         self._thread.join()
 
 
+# Between the starts of two headsets (both benchmarks): 40 of them join over 2 s. Started in the same instant over
+# Zenoh, their 40 episodes started in the same second and, played from the same recordings, ended and started again
+# together: in one run at 40 operators, 24 and 30 of the two workers' 31 and 35 late ticks fell in those two
+# seconds (episode starts queue on one preparation thread, whose Python work then shares the GIL with the ticks).
+START_SPACING_S = 0.05
+
+
 def headsets_thread() -> tuple[int | None, bool]:
     """Sets the policy of the fake headsets' process on the calling thread, before any of the process's threads
     (the headsets', Zenoh's runtime) starts: they inherit it. Returns the policy the thread had (for
@@ -504,6 +511,7 @@ def _play(
 
         def operator(k: int) -> None:
             seed = 1000 * k
+            time.sleep(START_SPACING_S * k)  # as through the gateway: people do not all press start at once
             try:
                 with HeadsetClient(z, assigned[k], operator_id=f"load-op-{k}") as client:
                     i = 0

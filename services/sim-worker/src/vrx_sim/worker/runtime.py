@@ -165,6 +165,16 @@ class _Prepared:
 _Command = _Attach | _Close | _Control | _Prepared
 
 
+def warm_up_scene(world: World) -> None:
+    """What a worker computes when it compiles a scene (on its preparation thread), so that no tick thread waits
+    on it: the session's lazy parts (vrx_sim.session.warm_up) and the state encoder's numba kernel, which its
+    first call loads (or compiles): 25 ms of the tick thread's first tick with an episode, a few late ticks on
+    every worker's start."""
+    session, result = warm_up(world)
+    session_state_bytes(session, None)
+    session_state_bytes(session, result)
+
+
 def _reply(query: Any, seq: int, ok: bool, error: str = "", episode_id: str = "") -> None:
     if query is None:
         return
@@ -383,7 +393,7 @@ class WorkerRuntime:
         with self._lock:
             new = scene not in self._scenes
         if new:  # the scene's load reply lists it once its first episode has nothing left to compile
-            warm_up(world)
+            warm_up_scene(world)
             with self._lock:
                 self._scenes.add(scene)
             # Everything loaded so far (modules, the compiled world) lives as long as the process: into the
