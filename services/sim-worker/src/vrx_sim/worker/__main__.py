@@ -36,16 +36,18 @@ def open_zenoh(zenoh_settings: ZenohSettings, worker_settings: WorkerSettings) -
     thread runs real-time and `realtime_zenoh` says so, else the process's (SCHED_BATCH). Otherwise the inputs
     waited in the kernel and the states in Zenoh's queues for a core while the real-time ticks and the real-time
     headsets of the load benchmark ran."""
-    priority = worker_settings.realtime_priority
+    priority = cpu.priority_below(worker_settings.realtime_priority)
     before = cpu.policy_of_thread(0)
-    realtime = bool(priority) and worker_settings.realtime_zenoh
-    realtime = realtime and cpu.realtime_thread(max(1, priority - 1), what="Zenoh's threads")
+    realtime = bool(worker_settings.realtime_priority and worker_settings.realtime_zenoh)
+    realtime = realtime and cpu.realtime_thread(priority, what="Zenoh's threads")
     try:
-        return zenoh.open(zenoh_settings.config()), realtime
+        session = zenoh.open(zenoh_settings.config())
     finally:
         if realtime:
             cpu.set_thread_policy(before)  # the threads started from here on: helpers again
-            log.info("Zenoh's threads run real-time", extra={"priority": max(1, priority - 1)})
+    if realtime:
+        log.info("Zenoh's threads run real-time", extra={"priority": priority})
+    return session, realtime
 
 
 def main() -> int:

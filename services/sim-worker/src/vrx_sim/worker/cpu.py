@@ -55,6 +55,12 @@ def background_thread() -> int | None:
     return before if batch is not None and set_thread_policy(batch) else None
 
 
+def priority_below(priority: int) -> int:
+    """The real-time priority just below a tick thread's (1 at the least): for threads that must never delay a
+    tick but must not wait behind the fair scheduler either (a worker's Zenoh threads, the benchmark's headsets)."""
+    return max(1, priority - 1)
+
+
 def realtime_thread(priority: int, what: str = "the tick thread") -> bool:
     """The calling thread runs SCHED_FIFO at `priority` (1-99) from now on. False where that is refused (no
     privilege, no such policy): it then keeps its policy, and the refusal is logged with what to grant."""

@@ -316,7 +316,7 @@ def headsets_thread() -> tuple[int | None, bool]:
     preempt a worker's tick thread when they wake (see vrx_sim.worker.cpu)."""
     before = cpu.policy_of_thread(0)
     priority = WorkerSettings(worker_id="headsets").realtime_priority
-    if priority and cpu.realtime_thread(max(1, priority - 1), what="the fake headsets"):
+    if priority and cpu.realtime_thread(cpu.priority_below(priority), what="the fake headsets"):
         return before, True
     cpu.background_thread()
     return before, False
