@@ -316,6 +316,7 @@ def test_the_tick_thread_leaves_the_batch_policy_its_process_gives_every_thread(
     tick, send = runtime._thread, runtime._sender
     assert tick is not None and tick.native_id is not None and send is not None and send.native_id is not None
     assert cpu.policy_of_thread(send.native_id) == os.SCHED_BATCH
+    assert _prep_threads(runtime) == [(os.SCHED_BATCH, 0)]  # started with the runtime, not by its first job
     assert cpu.policy_of_thread(tick.native_id) == (os.SCHED_OTHER if batch_helpers else os.SCHED_BATCH)
 
 
@@ -347,10 +348,49 @@ def test_a_real_time_policy_is_set_on_the_calling_thread_and_a_bad_priority_is_r
 
 
 @pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
+def test_a_real_time_thread_runs_batch_inside_batch_while_then_gets_its_priority_back() -> None:
+    def policy() -> tuple[int | None, int]:
+        return cpu.policy_of_thread(0), os.sched_getparam(0).sched_priority
+
+    def run() -> tuple[object, ...]:
+        cpu.realtime_thread(6)
+        with cpu.batch_while():
+            inside = policy()
+        return inside, policy()
+
+    def batch() -> tuple[object, ...]:
+        cpu.background_thread()
+        with cpu.batch_while():
+            inside = policy()
+        return inside, policy()
+
+    assert _in_a_thread(run) == ((os.SCHED_BATCH, 0), (os.SCHED_FIFO, 6))
+    assert _in_a_thread(batch) == ((os.SCHED_BATCH, 0), (os.SCHED_BATCH, 0))  # nothing to give back
+
+
+def _policy_of(tid: int) -> tuple[int | None, int]:
+    return cpu.policy_of_thread(tid), os.sched_getparam(tid).sched_priority
+
+
+def _prep_threads(runtime: WorkerRuntime) -> list[tuple[int | None, int]]:
+    """The policy and priority of the runtime's preparation thread (a pool of one)."""
+    threads = [t.native_id for t in runtime._prep._threads]  # type: ignore[attr-defined]
+    return [_policy_of(tid) for tid in threads if tid is not None]
+
+
+@pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
 def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_states_itself(
     make_worker: Callable[..., Worker], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     switch_s = sys.getswitchinterval()
+    compiled_under: list[tuple[int | None, int]] = []
+    compile_world = runtime_module.shared_world
+
+    def spy(robot: str, task: str) -> object:
+        compiled_under.append((cpu.policy_of_thread(0), os.sched_getparam(0).sched_priority))
+        return compile_world(robot, task)
+
+    monkeypatch.setattr(runtime_module, "shared_world", spy)
     worker = make_worker(capacity=2, realtime_priority=5)
     runtime = worker.runtime
     wait_for("ticks", lambda: runtime.scheduler.ticks > 5)
@@ -367,6 +407,14 @@ def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_stat
     assert report.status in ("succeeded", "failed"), report.summary()
     assert report.states >= 300 and report.dropped_frames <= report.states // 10, report.summary()
     assert handed and sum(handed) <= 1  # of every put and undeclaring, only the undeclaring went to the sender
+    # The preparation thread runs real-time just below the ticks (it holds the GIL they wait for), except while
+    # it compiles the episode's scene, new to this runtime: that took seconds of CPU.
+    assert compiled_under == [(os.SCHED_BATCH, 0)]
+    assert _prep_threads(runtime) == [(os.SCHED_FIFO, 4)]
+    send = runtime._sender
+    assert send is not None and send.native_id is not None
+    tid = send.native_id  # it may be undeclaring the closed session's entities (under SCHED_BATCH) right now
+    wait_for("the sending thread real-time", lambda: _policy_of(tid) == (os.SCHED_FIFO, 4), 5)
     assert query_load(worker.peer(), runtime.worker_id).realtime
     runtime.close()
     assert sys.getswitchinterval() == pytest.approx(switch_s)  # the process's own interval again
@@ -949,16 +997,16 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                     tid for tid, name in threads.items() if name.startswith(("tx-", "rx-", "net-", "acc-", "app-"))
                 ]
                 assert zenoh_threads
-                policies = {(cpu.policy_of_thread(tid), os.sched_getparam(tid).sched_priority) for tid in zenoh_threads}
-                assert policies == {zenoh_policy}
-                others = {
-                    (cpu.policy_of_thread(tid), os.sched_getparam(tid).sched_priority)
-                    for tid in threads
-                    if tid not in zenoh_threads
-                }
-                assert (os.SCHED_BATCH, 0) in others  # the helpers: uploads, preparation, sending
-                fifo = {prio for policy, prio in others if policy == getattr(os, "SCHED_FIFO", None)}
-                assert fifo == ({int(priority)} if priority != "0" else set())  # the tick thread alone, if any
+                assert {_policy_of(tid) for tid in zenoh_threads} == {zenoh_policy}
+                others = [_policy_of(tid) for tid in threads if tid not in zenoh_threads]
+                assert (os.SCHED_BATCH, 0) in others  # the main thread (and without real-time, every helper)
+                fifo = sorted(prio for policy, prio in others if policy == getattr(os, "SCHED_FIFO", None))
+                # real-time: the tick thread and, just below it, the preparation, sending and upload threads (and
+                # with real-time Zenoh, the threads Zenoh starts for a session, named after their parent: "python")
+                helpers = [int(priority) - 1] * 3 if priority != "0" else []
+                if zenoh_policy[0] == getattr(os, "SCHED_FIFO", None):
+                    helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - 1)
+                assert fifo == ([*helpers, int(priority)] if priority != "0" else [])
             ended = client.end("test over")
             assert ended.ok, ended.error
         proc.send_signal(signal.SIGTERM)

@@ -68,7 +68,15 @@ def main() -> int:
         registry = LocalRegistry(sim_settings.registry_path)
     uploader = Uploader(spool, store, registry)
     uploads_stop = threading.Event()
-    uploads = threading.Thread(target=uploader.run, args=(uploads_stop.is_set,), name="vrx-upload", daemon=True)
+
+    def upload() -> None:
+        # Beside real-time ticks, real-time just below them (it takes the GIL for each upload's bookkeeping): 40
+        # operators over Zenoh, four alternating pairs: late ticks 0.10 / 0.08 / 0.16 / 0.10 % (the preparation
+        # thread already real-time) -> 0.02 / 0.00 / 0.07 / 0.02 %.
+        cpu.helper_thread(worker_settings.realtime_priority, "the upload thread")
+        uploader.run(uploads_stop.is_set)
+
+    uploads = threading.Thread(target=upload, name="vrx-upload", daemon=True)
     uploads.start()
     session, zenoh_realtime = open_zenoh(zenoh_settings, worker_settings)
     runtime = WorkerRuntime(

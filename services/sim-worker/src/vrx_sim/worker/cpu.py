@@ -17,13 +17,17 @@ then no thread of the fair scheduler delays it at all, however many are runnable
 the share of its tick time it ran went from ~70 % to ~98 %). A real-time thread must sleep between ticks
 (a yield lets only threads of its own priority run); it then leaves the cores to everyone else between ticks.
 It is off by default: where the ticks take most of the cores, the threads it preempts (Zenoh's I/O, the
-headsets') starve instead (p99 latency of 130-240 ms, when the ticks cost twice what they do now).
+headsets') starve instead (p99 latency of 130-240 ms, when the ticks cost twice what they do now). Beside a
+real-time tick thread, the helpers that take the GIL run real-time one priority below it (`helper_thread`): a
+batch thread holding the GIL the tick thread waits for would wait itself behind every real-time thread.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+from collections.abc import Iterator
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +65,15 @@ def priority_below(priority: int) -> int:
     return max(1, priority - 1)
 
 
+def helper_thread(tick_priority: int, what: str) -> bool:
+    """Beside a real-time tick thread (tick_priority > 0), a helper thread that takes the GIL (a worker's
+    preparation, sending and upload threads) runs real-time one priority below it; with tick_priority 0 it keeps
+    its policy. Under SCHED_BATCH a helper holding the GIL waited behind every real-time thread of the machine
+    while the woken tick thread waited for the GIL (priority inversion): most late ticks of real-time workers.
+    Whether it was granted."""
+    return bool(tick_priority) and realtime_thread(priority_below(tick_priority), what=what)
+
+
 def realtime_thread(priority: int, what: str = "the tick thread") -> bool:
     """The calling thread runs SCHED_FIFO at `priority` (1-99) from now on. False where that is refused (no
     privilege, no such policy): it then keeps its policy, and the refusal is logged with what to grant."""
@@ -78,6 +91,27 @@ def realtime_thread(priority: int, what: str = "the tick thread") -> bool:
             refused,
         )
     return refused is None
+
+
+@contextlib.contextmanager
+def batch_while() -> Iterator[None]:
+    """The calling thread runs SCHED_BATCH inside the block, then gets its policy and priority back: for long CPU
+    work (compiling a scene, seconds) of a thread that otherwise runs real-time and would hold a core that long."""
+    getparam = getattr(os, "sched_getparam", None)
+    before = policy_of_thread(0)
+    batch = getattr(os, "SCHED_BATCH", None)
+    if getparam is None or before is None or batch is None or before == batch:
+        yield
+        return
+    priority = getparam(0).sched_priority
+    lowered = _apply(batch) is None
+    try:
+        yield
+    finally:
+        if lowered:
+            refused = _apply(before, priority)
+            if refused is not None:
+                log.warning("could not give a thread its CPU policy %s back: %s", before, refused)
 
 
 def deadline_thread() -> bool:

@@ -18,6 +18,8 @@ Threads and who owns what:
   trajectory header and the 12 MB model attachment), and the end of closing an episode's file (its fsync, tens of
   ms, and the spool commit). A session being prepared is marked pending by the tick thread, which leaves it alone
   until the result comes back on the command queue.
+- beside a real-time tick thread, the sending and preparation threads run real-time one priority below it
+  (cpu.helper_thread): they hold the GIL the tick thread waits for.
 
 Per hosted session (keys from vrx_schemas.keys): a subscriber on session_input (OperatorInput), a publisher on
 session_state (SessionState every tick of a running episode, and the initial state at start), a queryable on
@@ -33,6 +35,7 @@ and stops the tick thread; wait() returns once that is done.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import gc
 import logging
@@ -221,7 +224,7 @@ class WorkerRuntime:
         self._lock = threading.Lock()
         self._ticking: list[HostedSession] = []  # tick thread only
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
-        self._prep = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-prep")
+        self._prep = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-prep", initializer=self._prep_policy)
         # Zenoh calls for the sending thread (puts, undeclares), one list per tick in the order the tick thread made
         # them; None stops it. _batch collects the current tick's (tick thread only).
         self._outgoing: queue.SimpleQueue[list[Callable[[], object]] | None] = queue.SimpleQueue()
@@ -254,6 +257,9 @@ class WorkerRuntime:
             z.declare_queryable(protocol.worker_session_key(wid, "open"), self._on_open),
             z.declare_queryable(protocol.worker_session_key(wid, "close"), self._on_close),
         ]
+        # Its threads start here, with the starting thread's policy (a worker process's: SCHED_BATCH), not with
+        # that of whichever thread first gives the preparation thread work (the tick thread, a Zenoh thread).
+        self._prep.submit(lambda: None)
         for scene in self.worker_settings.preload:
             robot, task = scene.split("/")
             self._prep.submit(self._preload, robot, task)
@@ -386,13 +392,22 @@ class WorkerRuntime:
             return
         self._world(robot, task)
 
+    def _prep_policy(self) -> None:
+        """The preparation thread holds the GIL for a few ms of each episode start: beside a real-time tick thread
+        it runs real-time just below it (cpu.helper_thread). 40 operators over Zenoh, four alternating pairs:
+        late ticks 0.96 / 0.22 / 0.15 / 0.21 % -> 0.21 / 0.07 / 0.10 / 0.10 %, most of them gone from the moments
+        many episodes start at once. Compiling a scene (seconds of CPU) goes back to SCHED_BATCH (see _world)."""
+        cpu.helper_thread(self.worker_settings.realtime_priority, "the preparation thread")
+
     def _world(self, robot: str, task: str) -> World:
         t0 = time.perf_counter()
-        world = shared_world(robot, task)
         scene = f"{robot}/{task}"
         with self._lock:
             new = scene not in self._scenes
-        if new:  # the scene's load reply lists it once its first episode has nothing left to compile
+        if not new:
+            return shared_world(robot, task)
+        with cpu.batch_while():  # the scene's load reply lists it once its first episode has nothing to compile
+            world = shared_world(robot, task)
             warm_up_scene(world)
             with self._lock:
                 self._scenes.add(scene)
@@ -406,10 +421,12 @@ class WorkerRuntime:
     def _declare(self, hosted: HostedSession, query: zenoh.Query) -> None:
         z, sid = self.zenoh, hosted.session_id
         try:
-            hosted.state_pub = z.declare_publisher(keys.session_state(sid))
-            hosted.events_pub = z.declare_publisher(keys.session_events(sid))
-            hosted.subscriber = z.declare_subscriber(keys.session_input(sid), zenoh.handlers.RingChannel(INBOX_LIMIT))
-            hosted.control_q = z.declare_queryable(keys.session_control(sid), lambda q: self._on_control(hosted, q))
+            with self._as_zenoh():
+                hosted.state_pub = z.declare_publisher(keys.session_state(sid))
+                hosted.events_pub = z.declare_publisher(keys.session_events(sid))
+                inputs_key = keys.session_input(sid)
+                hosted.subscriber = z.declare_subscriber(inputs_key, zenoh.handlers.RingChannel(INBOX_LIMIT))
+                hosted.control_q = z.declare_queryable(keys.session_control(sid), lambda q: self._on_control(hosted, q))
         except Exception as exc:
             log.exception("could not declare the session's entities", extra={"session_id": sid})
             self._undeclare(hosted)
@@ -421,15 +438,22 @@ class WorkerRuntime:
         log.info("session opened", extra={"session_id": sid, "operator_id": hosted.operator_id})
         _reply(query, 0, True)
 
+    def _as_zenoh(self) -> contextlib.AbstractContextManager[None]:
+        """Around the calls that declare and undeclare Zenoh entities: the threads Zenoh starts for them (one per
+        session, a runtime's workers) take the calling thread's policy, and a real-time helper is not one of
+        Zenoh's threads: unless those run real-time (zenoh_realtime), the calls are made under SCHED_BATCH."""
+        return contextlib.nullcontext() if self.zenoh_realtime else cpu.batch_while()
+
     def _undeclare(self, hosted: HostedSession) -> None:
-        for name in ("control_q", "subscriber", "state_pub", "events_pub"):
-            entity = getattr(hosted, name)
-            if entity is not None:
-                try:
-                    entity.undeclare()
-                except Exception:
-                    log.debug("undeclare failed", exc_info=True)
-                setattr(hosted, name, None)
+        with self._as_zenoh():
+            for name in ("control_q", "subscriber", "state_pub", "events_pub"):
+                entity = getattr(hosted, name)
+                if entity is not None:
+                    try:
+                        entity.undeclare()
+                    except Exception:
+                        log.debug("undeclare failed", exc_info=True)
+                    setattr(hosted, name, None)
 
     def _prepare(self, hosted: HostedSession, params: StartParams, seq: int, query: Any) -> None:
         """Compile or reuse the world, make or reuse the SimSession, start the episode (tick thread waits)."""
@@ -505,6 +529,7 @@ class WorkerRuntime:
             self._batch = []
 
     def _send_loop(self) -> None:
+        cpu.helper_thread(self.worker_settings.realtime_priority, "the sending thread")
         outgoing = self._outgoing
         while (batch := outgoing.get()) is not None:
             for call in batch:
