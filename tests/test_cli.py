@@ -6,7 +6,10 @@ import json
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
+
+from vrx_sim.worker import cpu
 
 SUMMARY_FIELDS = [
     "task",
@@ -140,7 +143,19 @@ def test_demo_collects_every_task_with_both_modalities(tmp_path: Path) -> None:
     assert len(list(tmp_path.rglob("*.mcap"))) == 6
 
 
+def _realtime_allowed() -> bool:
+    """Whether this process may run a thread real-time (then so may the workers the benchmark starts)."""
+    if not hasattr(os, "SCHED_FIFO"):
+        return False
+    granted: list[bool] = []
+    t = threading.Thread(target=lambda: granted.append(cpu.realtime_thread(1, what="the probe")))
+    t.start()
+    t.join()
+    return granted[0]
+
+
 def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> None:
+    """By default as deployed: real-time workers where granted, their Zenoh threads too, recorded inputs."""
     run = vrobotix("bench", "load", "--operators", "2", "--workers", "1", "--seconds", "6")
     assert run.returncode == 0, run.stderr
     result = last_json_line(run.stdout)
@@ -165,10 +180,23 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert 0 < float(result["headsets_cpu_cores"]) < 4  # type: ignore[arg-type]
     assert result["service_cpu_cores"] is None  # no session service between headsets and workers
     assert 0 <= float(result["bare_late_ticks_pct"]) <= 100  # type: ignore[arg-type]  # the probe ran beside them
-    assert result["realtime"] is False and result["zenoh_realtime"] is False  # the workers' default: fair
-    assert result["headsets_realtime"] is False  # beside fair-scheduled workers the headsets never preempt them
+    realtime = _realtime_allowed()
+    assert result["realtime"] is realtime and result["zenoh_realtime"] is realtime
+    assert result["headsets_realtime"] is realtime  # just below real-time workers
+    assert result["inputs"] == "recorded"
     # the way back is part of each latency: its p99 is at most theirs
     assert 0 < float(result["state_return_ms_p99"]) <= float(result["input_to_state_ms_p99"])  # type: ignore[arg-type]
     # the bare round trip again while the headsets played (every 20 ms): its tail is at least its median
     assert 0 < float(result["zenoh_rtt_loaded_ms_p50"]) <= float(result["zenoh_rtt_loaded_ms_p99"])  # type: ignore[arg-type]
     assert int(result["trajectories_uploaded"]) >= 2  # type: ignore[call-overload]  # both episodes registered
+
+
+def test_bench_load_fair_runs_the_workers_default_policy_with_closed_loop_headsets() -> None:
+    run = vrobotix(
+        "bench", "load", "--operators", "1", "--workers", "1", "--seconds", "4", "--fair", "--inputs", "scripted"
+    )
+    assert run.returncode == 0, run.stderr
+    result = last_json_line(run.stdout)
+    assert result["realtime"] is False and result["zenoh_realtime"] is False  # the workers' default: fair
+    assert result["headsets_realtime"] is False  # beside fair-scheduled workers the headsets never preempt them
+    assert result["inputs"] == "scripted" and int(result["episodes"]) >= 1  # type: ignore[call-overload]

@@ -4,6 +4,7 @@ and WebSocket gateway, plus sim-worker processes) until Ctrl-C or SIGTERM; and t
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from pathlib import Path
@@ -107,8 +108,23 @@ def bench_load(
         str, typer.Option(help="zenoh: headsets on Zenoh directly; gateway: through the WebSocket gateway.")
     ] = ("zenoh"),
     inputs: Annotated[
-        str, typer.Option(help="scripted: closed-loop operator per headset; recorded: its inputs played back (cheap).")
-    ] = "scripted",
+        str,
+        typer.Option(
+            help="recorded: a scripted operator's inputs, recorded before the run, played back by each headset (a "
+            "stand-in for a machine elsewhere that takes little of the workers' cores); scripted: a closed-loop "
+            "operator per headset (its CPU taken from the same cores)."
+        ),
+    ] = "recorded",
+    realtime: Annotated[
+        bool,
+        typer.Option(
+            "--realtime/--fair",
+            help="The workers started here tick real-time, as infra/compose.yaml deploys them (over Zenoh their "
+            "Zenoh threads too), where this machine grants it (root or CAP_SYS_NICE; refused, they tick fair and "
+            "the JSON line says realtime false); --fair: the fair scheduler, the workers' default. "
+            "VRX_WORKER_REALTIME_PRIORITY and VRX_WORKER_REALTIME_ZENOH in the environment take precedence.",
+        ),
+    ] = True,
     connect: Annotated[
         str,
         typer.Option(
@@ -137,6 +153,9 @@ def bench_load(
     if (url or token) and via != "gateway":
         raise typer.BadParameter("--url and --token are the gateway's: add --via gateway")
     n_workers = 2 if workers is None else workers
+    from vrx_sim.worker.loadbench import deployed_policy
+
+    os.environ.update(deployed_policy(realtime, via_zenoh=via == "zenoh"))  # read by the workers and the headsets
     if via == "gateway":
         from vrx_session.loadbench import run_gateway_load_bench
 

@@ -35,7 +35,14 @@ from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol, wakeprobe
 from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
-from vrx_sim.worker.loadbench import ProcessCPU, WakeProbe, headsets_thread, late_share_pct, serving_workers
+from vrx_sim.worker.loadbench import (
+    ProcessCPU,
+    WakeProbe,
+    deployed_policy,
+    headsets_thread,
+    late_share_pct,
+    serving_workers,
+)
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
@@ -431,6 +438,22 @@ def test_fake_headsets_run_real_time_just_below_real_time_workers(
         return headsets_thread(), cpu.policy_of_thread(0), os.sched_getparam(0).sched_priority
 
     assert _in_a_thread(policy) == ((os.SCHED_OTHER, True), *expected)
+
+
+def test_the_benchmark_starts_its_workers_as_deployed_unless_told_otherwise(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("VRX_WORKER_REALTIME_PRIORITY", "VRX_WORKER_REALTIME_ZENOH"):
+        monkeypatch.delenv(name, raising=False)
+    assert deployed_policy(True, via_zenoh=True) == {
+        "VRX_WORKER_REALTIME_PRIORITY": "10",  # as infra/compose.yaml
+        "VRX_WORKER_REALTIME_ZENOH": "true",
+    }
+    assert deployed_policy(True, via_zenoh=False)["VRX_WORKER_REALTIME_ZENOH"] == "false"  # a gateway on its cores
+    assert deployed_policy(False, via_zenoh=True) == {
+        "VRX_WORKER_REALTIME_PRIORITY": "0",
+        "VRX_WORKER_REALTIME_ZENOH": "false",
+    }
+    monkeypatch.setenv("VRX_WORKER_REALTIME_ZENOH", "false")  # the caller's environment wins
+    assert deployed_policy(True, via_zenoh=True)["VRX_WORKER_REALTIME_ZENOH"] == "false"
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="no SCHED_BATCH on this OS")

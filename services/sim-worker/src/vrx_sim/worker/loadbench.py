@@ -40,7 +40,7 @@ from vrx_schemas import keys
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, FramePump, HeadsetClient, RecordedInputs, record_inputs
-from vrx_sim.worker.settings import WorkerSettings, ZenohSettings, spread_phase
+from vrx_sim.worker.settings import DEPLOYED_REALTIME_PRIORITY, WorkerSettings, ZenohSettings, spread_phase
 
 log = logging.getLogger(__name__)
 
@@ -299,6 +299,18 @@ class RttProbe:
 # together: in one run at 40 operators, 24 and 30 of the two workers' 31 and 35 late ticks fell in those two
 # seconds (episode starts queue on one preparation thread, whose Python work then shares the GIL with the ticks).
 START_SPACING_S = 0.05
+
+
+def deployed_policy(realtime: bool, via_zenoh: bool) -> dict[str, str]:
+    """The CPU policy of the benchmark's workers (and so of its headsets: headsets_thread), as variables their
+    settings read: with `realtime`, as infra/compose.yaml deploys them, real-time where the machine grants it, and
+    over Zenoh with their Zenoh threads real-time too (on a host without a gateway, as infra/README.md advises);
+    otherwise the fair scheduler, the workers' own default. The caller's environment takes precedence."""
+    wanted = {
+        "VRX_WORKER_REALTIME_PRIORITY": str(DEPLOYED_REALTIME_PRIORITY if realtime else 0),
+        "VRX_WORKER_REALTIME_ZENOH": "true" if realtime and via_zenoh else "false",
+    }
+    return {name: os.environ.get(name, value) for name, value in wanted.items()}
 
 
 def headsets_thread() -> tuple[int | None, bool]:

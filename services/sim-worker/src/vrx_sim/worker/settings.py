@@ -41,6 +41,12 @@ def _unset_if_empty(value: object) -> object:
     return None if isinstance(value, str) and not value.strip() else value
 
 
+# The real-time priority infra/compose.yaml gives the workers (VRX_WORKER_REALTIME_PRIORITY), which the load
+# benchmark's workers get too unless told otherwise: below the kernel's threaded interrupts (50), so that the
+# machine's own real-time work goes first.
+DEPLOYED_REALTIME_PRIORITY = 10
+
+
 def spread_phase(index: int, count: int) -> str:
     """VRX_WORKER_TICK_PHASE of worker `index` of the `count` on one host: their ticks spread evenly over the
     period."""
