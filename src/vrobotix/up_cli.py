@@ -4,7 +4,6 @@ and WebSocket gateway, plus sim-worker processes) until Ctrl-C or SIGTERM; and t
 
 from __future__ import annotations
 
-import os
 import signal
 import time
 from pathlib import Path
@@ -153,9 +152,8 @@ def bench_load(
     if (url or token) and via != "gateway":
         raise typer.BadParameter("--url and --token are the gateway's: add --via gateway")
     n_workers = 2 if workers is None else workers
-    from vrx_sim.worker.loadbench import deployed_policy
+    from vrx_sim.worker.loadbench import deployed_policy, environment
 
-    os.environ.update(deployed_policy(realtime, via_zenoh=via == "zenoh"))  # read by the workers and the headsets
     if via == "gateway":
         from vrx_session.loadbench import run_gateway_load_bench
 
@@ -170,7 +168,8 @@ def bench_load(
             return run_load_bench(operators, seconds, n_workers, task, inputs, connect=endpoints)
 
     where = f"the workers at {', '.join(endpoints)}" if endpoints else f"{n_workers} workers"
-    with console.status(f"{operators} operators ({inputs}, via {via}) on {where} for {seconds:.0f} s"):
+    policy = environment(deployed_policy(realtime, via_zenoh=via == "zenoh"))  # the workers' and headsets'
+    with policy, console.status(f"{operators} operators ({inputs}, via {via}) on {where} for {seconds:.0f} s"):
         result = run()
     console.print(
         f"{result.episodes} episodes ({result.episodes_succeeded} succeeded),"

@@ -39,6 +39,7 @@ from vrx_sim.worker.loadbench import (
     ProcessCPU,
     WakeProbe,
     deployed_policy,
+    environment,
     headsets_thread,
     late_share_pct,
     serving_workers,
@@ -454,6 +455,9 @@ def test_the_benchmark_starts_its_workers_as_deployed_unless_told_otherwise(monk
     }
     monkeypatch.setenv("VRX_WORKER_REALTIME_ZENOH", "false")  # the caller's environment wins
     assert deployed_policy(True, via_zenoh=True)["VRX_WORKER_REALTIME_ZENOH"] == "false"
+    with environment(deployed_policy(True, via_zenoh=True)):  # for the run only: a CLI invoked in-process
+        assert os.environ["VRX_WORKER_REALTIME_PRIORITY"] == "10"
+    assert "VRX_WORKER_REALTIME_PRIORITY" not in os.environ and os.environ["VRX_WORKER_REALTIME_ZENOH"] == "false"
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="no SCHED_BATCH on this OS")

@@ -313,6 +313,21 @@ def deployed_policy(realtime: bool, via_zenoh: bool) -> dict[str, str]:
     return {name: os.environ.get(name, value) for name, value in wanted.items()}
 
 
+@contextmanager
+def environment(variables: dict[str, str]) -> Iterator[None]:
+    """`variables` in this process's environment (which the workers it starts inherit) inside the block only."""
+    before = {name: os.environ.get(name) for name in variables}
+    os.environ.update(variables)
+    try:
+        yield
+    finally:
+        for name, value in before.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
 def headsets_thread() -> tuple[int | None, bool]:
     """Sets the policy of the fake headsets' process on the calling thread, before any of the process's threads
     (the headsets', Zenoh's runtime) starts: they inherit it. Returns the policy the thread had (for
