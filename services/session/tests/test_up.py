@@ -107,6 +107,7 @@ def test_bench_load_via_gateway_prints_the_load_fields() -> None:
     ):
         assert key in line, key
     assert line["via"] == "gateway" and line["operators"] == 2 and line["client_errors"] == 0
+    assert 20 < line["bare_tick_us"] < 20_000  # the scene's bare tick, measured beside the stack it started
     assert line["episodes"] >= 2 and line["trajectories_uploaded"] == line["episodes"]
     assert 0 < line["input_to_state_ms_p50"] < 1000 and line["tick_rate_p50_hz"] > 10
     assert 0 < line["tick_busy_pct"] <= 100 and 0 < line["headsets_cpu_cores"] < 4
@@ -148,6 +149,7 @@ def test_bench_load_plays_on_a_running_deployment_over_zenoh_and_through_its_gat
         assert line["workers"] == 1 and line["client_errors"] == 0 and line["episodes"] >= 2  # type: ignore[operator]
         assert line["trajectories_uploaded"] is None and line["service_cpu_cores"] is None  # not on this machine
         assert line["bare_late_ticks_pct"] is None  # the workers' machine is not this one: no baseline of theirs
+        assert line["bare_tick_us"] is None
         assert line["state_return_ms_p99"] is None  # nor their clock
         assert 0 < line["zenoh_rtt_loaded_ms_p50"] <= line["zenoh_rtt_loaded_ms_p99"]  # type: ignore[operator]
         assert 0 <= line["late_ticks_pct"] <= 100 and line["tick_rate_p50_hz"] > 10  # type: ignore[operator]

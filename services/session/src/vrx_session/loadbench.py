@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import gc
 import math
+import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ from vrx_sim.worker.loadbench import (
     RttProbe,
     WakeProbe,
     all_loads,
+    bare_tick_us,
     recordings_for,
     run_folder,
     zenoh_rtt_us,
@@ -164,6 +166,8 @@ def _gateway_run(
         )
         time.sleep(1.0)
         rtt = zenoh_rtt_us(observer)
+        here = where.service_pid is not None  # the workers are on this machine
+        bare_tick = [bare_tick_us(task)] if here else []
         before = all_loads(observer)
         samples: list[worker_pb2.WorkerLoad] = []
         headsets_cpu = ProcessCPU()
@@ -196,6 +200,7 @@ def _gateway_run(
         done = True
         after = all_loads(observer)
         bare_late = probe.late_pct()
+        bare_tick += [bare_tick_us(task)] if here else []
         echo_q.undeclare()  # type: ignore[no-untyped-call]
     finally:
         probe.close()
@@ -220,6 +225,7 @@ def _gateway_run(
         headsets_cpu_cores=headsets_cpu.cores,
         service_cpu_cores=service_cpu.cores if service_cpu is not None else math.nan,
         bare_late_ticks_pct=bare_late,
+        bare_tick_us=statistics.fmean(bare_tick) if bare_tick else math.nan,
         one_clock=where.service_pid is not None,
         headsets_realtime=False,
     )

@@ -32,6 +32,7 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import zenoh
 
@@ -41,6 +42,7 @@ from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, FramePump, HeadsetClient, RecordedInputs, record_inputs
 from vrx_sim.worker.settings import DEPLOYED_REALTIME_PRIORITY, WorkerSettings, ZenohSettings, spread_phase
+from vrx_sim.world import shared_world
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +61,9 @@ class LoadBenchResult:
     # The baseline of late_ticks_pct: the late share of a thread that does nothing but wake for each deadline,
     # under the workers' policy, beside them for the run (`WakeProbe`); None where the workers are elsewhere.
     bare_late_ticks_pct: float
+    # The baseline of the ticks' cost: one bare MuJoCo tick of the scene (bare_tick_us), before and after the run
+    # (their mean); None where the workers are elsewhere.
+    bare_tick_us: float
     input_to_state_ms_p50: float
     input_to_state_ms_p99: float
     # Of those latencies, the p99 of the way back: from the state's making on its worker to its arrival (the
@@ -109,6 +114,7 @@ class LoadBenchResult:
         headsets_realtime: bool | None = None,
         service_cpu_cores: float = math.nan,
         bare_late_ticks_pct: float = math.nan,
+        bare_tick_us: float = math.nan,
         one_clock: bool = True,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
@@ -127,6 +133,7 @@ class LoadBenchResult:
             tick_rate_p50_hz=float(np.median([ld.tick_rate_hz for ld in samples])) if samples else float("nan"),
             late_ticks_pct=late_share_pct(before, after),
             bare_late_ticks_pct=bare_late_ticks_pct,
+            bare_tick_us=bare_tick_us,
             input_to_state_ms_p50=_percentile(latencies, 50),
             input_to_state_ms_p99=_percentile(latencies, 99),
             state_return_ms_p99=_percentile(returns, 99),
@@ -153,6 +160,29 @@ class LoadBenchResult:
             k: (round(v, 3) if math.isfinite(v) else None) if isinstance(v, float) else v
             for k, v in asdict(self).items()
         }
+
+
+BARE_TICK_S = 0.5  # how long bare_tick_us steps
+
+
+def bare_tick_us(task: str, seconds: float = BARE_TICK_S) -> float:
+    """The median wall time of one bare MuJoCo tick (mj_step over the tick's substeps) of the benchmark's scene,
+    from its home pose, stepped in this process for `seconds`: how fast the machine runs the workers' physics at
+    that moment. The same code on this machine ran the bare tick of `vrobotix bench sim` in 198 us and, an hour
+    later, in 257 us; the workers' tick_busy_pct followed (44-51 % against 55-76 %)."""
+    world = shared_world("panda", task)
+    model, substeps = world.model, world.physics.substeps
+    data = mujoco.MjData(model)
+    data.qpos[:] = world.home_qpos()
+    data.ctrl[:] = world.home_ctrl()
+    mujoco.mj_forward(model, data)
+    clock = time.perf_counter_ns
+    took: list[int] = []
+    end = clock() + round(seconds * 1e9)
+    while (t0 := clock()) < end:
+        mujoco.mj_step(model, data, substeps)
+        took.append(clock() - t0)
+    return float(np.median(took)) / 1e3
 
 
 def _percentile(values: Sequence[float] | np.ndarray, q: float) -> float:
@@ -525,6 +555,7 @@ def _play(
             time.sleep(0.3)
         time.sleep(2.0)
         rtt = zenoh_rtt_us(z)
+        bare_tick = [] if remote else [bare_tick_us(task)]
         before = all_loads(z)
         assigned = (  # the worker of each headset
             serving_workers(before, scene, operators)
@@ -574,6 +605,7 @@ def _play(
         headsets_cpu.stop()
         after = all_loads(z)
         bare_late = probe.late_pct()
+        bare_tick += [] if remote else [bare_tick_us(task)]
     finally:
         stack.close()
         if session is not None:
@@ -597,6 +629,7 @@ def _play(
         client_errors=errors[0],
         headsets_cpu_cores=headsets_cpu.cores,
         bare_late_ticks_pct=bare_late,
+        bare_tick_us=statistics.fmean(bare_tick) if bare_tick else math.nan,
         one_clock=not remote,
         headsets_realtime=headsets_realtime,
     )
