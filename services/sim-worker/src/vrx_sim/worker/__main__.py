@@ -36,17 +36,16 @@ def open_zenoh(zenoh_settings: ZenohSettings, worker_settings: WorkerSettings) -
     thread runs real-time and `realtime_zenoh` says so, else the process's (SCHED_BATCH). Otherwise the inputs
     waited in the kernel and the states in Zenoh's queues for a core while the real-time ticks and the real-time
     headsets of the load benchmark ran."""
-    priority = cpu.priority_below(worker_settings.realtime_priority)
     before = cpu.policy_of_thread(0)
-    realtime = bool(worker_settings.realtime_priority and worker_settings.realtime_zenoh)
-    realtime = realtime and cpu.realtime_thread(priority, what="Zenoh's threads")
+    tick_priority = worker_settings.realtime_priority
+    realtime = worker_settings.realtime_zenoh and cpu.helper_thread(tick_priority, "Zenoh's threads")
     try:
         session = zenoh.open(zenoh_settings.config())
     finally:
         if realtime:
             cpu.set_thread_policy(before)  # the threads started from here on: helpers again
     if realtime:
-        log.info("Zenoh's threads run real-time", extra={"priority": priority})
+        log.info("Zenoh's threads run real-time", extra={"priority": cpu.priority_below(tick_priority)})
     return session, realtime
 
 

@@ -67,10 +67,10 @@ def priority_below(priority: int) -> int:
 
 def helper_thread(tick_priority: int, what: str) -> bool:
     """Beside a real-time tick thread (tick_priority > 0), a helper thread that takes the GIL (a worker's
-    preparation, sending and upload threads) runs real-time one priority below it; with tick_priority 0 it keeps
-    its policy. Under SCHED_BATCH a helper holding the GIL waited behind every real-time thread of the machine
-    while the woken tick thread waited for the GIL (priority inversion): most late ticks of real-time workers.
-    Whether it was granted."""
+    preparation, sending and upload threads; its Zenoh threads where asked; the benchmark's headsets) runs
+    real-time one priority below it; with tick_priority 0 it keeps its policy. Under SCHED_BATCH a helper holding
+    the GIL waited behind every real-time thread of the machine while the woken tick thread waited for the GIL
+    (priority inversion): most late ticks of real-time workers. Whether it was granted."""
     return bool(tick_priority) and realtime_thread(priority_below(tick_priority), what=what)
 
 

@@ -372,8 +372,7 @@ def headsets_thread() -> tuple[int | None, bool]:
     and 1-4 ms, with no frame dropped. Otherwise (fair-scheduled workers) SCHED_BATCH: the headsets never
     preempt a worker's tick thread when they wake (see vrx_sim.worker.cpu)."""
     before = cpu.policy_of_thread(0)
-    priority = WorkerSettings(worker_id="headsets").realtime_priority
-    if priority and cpu.realtime_thread(cpu.priority_below(priority), what="the fake headsets"):
+    if cpu.helper_thread(WorkerSettings(worker_id="headsets").realtime_priority, "the fake headsets"):
         return before, True
     cpu.background_thread()
     return before, False
