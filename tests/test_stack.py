@@ -90,7 +90,7 @@ def test_a_campaign_collects_is_curated_exported_and_downloaded(stack: Stack) ->
               "target_successes": 3, "state": "active"},
     )  # fmt: skip
     reports = asyncio.run(_collect(stack.info["gateway"], stack.info["token"], campaign["id"], [1, 2, 3]))
-    assert all(r.status == "succeeded" for r in reports), reports
+    assert all(r.status == "succeeded" for r in reports), [r.summary() for r in reports]
 
     def verified() -> list[dict[str, Any]]:
         page = stack.call("GET", "/api/v1/trajectories", params={"campaign_id": campaign["id"]})

@@ -36,6 +36,7 @@ from vrx_sim.worker import cpu, protocol, wakeprobe
 from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
 from vrx_sim.worker.loadbench import (
+    MachineCPU,
     ProcessCPU,
     WakeProbe,
     deployed_policy,
@@ -838,6 +839,41 @@ def test_process_cpu_measures_another_process_busy_or_idle_and_this_one() -> Non
     gone.start()
     gone.stop()
     assert math.isnan(gone.cores)
+
+
+def test_machine_cpu_shares_come_from_the_stat_file_between_start_and_the_first_stop(tmp_path: Path) -> None:
+    stat = tmp_path / "stat"
+
+    def write(user: int, system: int, idle: int, iowait: int, steal: int) -> None:
+        # user nice system idle iowait irq softirq steal guest guest_nice, then the per-core lines
+        stat.write_text(f"cpu  {user} 0 {system} {idle} {iowait} 0 0 {steal} 0 0\ncpu0 1 0 0 0 0 0 0 0 0 0\n")
+
+    write(100, 10, 1000, 5, 0)
+    meter = MachineCPU(stat)
+    assert math.isnan(meter.busy_pct) and math.isnan(meter.steal_pct)  # nothing measured yet
+    meter.start()
+    write(100 + 120, 10 + 30, 1000 + 40, 5 + 5, 5)  # 200 ticks: 150 working, 40 idle, 5 waiting for I/O, 5 stolen
+    meter.stop()
+    assert meter.busy_pct == pytest.approx(75.0) and meter.steal_pct == pytest.approx(2.5)
+    write(10_000, 10, 1000, 5, 0)
+    meter.stop()  # the first stop counts
+    assert meter.busy_pct == pytest.approx(75.0)
+    missing = MachineCPU(tmp_path / "absent")
+    missing.start()
+    missing.stop()
+    assert math.isnan(missing.busy_pct) and math.isnan(missing.steal_pct)
+
+
+@pytest.mark.skipif(not Path("/proc/stat").exists(), reason="the machine's CPU is read from Linux's /proc")
+def test_machine_cpu_sees_this_process_keep_a_core_busy() -> None:
+    meter = MachineCPU()
+    meter.start()
+    t = time.perf_counter()
+    while time.perf_counter() - t < 1.0:
+        pass
+    meter.stop()
+    cores = os.cpu_count() or 1
+    assert 100 / cores * 0.5 < meter.busy_pct <= 100 and 0 <= meter.steal_pct <= 100 - meter.busy_pct
 
 
 def test_malformed_input_is_counted_and_the_session_carries_on(make_worker: Callable[..., Worker]) -> None:

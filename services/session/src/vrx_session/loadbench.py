@@ -32,6 +32,7 @@ from vrx_sim.worker.loadbench import (
     RTT_KEY,
     START_SPACING_S,
     LoadBenchResult,
+    MachineCPU,
     ProcessCPU,
     RttProbe,
     WakeProbe,
@@ -171,6 +172,7 @@ def _gateway_run(
         before = all_loads(observer)
         samples: list[worker_pb2.WorkerLoad] = []
         headsets_cpu = ProcessCPU()
+        machine = MachineCPU()
         service_cpu = ProcessCPU(where.service_pid) if where.service_pid is not None else None
         done = False
 
@@ -180,6 +182,7 @@ def _gateway_run(
                 time.sleep(1.0)
                 samples.extend(ld for ld in all_loads(obs) if ld.sessions)
             headsets_cpu.stop()
+            machine.stop()
             if service_cpu is not None:
                 service_cpu.stop()
 
@@ -193,6 +196,7 @@ def _gateway_run(
         if where.service_pid is not None:
             probe.start()
         headsets_cpu.start()
+        machine.start()
         if service_cpu is not None:
             service_cpu.start()
         with RttProbe(observer, until=time.monotonic() + seconds) as loaded:
@@ -226,6 +230,7 @@ def _gateway_run(
         service_cpu_cores=service_cpu.cores if service_cpu is not None else math.nan,
         bare_late_ticks_pct=bare_late,
         bare_tick_us=statistics.fmean(bare_tick) if bare_tick else math.nan,
+        machine=machine,
         one_clock=where.service_pid is not None,
         headsets_realtime=False,
     )

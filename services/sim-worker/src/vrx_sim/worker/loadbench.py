@@ -88,6 +88,14 @@ class LoadBenchResult:
     tick_busy_pct: float
     # Of that tick time, the share the tick threads ran (median): below 100 they waited for the cores or the GIL.
     tick_oncpu_pct: float
+    # The busiest seconds: the 90th percentile of the same per-second shares. Ticks fall behind in those seconds
+    # (near 100 a tick that overruns is caught up slowly, and every tick until then starts late).
+    tick_busy_p90_pct: float
+    # This machine while the headsets played (Linux's /proc/stat, every core): the share of its cores' time spent
+    # working (neither idle nor waiting for I/O), and the share its hypervisor took for others (steal). Near 100,
+    # nothing is left for the moment the ticks need more; None where it cannot be read.
+    machine_busy_pct: float
+    machine_steal_pct: float
     realtime: bool | None  # every busy worker's tick thread ran real-time (VRX_WORKER_REALTIME_PRIORITY)
     zenoh_realtime: bool | None  # and every one's Zenoh threads (VRX_WORKER_REALTIME_ZENOH)
     headsets_cpu_cores: float
@@ -115,6 +123,7 @@ class LoadBenchResult:
         service_cpu_cores: float = math.nan,
         bare_late_ticks_pct: float = math.nan,
         bare_tick_us: float = math.nan,
+        machine: MachineCPU | None = None,
         one_clock: bool = True,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
@@ -147,6 +156,9 @@ class LoadBenchResult:
             client_errors=client_errors,
             tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
             tick_oncpu_pct=float(np.median([ld.tick_oncpu_pct for ld in samples])) if samples else float("nan"),
+            tick_busy_p90_pct=_percentile([ld.tick_busy_pct for ld in samples], 90),
+            machine_busy_pct=machine.busy_pct if machine is not None else math.nan,
+            machine_steal_pct=machine.steal_pct if machine is not None else math.nan,
             realtime=all(ld.realtime for ld in samples) if samples else None,
             zenoh_realtime=all(ld.zenoh_realtime for ld in samples) if samples else None,
             headsets_cpu_cores=headsets_cpu_cores,
@@ -227,6 +239,45 @@ class ProcessCPU:
 
 
 _CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+class MachineCPU:
+    """How busy this machine's cores were from start() to the first stop(), every process's work together: the
+    shares (percent of all cores' time) spent working (user, system, interrupts: neither idle nor waiting for
+    I/O) and stolen by the hypervisor for others. NaN until then, and where Linux's /proc/stat is not there."""
+
+    def __init__(self, stat: Path = Path("/proc/stat")) -> None:
+        self.stat = stat
+        self._start: np.ndarray | None = None
+        self.busy_pct = math.nan
+        self.steal_pct = math.nan
+
+    def _now(self) -> np.ndarray | None:
+        """user nice system idle iowait irq softirq steal, in clock ticks, over every core (guest time is in user)."""
+        try:
+            first = self.stat.read_text().split("\n", 1)[0].split()
+        except OSError:
+            return None
+        if first[:1] != ["cpu"] or len(first) < 9:
+            return None
+        return np.array([int(v) for v in first[1:9]], dtype=np.int64)
+
+    def start(self) -> None:
+        self._start = self._now()
+
+    def stop(self) -> None:
+        if self._start is None or math.isfinite(self.busy_pct):
+            return
+        now = self._now()
+        if now is None:
+            return
+        spent = now - self._start
+        total = int(spent.sum())
+        if total <= 0:
+            return
+        idle, iowait, steal = int(spent[3]), int(spent[4]), int(spent[7])
+        self.busy_pct = 100.0 * (total - idle - iowait - steal) / total
+        self.steal_pct = 100.0 * steal / total
 
 
 class WakeProbe:
@@ -525,6 +576,7 @@ def _play(
     scene = f"panda/{task}"
     session: zenoh.Session | None = None
     headsets_cpu = ProcessCPU()
+    machine = MachineCPU()
     remote = worker_ids is None
     probe = WakeProbe(seconds)  # beside the workers: on this machine only
     stack = ExitStack()
@@ -591,6 +643,7 @@ def _play(
         if not remote:
             probe.start()
         headsets_cpu.start()
+        machine.start()
         loaded = stack.enter_context(RttProbe(z, until=stop_at))
         for t in threads:
             t.start()
@@ -601,7 +654,9 @@ def _play(
                 samples += [ld for ld in all_loads(z) if ld.sessions]
             else:
                 headsets_cpu.stop()  # the playing time is over (the first call counts)
+                machine.stop()
         headsets_cpu.stop()
+        machine.stop()
         after = all_loads(z)
         bare_late = probe.late_pct()
         bare_tick += [] if remote else [bare_tick_us(task)]
@@ -629,6 +684,7 @@ def _play(
         headsets_cpu_cores=headsets_cpu.cores,
         bare_late_ticks_pct=bare_late,
         bare_tick_us=statistics.fmean(bare_tick) if bare_tick else math.nan,
+        machine=machine,
         one_clock=not remote,
         headsets_realtime=headsets_realtime,
     )
