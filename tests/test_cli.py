@@ -181,6 +181,7 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     # the machine worked while they played (its workers and headsets at least), and its shares add up
     busy, steal = float(result["machine_busy_pct"]), float(result["machine_steal_pct"])  # type: ignore[arg-type]
     assert 0 < busy <= 100 and 0 <= steal <= 100 - busy
+    assert int(result["headset_frames_skipped"]) >= 0  # type: ignore[call-overload]
     assert 0 < float(result["headsets_cpu_cores"]) < 4  # type: ignore[arg-type]
     assert result["service_cpu_cores"] is None  # no session service between headsets and workers
     assert 0 <= float(result["bare_late_ticks_pct"]) <= 100  # type: ignore[arg-type]  # the probe ran beside them

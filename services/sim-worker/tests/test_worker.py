@@ -34,7 +34,15 @@ from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, protocol, wakeprobe
 from vrx_sim.worker import runtime as runtime_module
-from vrx_sim.worker.client import FRAME_HZ, ClientError, FramePump, HeadsetClient, RemoteScene, record_inputs
+from vrx_sim.worker.client import (
+    FRAME_HZ,
+    ClientError,
+    FramePump,
+    HeadsetClient,
+    RemoteScene,
+    next_frame,
+    record_inputs,
+)
 from vrx_sim.worker.loadbench import (
     MachineCPU,
     ProcessCPU,
@@ -763,7 +771,7 @@ def test_a_frame_pump_keeps_each_headset_at_its_rate_and_phase_and_stops_a_feed_
         a = pump.play(feed("a"))
         t_a = time.perf_counter_ns()
         time.sleep(0.0075)  # a slot (5 ms) or two later
-        pump.play(feed("b"))
+        b = pump.play(feed("b"))
         apart_ms = (time.perf_counter_ns() - t_a) / 1e6
         pump.play(feed("bad"))
         time.sleep(0.5)
@@ -771,9 +779,10 @@ def test_a_frame_pump_keeps_each_headset_at_its_rate_and_phase_and_stops_a_feed_
         stopped_at = len(sent["a"])
         time.sleep(0.1)
     assert len(sent["a"]) == stopped_at  # nothing after stop returned
-    for name in ("a", "b"):
+    for name, fed in (("a", a), ("b", b)):
         frames = [k for k, _ in sent[name]]
-        assert frames == list(range(len(frames)))  # 0, 1, 2, ... each once
+        # 0, 1, 2, ... each once, but for frames skipped where the machine held the pump up for a frame or more
+        assert frames == sorted(set(frames)) and len(frames) + fed.skipped == fed.frames
         gaps = np.diff([t for _, t in sent[name]]) / 1e6
         assert np.median(gaps) == pytest.approx(20.0, abs=3.0)  # 50 Hz
     assert 22 <= len(sent["a"]) <= 28
@@ -782,6 +791,32 @@ def test_a_frame_pump_keeps_each_headset_at_its_rate_and_phase_and_stops_a_feed_
     if apart_ms < 15.0:  # (not four slots, a whole period, apart: a machine that stalled the test that long)
         assert 2.5 < float(np.median(offsets)) < 17.5
     assert [k for k, _ in sent["bad"]] == [0, 1, 2] and pump.failed == 1  # a feed that raises stops, alone
+
+
+def test_a_frame_pump_held_up_skips_the_frames_it_missed_instead_of_sending_them_in_a_burst() -> None:
+    sent: list[tuple[int, int]] = []
+    with FramePump(frame_hz=50.0, slots=1) as pump:
+        fed = pump.play(lambda k: sent.append((k, time.perf_counter_ns())))
+        time.sleep(0.1)
+        with pump._lock:  # the pump's thread held up for 15 frames (as by a machine with no core for it)
+            time.sleep(0.3)
+        released = time.perf_counter_ns()
+        time.sleep(0.2)
+        pump.stop(fed)
+    frames = [k for k, _ in sent]
+    after = [k for k, t in sent if released <= t < released + 25_000_000]  # the held frame, one or two due then
+    assert len(after) <= 3  # sent late one after the other, the 15 would all be in the first milliseconds
+    assert fed.skipped >= 10 and frames == sorted(set(frames))
+    assert len(frames) + fed.skipped == fed.frames  # every frame was either sent or skipped, once
+
+
+def test_next_frame_skips_the_frames_whose_time_passed_by_a_whole_period() -> None:
+    period = 0.01
+    assert next_frame(0, 5.0, period, 5.004) == 1  # on time: the next one
+    assert next_frame(0, 5.0, period, 5.0199) == 1  # frame 1 is late by less than a period: still sent
+    assert next_frame(0, 5.0, period, 5.035) == 3  # frames 1 and 2 passed: 3 is due now
+    assert next_frame(7, 5.0, period, 5.0) == 8  # a clock that reads earlier never goes back
+    assert next_frame(3, 5.0, period, 5.0301) == 4
 
 
 def test_late_share_is_that_of_the_working_ticks_between_two_loads_of_all_workers_together() -> None:

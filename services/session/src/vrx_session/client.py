@@ -39,6 +39,7 @@ from vrx_sim.worker.client import (
     RecordedInputs,
     RemoteScene,
     count_state,
+    next_frame,
     played_input,
 )
 from vrx_sim.world import shared_world
@@ -369,7 +370,9 @@ class GatewayClient:
                     self.seq = msg.seq
                     if await self.send(gateway_pb2.ClientMessage(input=msg)):
                         report.inputs_sent += 1
-                k += 1
+                k_next = next_frame(k, t_start, period, time.perf_counter())
+                report.frames_skipped += k_next - k - 1
+                k = k_next
                 delay = t_start + k * period - time.perf_counter()
                 if delay > 0:
                     await asyncio.sleep(delay)

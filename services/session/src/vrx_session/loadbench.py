@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import logging
 import math
 import statistics
 import time
@@ -44,6 +45,8 @@ from vrx_sim.worker.loadbench import (
 )
 from vrx_sim.worker.settings import ZenohSettings
 
+log = logging.getLogger(__name__)
+
 
 async def _operators(
     url: str, token: str, operators: int, seconds: float, task: str, recordings: list[RecordedInputs]
@@ -66,8 +69,9 @@ async def _operators(
                     episode_seed = rec.seed if rec is not None else seed + i
                     reports.append(await client.run_episode(task, episode_seed, max_wall_s=left, recorded=rec))
                     i += 1
-        except (ClientError, OSError):
+        except (ClientError, OSError) as exc:  # counted in the line; named here, on stderr
             errors += 1
+            log.warning("headset %d gave up: %s: %s", k, type(exc).__name__, exc)
 
     await asyncio.gather(*(operator(k) for k in range(operators)))
     return reports, errors

@@ -70,6 +70,9 @@ class EpisodeReport:
     states: int = 0
     inputs_sent: int = 0
     dropped_frames: int = 0
+    # The headset's own frames it missed: its process was behind its frame clock by a frame or more (a headset's
+    # frame loop, like WebXR's, skips a frame it missed instead of sending it late in a burst); no input for them.
+    frames_skipped: int = 0
     last_tick: int = 0
     wall_s: float = 0.0
     latency_ms: list[float] = field(default_factory=list, repr=False)
@@ -199,10 +202,19 @@ def count_state(
     return last_tick, measured_seq
 
 
+def next_frame(k: int, t_start: float, period: float, now: float) -> int:
+    """The frame to send after frame k of a frame clock started at t_start: k + 1, or, where that one's time
+    has passed by a whole period or more, the frame due now (the ones between are skipped, as a headset's frame
+    loop skips the frames it missed)."""
+    due_now = math.floor((now - t_start) / period)
+    return max(k + 1, due_now)
+
+
 @dataclass(eq=False)
 class _Feed:
     send: Callable[[int], object]  # sends frame k (0, 1, 2, ...) of one headset's episode
     frames: int = 0
+    skipped: int = 0  # frames of its slot that came a frame period or more late: not sent
 
 
 class FramePump:
@@ -211,7 +223,8 @@ class FramePump:
     share the workers' cores: with a frame thread each, 40 headsets took 0.38-0.40 of a core here, mostly in
     waking up; with the pump 0.25). A headset keeps a phase of its own, one of `slots` per frame period (1.7 ms
     apart at 72 Hz and 8 slots, the next slot when it starts), so that their inputs do not all arrive at the
-    same instant."""
+    same instant. A slot that comes a whole frame period late (the pump's thread was held up) skips its feeds'
+    frames instead of sending them late in a burst (`_Feed.skipped`), as a headset's frame loop would."""
 
     def __init__(self, frame_hz: float = FRAME_HZ, slots: int = 8) -> None:
         if frame_hz <= 0 or slots < 1:
@@ -222,6 +235,7 @@ class FramePump:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._scheduler = DeadlineScheduler(period_s=1.0 / (frame_hz * slots), tolerance_s=0.002)
+        self._frame_ns = round(1e9 / frame_hz)
         self._thread = threading.Thread(target=self._run, name="vrx-frame-pump", daemon=True)
         self.failed = 0  # sends that raised (their feed stops)
 
@@ -253,6 +267,11 @@ class FramePump:
     def _tick(self, info: TickInfo) -> None:
         with self._lock:  # held while sending: `stop` must not return with a frame of its feed in flight
             slot = self._feeds[info.index % self.slots]
+            if info.lateness_ns >= self._frame_ns:
+                for feed in slot:
+                    feed.frames += 1
+                    feed.skipped += 1
+                return
             for feed in list(slot):
                 try:
                     feed.send(feed.frames)
@@ -480,10 +499,17 @@ class HeadsetClient:
                 outcome = self.wait_outcome(timeout_s=max_wall_s)
             finally:
                 pump.stop(feed)
+                report.frames_skipped += feed.skipped
         else:
-            DeadlineScheduler(period_s=1.0 / self.frame_hz, tolerance_s=0.002).run(
-                lambda info: frame(info.index), finished
-            )
+            period = 1.0 / self.frame_hz
+            k = 0
+            while not finished():
+                frame(k)
+                k_next = next_frame(k, t_start, period, time.perf_counter())
+                report.frames_skipped += k_next - k - 1
+                k = k_next
+                if (delay := t_start + k * period - time.perf_counter()) > 0:
+                    time.sleep(delay)
         if outcome is None:
             self.end("client: time budget of the episode spent")
             outcome = self.wait_outcome(timeout_s=10.0)

@@ -77,6 +77,9 @@ class LoadBenchResult:
     zenoh_rtt_loaded_ms_p50: float
     zenoh_rtt_loaded_ms_p99: float
     dropped_frames: int
+    # Frames the fake headsets themselves skipped, their process behind its own frame clock (`next_frame`): no
+    # input was sent for them. Above 0, the load generator was short of a core too, not only the workers.
+    headset_frames_skipped: int
     trajectories_uploaded: int | None  # None: the workers' registries are not reachable from here
     episodes: int
     episodes_succeeded: int
@@ -150,6 +153,7 @@ class LoadBenchResult:
             zenoh_rtt_loaded_ms_p50=_percentile(loaded_rtt_us, 50) / 1e3,
             zenoh_rtt_loaded_ms_p99=_percentile(loaded_rtt_us, 99) / 1e3,
             dropped_frames=sum(r.dropped_frames for r in reports),
+            headset_frames_skipped=sum(r.frames_skipped for r in reports),
             trajectories_uploaded=_registered(registries),
             episodes=len(reports),
             episodes_succeeded=sum(r.success for r in reports),
@@ -632,9 +636,10 @@ def _play(
                         with lock:
                             reports.append(report)
                         i += 1
-            except ClientError:
+            except ClientError as exc:  # counted in the line; named here, on stderr
                 with lock:
                     errors[0] += 1
+                log.warning("headset %d gave up: %s", k, exc)
 
         threads = [threading.Thread(target=operator, args=(k,), daemon=True) for k in range(operators)]
         pump = stack.enter_context(FramePump())  # one thread sends every headset's frames
