@@ -9,18 +9,19 @@ import json
 import math
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 import httpx
 import pytest
 import websockets
+from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed
 
 from vrx.v1 import common_pb2, gateway_pb2, input_pb2
 from vrx_session import limits
 from vrx_session.client import GatewayClient, Refused
-from vrx_session.gateway import Connection, Waker
+from vrx_session.gateway import STATE_QUEUE_LIMIT, Connection, Waker
 from vrx_session.stack import wait_for
 
 WAIT_S = 30.0
@@ -179,6 +180,26 @@ def test_input_floods_are_dropped_then_the_connection_is_closed(service: Any, ma
     assert service.app.service.metrics.value("vrx_session_inputs_forwarded_total") <= 150  # about the burst
 
 
+@contextlib.asynccontextmanager
+async def _gateway_connection(service: Any) -> AsyncIterator[tuple[Connection, ClientConnection]]:
+    """One gateway Connection (its writer task running) on a real socket, and a client of it that reads only when
+    told to (websockets buffers at most 4 messages ahead of it)."""
+    accepted: asyncio.Queue[Connection] = asyncio.Queue()
+    waker = Waker(asyncio.get_running_loop())
+
+    async def handler(ws: Any) -> None:
+        conn = Connection(ws, waker, service.app.service)
+        writer = asyncio.create_task(conn.writer())
+        await accepted.put(conn)
+        await ws.wait_closed()
+        writer.cancel()
+
+    async with websockets.serve(handler, "127.0.0.1", 0, compression=None) as server:
+        port = next(iter(server.sockets)).getsockname()[1]
+        async with websockets.connect(f"ws://127.0.0.1:{port}", compression=None, max_queue=4) as client:
+            yield await asyncio.wait_for(accepted.get(), WAIT_S), client
+
+
 def test_a_client_that_stops_reading_loses_states_never_events_and_then_gets_the_rest_in_order(service: Any) -> None:
     """The gateway's outgoing path on a real socket: written at once while the socket takes it, through the writer
     task (websockets' flow control) while it does not, states dropped beyond the queue's limit, events never."""
@@ -190,51 +211,68 @@ def test_a_client_that_stops_reading_loses_states_never_events_and_then_gets_the
         return struct.pack("<I?", i, droppable) + big
 
     async def scenario() -> None:
-        accepted: asyncio.Queue[Connection] = asyncio.Queue()
-        waker = Waker(asyncio.get_running_loop())
+        async with _gateway_connection(service) as (conn, client):
+            conn.push(message(0, False))
+            assert (await asyncio.wait_for(client.recv(), WAIT_S))[:4] == struct.pack("<I", 0)
+            assert not conn._writing  # written at once: no writer task involved
 
-        async def handler(ws: Any) -> None:
-            conn = Connection(ws, waker, service.app.service)
-            writer = asyncio.create_task(conn.writer())
-            await accepted.put(conn)
-            await ws.wait_closed()
-            writer.cancel()
+            def produce() -> None:  # from another thread, as Zenoh's callbacks push; on while the client reads
+                for i in range(1, 1201):
+                    conn.push(message(i, droppable=i % 10 != 0), droppable=i % 10 != 0)
+                    if i > 600:
+                        time.sleep(0.001)
 
-        async with websockets.serve(handler, "127.0.0.1", 0, compression=None) as server:
-            port = next(iter(server.sockets)).getsockname()[1]
-            async with websockets.connect(f"ws://127.0.0.1:{port}", compression=None, max_queue=4) as client:
-                conn = await asyncio.wait_for(accepted.get(), WAIT_S)
-                conn.push(message(0, False))
-                assert (await asyncio.wait_for(client.recv(), WAIT_S))[:4] == struct.pack("<I", 0)
-                assert not conn._writing  # written at once: no writer task involved
-
-                def produce() -> None:  # from another thread, as Zenoh's callbacks push; on while the client reads
-                    for i in range(1, 1201):
-                        conn.push(message(i, droppable=i % 10 != 0), droppable=i % 10 != 0)
-                        if i > 600:
-                            time.sleep(0.001)
-
-                producer = asyncio.create_task(asyncio.to_thread(produce))
-                await asyncio.wait_for(  # the client reads nothing meanwhile, until its states are dropped
-                    _until(lambda: metrics.value("vrx_session_states_dropped_total") > dropped_before), WAIT_S
-                )
-                assert conn._writing  # the socket stopped taking them: the writer task waits on flow control
-                got: list[tuple[int, bool]] = []
-                while not got or got[-1][0] < 1200:
-                    raw = await asyncio.wait_for(client.recv(), WAIT_S)
-                    assert isinstance(raw, bytes) and len(raw) == 5 + len(big)
-                    got.append(struct.unpack("<I?", raw[:5]))
-                await producer
-                dropped = int(metrics.value("vrx_session_states_dropped_total") - dropped_before)
-                assert len(got) == 1200 - dropped
-                numbers = [i for i, _ in got]
-                assert numbers == sorted(numbers) and len(set(numbers)) == len(numbers)  # in order, once each
-                assert {i for i, droppable in got if not droppable} == set(range(10, 1201, 10))  # every event
-                await asyncio.wait_for(_until(lambda: not conn._writing), WAIT_S)  # caught up: direct again
-                conn.push(message(1201, False))
-                assert (await asyncio.wait_for(client.recv(), WAIT_S))[:4] == struct.pack("<I", 1201)
+            producer = asyncio.create_task(asyncio.to_thread(produce))
+            await asyncio.wait_for(  # the client reads nothing meanwhile, until its states are dropped and
+                _until(  # the socket stopped taking them: the writer task waits on flow control
+                    lambda: metrics.value("vrx_session_states_dropped_total") > dropped_before and conn._writing
+                ),
+                WAIT_S,
+            )
+            got: list[tuple[int, bool]] = []
+            while not got or got[-1][0] < 1200:
+                raw = await asyncio.wait_for(client.recv(), WAIT_S)
+                assert isinstance(raw, bytes) and len(raw) == 5 + len(big)
+                got.append(struct.unpack("<I?", raw[:5]))
+            await producer
+            dropped = int(metrics.value("vrx_session_states_dropped_total") - dropped_before)
+            assert len(got) == 1200 - dropped
+            numbers = [i for i, _ in got]
+            assert numbers == sorted(numbers) and len(set(numbers)) == len(numbers)  # in order, once each
+            assert {i for i, droppable in got if not droppable} == set(range(10, 1201, 10))  # every event
+            await asyncio.wait_for(_until(lambda: not conn._writing), WAIT_S)  # caught up: direct again
+            conn.push(message(1201, False))
+            assert (await asyncio.wait_for(client.recv(), WAIT_S))[:4] == struct.pack("<I", 1201)
 
     asyncio.run(scenario())
+
+
+def test_a_client_that_fell_behind_gets_the_newest_states_next_not_seconds_of_old_ones(service: Any) -> None:
+    """Past STATE_QUEUE_LIMIT queued states the oldest goes: after what its socket already held, a client that
+    stopped reading gets the newest states (dropping the newest instead, it never got the last one)."""
+    metrics = service.app.service.metrics
+    dropped_before = metrics.value("vrx_session_states_dropped_total")
+    big = bytes(64 * 1024)
+
+    async def scenario() -> list[int]:
+        async with _gateway_connection(service) as (conn, client):
+
+            def produce() -> None:  # 500 states while the client reads nothing (its socket fills)
+                for i in range(1, 501):
+                    conn.push(struct.pack("<I", i) + big, droppable=True)
+
+            await asyncio.to_thread(produce)
+            got: list[int] = []
+            while not got or got[-1] < 500:
+                raw = await asyncio.wait_for(client.recv(), WAIT_S)
+                assert isinstance(raw, bytes)
+                got.append(struct.unpack("<I", raw[:4])[0])
+            return got
+
+    got = asyncio.run(scenario())
+    assert got == sorted(set(got))  # in order, once each
+    assert got[-STATE_QUEUE_LIMIT:] == list(range(501 - STATE_QUEUE_LIMIT, 501))  # the newest, after the socket's
+    assert metrics.value("vrx_session_states_dropped_total") - dropped_before == 500 - len(got) > 0
 
 
 async def _until(done: Callable[[], bool]) -> None:

@@ -11,7 +11,8 @@ Outgoing messages are queued per connection from any thread (Zenoh's callbacks) 
 while the connection's socket takes them, they are framed and written at once, every message queued in one socket
 write (see Connection.flush: no task switch, no send context per message); a socket that does not keep up hands
 the queue to the connection's writer task, which waits on websockets' flow control. A client that cannot keep up
-loses states (counted), never events or replies.
+loses states (counted), never events or replies: past STATE_QUEUE_LIMIT queued states the oldest one goes, so
+what such a client gets next is the newest state, not one that waited seconds behind the others.
 """
 
 from __future__ import annotations
@@ -42,7 +43,10 @@ from vrx_session.service import Request as SessionRequest
 
 log = logging.getLogger("vrx_session.gateway")
 
-OUTBOX_LIMIT = 256  # queued messages of one connection beyond which states are dropped
+# States one connection may have queued (160 ms of them at 100 Hz) beyond what its socket holds: past it the
+# oldest queued state is dropped. A teleoperating client wants the latest state: at 256 queued (2.6 s) and the
+# newest dropped, a client that fell behind saw seconds-old states until its queue drained.
+STATE_QUEUE_LIMIT = 16
 WRITE_BUFFER_LIMIT = 64 * 1024  # bytes a socket may hold unsent before its queue waits on flow control instead
 
 
@@ -82,7 +86,8 @@ class Connection:
         self.binding: Binding | None = None
         self.operator: Operator | None = None
         self.closed = False
-        self._out: deque[bytes] = deque()
+        self._out: deque[tuple[bytes, bool]] = deque()  # (message, droppable: a state)
+        self._states = 0  # the droppable messages in _out
         self._lock = threading.Lock()
         self._wake = asyncio.Event()
         self._scheduled = False  # a flush is due (the waker has this connection)
@@ -93,14 +98,31 @@ class Connection:
         with self._lock:
             if self.closed:
                 return
-            if droppable and len(self._out) >= OUTBOX_LIMIT:
-                self.service.metrics.states_dropped.inc()
-                return
-            self._out.append(data)
+            if droppable:
+                if self._states >= STATE_QUEUE_LIMIT:
+                    self._drop_oldest_state()
+                self._states += 1
+            self._out.append((data, droppable))
             if self._scheduled:
                 return
             self._scheduled = True
         self.waker.mark(self)
+
+    def _drop_oldest_state(self) -> None:
+        """Drops the oldest queued state (the lock held); events and replies before it stay, in order."""
+        for i, (_, droppable) in enumerate(self._out):
+            if droppable:
+                del self._out[i]
+                self._states -= 1
+                self.service.metrics.states_dropped.inc()
+                return
+
+    def _take(self) -> list[bytes]:
+        """Everything queued, in order, the queue emptied (the lock held)."""
+        batch = [data for data, _ in self._out]
+        self._out.clear()
+        self._states = 0
+        return batch
 
     def rebind(self, binding: Binding | None) -> None:
         self.binding = binding
@@ -124,8 +146,7 @@ class Connection:
             self._wake.set()
             return
         with self._lock:
-            batch = list(self._out)
-            self._out.clear()
+            batch = self._take()
             self._scheduled = False
         for data in batch:
             protocol.send_binary(data)  # frames the message (the protocol checks its state)
@@ -141,8 +162,7 @@ class Connection:
                         self._writing = False  # caught up: flush writes directly again
                         self._scheduled = False
                         break
-                    batch = list(self._out)
-                    self._out.clear()
+                    batch = self._take()
                 for data in batch:
                     await self.ws.send(data)
 
