@@ -13,8 +13,6 @@ from __future__ import annotations
 import asyncio
 import gc
 import logging
-import math
-import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -33,12 +31,11 @@ from vrx_sim.worker.loadbench import (
     RTT_KEY,
     START_SPACING_S,
     LoadBenchResult,
-    MachineCPU,
+    PlayMeters,
     ProcessCPU,
     RttProbe,
     WakeProbe,
     all_loads,
-    bare_tick_us,
     recordings_for,
     run_folder,
     zenoh_rtt_us,
@@ -172,12 +169,11 @@ def _gateway_run(
         time.sleep(1.0)
         rtt = zenoh_rtt_us(observer)
         here = where.service_pid is not None  # the workers are on this machine
-        bare_tick = [bare_tick_us(task)] if here else []
+        meters = PlayMeters(service=ProcessCPU(where.service_pid) if here else None)
+        if here:
+            meters.measure_bare_tick(task)
         before = all_loads(observer)
         samples: list[worker_pb2.WorkerLoad] = []
-        headsets_cpu = ProcessCPU()
-        machine = MachineCPU()
-        service_cpu = ProcessCPU(where.service_pid) if where.service_pid is not None else None
         done = False
 
         def sample_loads() -> None:
@@ -185,10 +181,7 @@ def _gateway_run(
             while not done and time.monotonic() < deadline:
                 time.sleep(1.0)
                 samples.extend(ld for ld in all_loads(obs) if ld.sessions)
-            headsets_cpu.stop()
-            machine.stop()
-            if service_cpu is not None:
-                service_cpu.stop()
+            meters.stop()
 
         async def main() -> tuple[list[EpisodeReport], int]:
             sampler = asyncio.get_running_loop().run_in_executor(None, sample_loads)
@@ -199,16 +192,14 @@ def _gateway_run(
         gc.freeze()  # as the Zenoh benchmark: the set-up stays, full collections would stall the headsets' timing
         if where.service_pid is not None:
             probe.start()
-        headsets_cpu.start()
-        machine.start()
-        if service_cpu is not None:
-            service_cpu.start()
+        meters.start()
         with RttProbe(observer, until=time.monotonic() + seconds) as loaded:
             reports, errors = asyncio.run(main())
         done = True
         after = all_loads(observer)
         bare_late = probe.late_pct()
-        bare_tick += [bare_tick_us(task)] if here else []
+        if here:
+            meters.measure_bare_tick(task)
         echo_q.undeclare()  # type: ignore[no-untyped-call]
     finally:
         probe.close()
@@ -230,11 +221,8 @@ def _gateway_run(
         loaded_rtt_us=loaded.rtt_us,
         registries=registries() if registries is not None else None,
         client_errors=errors,
-        headsets_cpu_cores=headsets_cpu.cores,
-        service_cpu_cores=service_cpu.cores if service_cpu is not None else math.nan,
+        meters=meters,
         bare_late_ticks_pct=bare_late,
-        bare_tick_us=statistics.fmean(bare_tick) if bare_tick else math.nan,
-        machine=machine,
         one_clock=where.service_pid is not None,
         headsets_realtime=False,
     )

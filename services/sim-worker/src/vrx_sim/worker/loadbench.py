@@ -29,7 +29,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -121,21 +121,18 @@ class LoadBenchResult:
         loaded_rtt_us: Sequence[float] = (),
         registries: Iterable[Path] | None,
         client_errors: int,
-        headsets_cpu_cores: float = math.nan,
+        meters: PlayMeters | None = None,
         headsets_realtime: bool | None = None,
-        service_cpu_cores: float = math.nan,
         bare_late_ticks_pct: float = math.nan,
-        bare_tick_us: float = math.nan,
-        machine: MachineCPU | None = None,
         one_clock: bool = True,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
         while the headsets played (their tick rates and busy shares), the workers' loads before and after (late
         ticks are those of the run: `late_share_pct`), every headset's episode reports, the workers' registries
-        (those that exist; None: not reachable from here, e.g. a deployment elsewhere) and the cores the headsets'
-        process and the session service used while they played (`ProcessCPU`), and the late share of the bare
-        deadline beside the workers (`WakeProbe`); one_clock: the workers are on this machine (their stamps and
-        the headsets' clock compare)."""
+        (those that exist; None: not reachable from here, e.g. a deployment elsewhere), what `PlayMeters` measured
+        of the playing time (the cores of the headsets' process, of the machine and of the session service, the
+        bare MuJoCo tick) and the late share of the bare deadline beside the workers (`WakeProbe`); one_clock: the
+        workers are on this machine (their stamps and the headsets' clock compare)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
         returns = np.array([ms for r in reports for ms in r.return_ms]) if one_clock else np.array([])
         return cls(
@@ -145,7 +142,7 @@ class LoadBenchResult:
             tick_rate_p50_hz=float(np.median([ld.tick_rate_hz for ld in samples])) if samples else float("nan"),
             late_ticks_pct=late_share_pct(before, after),
             bare_late_ticks_pct=bare_late_ticks_pct,
-            bare_tick_us=bare_tick_us,
+            bare_tick_us=meters.bare_tick_us if meters is not None else math.nan,
             input_to_state_ms_p50=_percentile(latencies, 50),
             input_to_state_ms_p99=_percentile(latencies, 99),
             state_return_ms_p99=_percentile(returns, 99),
@@ -161,13 +158,13 @@ class LoadBenchResult:
             tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
             tick_oncpu_pct=float(np.median([ld.tick_oncpu_pct for ld in samples])) if samples else float("nan"),
             tick_busy_p90_pct=_percentile([ld.tick_busy_pct for ld in samples], 90),
-            machine_busy_pct=machine.busy_pct if machine is not None else math.nan,
-            machine_steal_pct=machine.steal_pct if machine is not None else math.nan,
+            machine_busy_pct=meters.machine.busy_pct if meters is not None else math.nan,
+            machine_steal_pct=meters.machine.steal_pct if meters is not None else math.nan,
             realtime=all(ld.realtime for ld in samples) if samples else None,
             zenoh_realtime=all(ld.zenoh_realtime for ld in samples) if samples else None,
-            headsets_cpu_cores=headsets_cpu_cores,
+            headsets_cpu_cores=meters.headsets.cores if meters is not None else math.nan,
             headsets_realtime=headsets_realtime,
-            service_cpu_cores=service_cpu_cores,
+            service_cpu_cores=meters.service.cores if meters is not None and meters.service is not None else math.nan,
         )
 
     def to_json(self) -> dict[str, object]:
@@ -282,6 +279,37 @@ class MachineCPU:
         idle, iowait, steal = int(spent[3]), int(spent[4]), int(spent[7])
         self.busy_pct = 100.0 * (total - idle - iowait - steal) / total
         self.steal_pct = 100.0 * steal / total
+
+
+@dataclass
+class PlayMeters:
+    """What both benchmarks measure of the playing time beside the workers' loads, started and stopped together
+    (the first stop counts): the cores of the headsets' process (this one), of the machine and, through the
+    gateway, of the session service's process; and the bare MuJoCo tick of the scene, measured before and after
+    (`measure_bare_tick`, where the workers are on this machine)."""
+
+    headsets: ProcessCPU = field(default_factory=ProcessCPU)
+    machine: MachineCPU = field(default_factory=MachineCPU)
+    service: ProcessCPU | None = None
+    bare_ticks_us: list[float] = field(default_factory=list)
+
+    def start(self) -> None:
+        for meter in (self.headsets, self.machine, self.service):
+            if meter is not None:
+                meter.start()
+
+    def stop(self) -> None:
+        for meter in (self.headsets, self.machine, self.service):
+            if meter is not None:
+                meter.stop()
+
+    def measure_bare_tick(self, task: str) -> None:
+        self.bare_ticks_us.append(bare_tick_us(task))
+
+    @property
+    def bare_tick_us(self) -> float:
+        """The mean of the bare ticks measured (NaN: none)."""
+        return statistics.fmean(self.bare_ticks_us) if self.bare_ticks_us else math.nan
 
 
 class WakeProbe:
@@ -579,8 +607,7 @@ def _play(
     workers' loads are taken, before the registries (None: not reachable from here) are counted."""
     scene = f"panda/{task}"
     session: zenoh.Session | None = None
-    headsets_cpu = ProcessCPU()
-    machine = MachineCPU()
+    meters = PlayMeters()
     remote = worker_ids is None
     probe = WakeProbe(seconds)  # beside the workers: on this machine only
     stack = ExitStack()
@@ -610,7 +637,8 @@ def _play(
             time.sleep(0.3)
         time.sleep(2.0)
         rtt = zenoh_rtt_us(z)
-        bare_tick = [] if remote else [bare_tick_us(task)]
+        if not remote:
+            meters.measure_bare_tick(task)
         before = all_loads(z)
         assigned = (  # the worker of each headset
             serving_workers(before, scene, operators)
@@ -647,8 +675,7 @@ def _play(
         stack.callback(probe.close)
         if not remote:
             probe.start()
-        headsets_cpu.start()
-        machine.start()
+        meters.start()
         loaded = stack.enter_context(RttProbe(z, until=stop_at))
         for t in threads:
             t.start()
@@ -658,13 +685,12 @@ def _play(
             if time.monotonic() < stop_at:
                 samples += [ld for ld in all_loads(z) if ld.sessions]
             else:
-                headsets_cpu.stop()  # the playing time is over (the first call counts)
-                machine.stop()
-        headsets_cpu.stop()
-        machine.stop()
+                meters.stop()  # the playing time is over (the first call counts)
+        meters.stop()
         after = all_loads(z)
         bare_late = probe.late_pct()
-        bare_tick += [] if remote else [bare_tick_us(task)]
+        if not remote:
+            meters.measure_bare_tick(task)
     finally:
         stack.close()
         if session is not None:
@@ -686,10 +712,8 @@ def _play(
         loaded_rtt_us=loaded.rtt_us,
         registries=registries,
         client_errors=errors[0],
-        headsets_cpu_cores=headsets_cpu.cores,
+        meters=meters,
         bare_late_ticks_pct=bare_late,
-        bare_tick_us=statistics.fmean(bare_tick) if bare_tick else math.nan,
-        machine=machine,
         one_clock=not remote,
         headsets_realtime=headsets_realtime,
     )
