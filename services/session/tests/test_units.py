@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import json
 import math
+import threading
+import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from vrx.v1 import common_pb2, episode_pb2, gateway_pb2, input_pb2, state_pb2, worker_pb2
 from vrx_schemas import keys
 from vrx_session import envelope, limits
 from vrx_session.assign import NoWorker, rank_workers
+from vrx_session.auth import Operator
+from vrx_session.service import Binding, Request
 from vrx_session.settings import SessionSettings
 
 
@@ -149,3 +154,40 @@ def test_the_services_zenoh_config_file_is_tuned_under_its_router_settings(
     conf = SessionSettings(zenoh_listen=["tcp/127.0.0.1:0"]).zenoh_config()
     assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 6  # the file's tuning
     assert json.loads(conf.get_json("mode")) == "router"  # the embedded router, over the file's "peer"
+
+
+class _NoSink:
+    def push(self, data: bytes, droppable: bool = False) -> None:
+        pass
+
+
+def test_a_binding_detached_while_inputs_are_put_undeclares_its_publisher_and_refuses_further_puts() -> None:
+    """The gateway's event loop puts inputs while a Zenoh thread detaches the session (its worker lost): the
+    publisher is undeclared for certain (unguarded, every one of 50 such undeclares raised "Already borrowed"
+    and left it declared) and no put raises."""
+    z = zenoh.open(zenoh.Config())
+    try:
+        for _ in range(20):
+            binding = Binding("s", "w", Operator("op", "operator", "op"), Request("panda", "push", 0, ""), _NoSink())
+            binding.input_pub = raw = z.declare_publisher("vrx/test/binding-race")
+            puts: list[bool] = []
+            errors: list[BaseException] = []
+
+            def put_many(b: Binding = binding, out: list[bool] = puts, failed: list[BaseException] = errors) -> None:
+                try:
+                    while not out or out[-1]:
+                        out.append(b.put_input(b"x" * 64))
+                except BaseException as exc:  # what the test is about: a put must not raise
+                    failed.append(exc)
+
+            putter = threading.Thread(target=put_many)
+            putter.start()
+            time.sleep(0.002)
+            binding.close_input()
+            putter.join(5.0)
+            assert not errors and puts[-1] is False and binding.input_pub is None
+            assert not binding.put_input(b"x")
+            with pytest.raises(zenoh.ZError):
+                raw.put(b"x")  # undeclared
+    finally:
+        z.close()  # type: ignore[no-untyped-call]

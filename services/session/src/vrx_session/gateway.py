@@ -27,7 +27,6 @@ from http import HTTPStatus
 from typing import Any
 
 import websockets
-import zenoh
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
@@ -318,17 +317,14 @@ class Gateway:
             kind = msg.WhichOneof("body")
             if kind == "input":
                 binding = conn.binding
-                pub = binding.input_pub if binding is not None else None
-                if pub is None:
+                if binding is None or binding.input_pub is None:
                     self._reject(conn, limits.NO_SESSION, seen, "open a session first")
                     continue
                 reason = check.admit(msg.input)
                 if reason is not None:
                     self._reject(conn, reason, seen, f"seq {msg.input.seq}")
                     continue
-                try:
-                    pub.put(msg.input.SerializeToString())
-                except zenoh.ZError:
+                if not binding.put_input(msg.input.SerializeToString()):
                     # Its worker was lost just now: the service undeclared the session's publisher on another
                     # thread. The connection carries on; the WORKER_LOST notice and the new session follow.
                     self._reject(conn, limits.NO_SESSION, seen, "the session's worker is gone")

@@ -79,6 +79,30 @@ class Binding:
     entities: list[Any] = field(default_factory=list)
     input_pub: Any = None
     active: bool = True
+    # Held while the input publisher is used or undeclared: the gateway's event loop puts while a Zenoh thread
+    # may detach the session (its worker lost). Unguarded, the undeclare raised "Already borrowed" (the publisher
+    # stayed declared) or the put raised "Already mutably borrowed" (the operator's connection failed).
+    _input_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def put_input(self, payload: bytes) -> bool:
+        """Publishes an operator input on the session's input key; False once the session is no longer bridged
+        (its publisher undeclared, e.g. its worker was lost just now on another thread)."""
+        with self._input_lock:
+            pub = self.input_pub
+            if pub is None:
+                return False
+            try:
+                pub.put(payload)
+            except zenoh.ZError:
+                return False
+            return True
+
+    def close_input(self) -> None:
+        """Undeclares the input publisher once no put is using it; put_input is False from then on."""
+        with self._input_lock:
+            pub, self.input_pub = self.input_pub, None
+        if pub is not None:
+            pub.undeclare()
 
     def assigned(self, resumed: bool, reason: str) -> gateway_pb2.SessionAssigned:
         r = self.request
@@ -196,13 +220,12 @@ class SessionService:
             if self.bindings.get(binding.session_id) is binding:
                 del self.bindings[binding.session_id]
             self.metrics.sessions.set(len(self.bindings))
-        for entity in [*binding.entities, binding.input_pub]:
-            if entity is not None:
-                try:
-                    entity.undeclare()
-                except Exception:
-                    log.debug("undeclare failed", exc_info=True)
-        binding.entities, binding.input_pub = [], None
+        for undeclare in [*(entity.undeclare for entity in binding.entities), binding.close_input]:
+            try:
+                undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        binding.entities = []
         if close_on_worker and self.directory.is_live(binding.worker_id):
             self.directory.close_session(binding.worker_id, binding.session_id)
         if close_on_worker and self.reporter is not None:
