@@ -385,6 +385,19 @@ def test_a_real_time_thread_runs_batch_inside_batch_while_then_gets_its_priority
     assert _in_a_thread(batch) == ((os.SCHED_BATCH, 0), (os.SCHED_BATCH, 0))  # nothing to give back
 
 
+def _keepers_of(pid: int) -> list[int]:
+    """The keepawake processes a process started (vrx_sim.worker.keepawake)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) if entry.name.isdigit() else -1
+            if ppid == pid and b"vrx_sim.worker.keepawake" in (entry / "cmdline").read_bytes():
+                found.append(int(entry.name))
+        except (OSError, ValueError):
+            continue  # gone meanwhile
+    return found
+
+
 def _policy_of(tid: int) -> tuple[int | None, int]:
     return cpu.policy_of_thread(tid), os.sched_getparam(tid).sched_priority
 
@@ -879,20 +892,24 @@ def test_process_cpu_measures_another_process_busy_or_idle_and_this_one() -> Non
 def test_machine_cpu_shares_come_from_the_stat_file_between_start_and_the_first_stop(tmp_path: Path) -> None:
     stat = tmp_path / "stat"
 
-    def write(user: int, system: int, idle: int, iowait: int, steal: int) -> None:
+    def write(user: int, system: int, idle: int, iowait: int, steal: int, nice: int = 0) -> None:
         # user nice system idle iowait irq softirq steal guest guest_nice, then the per-core lines
-        stat.write_text(f"cpu  {user} 0 {system} {idle} {iowait} 0 0 {steal} 0 0\ncpu0 1 0 0 0 0 0 0 0 0 0\n")
+        stat.write_text(
+            f"cpu  {user} {nice} {system} {idle} {iowait} 0 0 {steal} 0 0\ncpu0 1 0 0 0 0 0 0 0 0 0\n"
+        )  # fmt: skip
 
-    write(100, 10, 1000, 5, 0)
+    write(100, 10, 1000, 5, 0, nice=7)
     meter = MachineCPU(stat)
     assert math.isnan(meter.busy_pct) and math.isnan(meter.steal_pct)  # nothing measured yet
     meter.start()
-    write(100 + 120, 10 + 30, 1000 + 40, 5 + 5, 5)  # 200 ticks: 150 working, 40 idle, 5 waiting for I/O, 5 stolen
+    # 240 ticks: 150 working, 40 niced (the keepers' spinning is idle time kept awake), 40 idle, 5 waiting for
+    # I/O, 5 stolen
+    write(100 + 120, 10 + 30, 1000 + 40, 5 + 5, 5, nice=7 + 40)
     meter.stop()
-    assert meter.busy_pct == pytest.approx(75.0) and meter.steal_pct == pytest.approx(2.5)
+    assert meter.busy_pct == pytest.approx(62.5) and meter.steal_pct == pytest.approx(5 / 240 * 100)
     write(10_000, 10, 1000, 5, 0)
     meter.stop()  # the first stop counts
-    assert meter.busy_pct == pytest.approx(75.0)
+    assert meter.busy_pct == pytest.approx(62.5)
     missing = MachineCPU(tmp_path / "absent")
     missing.start()
     missing.stop()
@@ -1083,6 +1100,7 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
         wait_for("the worker process's token", lambda: token in live_workers(observer), 30)
         load = query_load(observer, "proc-worker")
         assert load.capacity == 3 and load.zenoh_realtime == (zenoh_policy[0] == getattr(os, "SCHED_FIFO", None))
+        keepers: list[int] = []
         with HeadsetClient(observer, "proc-worker") as client:
             started = client.start("push", seed=2)
             assert started.ok, started.error
@@ -1105,6 +1123,11 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 if zenoh_policy[0] == getattr(os, "SCHED_FIFO", None):
                     helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - 1)
                 assert fifo == ([*helpers, int(priority)] if priority != "0" else [])
+            # real-time, it keeps every core it may use awake between ticks: a keeper process each
+            keepers = _keepers_of(proc.pid)
+            assert sorted(os.sched_getaffinity(k).pop() for k in keepers) == (
+                sorted(os.sched_getaffinity(proc.pid)) if priority != "0" else []
+            )
             ended = client.end("test over")
             assert ended.ok, ended.error
         proc.send_signal(signal.SIGTERM)
@@ -1112,6 +1135,7 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
         assert proc.returncode == 0, err
         assert '"msg": "draining"' in err and '"msg": "exited"' in err  # JSON log lines
         wait_for("the token to go", lambda: token not in live_workers(observer))
+        assert not _keepers_of(proc.pid) and not any(Path(f"/proc/{k}").exists() for k in keepers)
         # The episode went from the spool to the object store and was registered before the process exited.
         (record,) = LocalRegistry(tmp_path / "registry.sqlite").records()
         assert record.episode_id == started.episode_id and record.status == "ended"

@@ -10,6 +10,7 @@ draining'); a second signal ends them at once. Exit status 0 after a drain.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import sys
 import threading
@@ -23,6 +24,7 @@ from vrx_sim.storage import LocalRegistry, Spool, TrajectoryStore, Uploader, def
 from vrx_sim.storage.http_registry import HttpRegistry
 from vrx_sim.storage.registry import TrajectoryRegistry
 from vrx_sim.worker import cpu, logs
+from vrx_sim.worker.keepawake import KeepAwake
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
 
@@ -102,6 +104,9 @@ def main() -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    awake = worker_settings.realtime_priority and worker_settings.keep_cores_awake
+    keepers = KeepAwake(os.sched_getaffinity(0) if awake else ())
+    keepers.start()
     runtime.start()
     log.info(
         "listening",
@@ -117,6 +122,7 @@ def main() -> int:
     )
     while not runtime.wait(0.5):
         pass
+    keepers.stop()
     session.close()  # type: ignore[no-untyped-call]
     uploads_stop.set()
     uploads.join()

@@ -245,7 +245,8 @@ _CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 class MachineCPU:
     """How busy this machine's cores were from start() to the first stop(), every process's work together: the
     shares (percent of all cores' time) spent working (user, system, interrupts: neither idle nor waiting for
-    I/O) and stolen by the hypervisor for others. NaN until then, and where Linux's /proc/stat is not there."""
+    I/O, nor niced: the time the workers' keepers spin in, idle time kept awake, vrx_sim.worker.keepawake) and
+    stolen by the hypervisor for others. NaN until then, and where Linux's /proc/stat is not there."""
 
     def __init__(self, stat: Path = Path("/proc/stat")) -> None:
         self.stat = stat
@@ -276,8 +277,8 @@ class MachineCPU:
         total = int(spent.sum())
         if total <= 0:
             return
-        idle, iowait, steal = int(spent[3]), int(spent[4]), int(spent[7])
-        self.busy_pct = 100.0 * (total - idle - iowait - steal) / total
+        nice, idle, iowait, steal = int(spent[1]), int(spent[3]), int(spent[4]), int(spent[7])
+        self.busy_pct = 100.0 * (total - nice - idle - iowait - steal) / total
         self.steal_pct = 100.0 * steal / total
 
 

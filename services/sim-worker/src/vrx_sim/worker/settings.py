@@ -163,6 +163,14 @@ class WorkerSettings(BaseSettings):
         "holder to hand it over (Python's default 5 ms; a real-time tick woken while a helper thread held the GIL "
         "waited up to that long). The process's interval is this while the tick thread runs real-time.",
     )
+    keep_cores_awake: bool = Field(
+        True,
+        description="With a real-time tick thread: one process per core the worker may use spins at the lowest "
+        "priority (SCHED_IDLE, nice 19), so that no core goes idle between ticks; on a virtual machine an idle core "
+        "goes back to the host, and a tick after that cost 1.4x and woke later (see vrx_sim.worker.keepawake). "
+        "One per core on a machine, however many workers. False for machines shared with other work: the cores "
+        "then show busy all the time.",
+    )
     realtime_zenoh: bool = Field(
         False,
         description="With a real-time tick thread: Zenoh's threads (its runtime, started with the worker's "

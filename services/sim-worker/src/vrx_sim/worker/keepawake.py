@@ -1,0 +1,133 @@
+"""Keeps a worker's cores awake between its real-time ticks: one process per core that spins when nothing else
+would run there.
+
+A real-time tick thread sleeps between ticks (see vrx_sim.worker.cpu), and a core with nothing left to run goes
+idle. On a virtual machine an idle core is handed back to the host, which runs other work on it; when the tick's
+timer fires, the host has to give the core back first, and the tick then runs on caches and branch predictors the
+other work has filled. On this 2-core machine, 20 sessions ticked every 10 ms by one thread held on one core:
+284-305 us a session tick sleeping between ticks, 202 us ticked back to back, and 202 us sleeping beside a keeper
+on that core; a bare 100 Hz deadline's wake-ups came over 1 ms late 1.7-2.7 % of the time, 0.4-0.8 % beside
+keepers (40 operators over Zenoh: tick busy 51 % instead of 57-63 %).
+
+A keeper runs SCHED_IDLE (below every other thread of the machine: any of them that wakes takes the core at once)
+and nice 19 (its time shows as "nice" in /proc/stat, apart from the work), held on its core, and ends with the
+process that started it (PR_SET_PDEATHSIG; it also checks its parent now and then). One keeper a core is enough
+however many workers share the machine: a keeper holds an exclusive lock named after its core, and a second one
+for that core waits on the lock, spinning only once the first is gone. The cost: the kept cores show 100 % busy
+to the host, which is why the deployment asks for them (VRX_WORKER_KEEP_CORES_AWAKE, on where the ticks run
+real-time).
+
+`python -m vrx_sim.worker.keepawake --core N [--parent PID]` is one keeper; `KeepAwake` starts and stops one per
+core for a worker process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import fcntl
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+CHECK_EVERY = 1 << 20  # loop turns between two looks at the parent (a few ms of spinning)
+
+
+def lock_path(core: int, folder: Path | None = None) -> Path:
+    """The lock the keeper of `core` holds: one keeper a core on this machine (its temporary folder)."""
+    return (folder or Path(tempfile.gettempdir())) / f"vrx-keepawake-cpu{core}.lock"
+
+
+def _die_with(parent: int) -> None:
+    """This process gets SIGKILL when the thread that started it ends (Linux; elsewhere the parent check)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:  # the parent was gone before the prctl took effect
+        raise SystemExit(0)
+
+
+def lowest_priority() -> None:
+    """The calling process runs nice 19 and SCHED_IDLE: only when nothing else of the machine wants its core."""
+    os.nice(19 - os.nice(0))
+    idle = getattr(os, "SCHED_IDLE", None)
+    if idle is not None:
+        os.sched_setscheduler(0, idle, os.sched_param(0))
+
+
+def keep(core: int, parent: int, folder: Path | None = None) -> None:
+    """Spin on `core` until `parent` is gone (never returns while it lives)."""
+    _die_with(parent)
+    lowest_priority()
+    os.sched_setaffinity(0, {core})
+    with lock_path(core, folder).open("a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another worker's keeper has this core: wait for it to go
+        getppid = os.getppid
+        while True:
+            for _ in range(CHECK_EVERY):
+                pass
+            if getppid() != parent:
+                return
+
+
+class KeepAwake:
+    """One keeper process a core, for the worker process that makes this (stop() ends them; so does its death)."""
+
+    def __init__(self, cores: Iterable[int], folder: Path | None = None) -> None:
+        self.cores = sorted(set(cores))
+        self.folder = folder
+        self.procs: list[subprocess.Popen[bytes]] = []
+
+    def start(self) -> None:
+        if not self.cores:
+            return
+        here = str(os.getpid())
+        for core in self.cores:
+            cmd = [sys.executable, "-m", "vrx_sim.worker.keepawake", "--core", str(core), "--parent", here]
+            if self.folder is not None:
+                cmd += ["--folder", str(self.folder)]
+            self.procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
+        log.info("keeping cores awake between ticks", extra={"cores": self.cores})
+
+    def stop(self) -> None:
+        for proc in self.procs:
+            proc.terminate()
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self.procs = []
+
+    def __enter__(self) -> KeepAwake:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m vrx_sim.worker.keepawake", description=__doc__.split("\n")[0])
+    parser.add_argument("--core", type=int, required=True, help="the core to keep awake")
+    parser.add_argument("--parent", type=int, default=None, help="end when this process is gone (default: parent)")
+    parser.add_argument("--folder", type=Path, default=None, help="where the per-core locks are (default: tmp)")
+    args = parser.parse_args(argv)
+    allowed = os.sched_getaffinity(0)
+    if args.core not in allowed:
+        parser.error(f"core {args.core} is not one this process may use: {sorted(allowed)}")
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    keep(args.core, args.parent if args.parent is not None else os.getppid(), args.folder)
+
+
+if __name__ == "__main__":
+    main()

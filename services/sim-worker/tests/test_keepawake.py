@@ -1,0 +1,113 @@
+"""The keepers that hold a real-time worker's cores awake between ticks (vrx_sim.worker.keepawake): real
+processes, their policy, nice value, core and CPU time read back from Linux."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from vrx_sim.worker.keepawake import KeepAwake, lock_path
+
+pytestmark = pytest.mark.skipif(
+    not hasattr(os, "SCHED_IDLE") or not Path("/proc/self/stat").exists(), reason="Linux scheduling and /proc"
+)
+CORE = min(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0
+
+
+def cpu_s(pid: int) -> float:
+    """The CPU time a process has run (user + system), from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def wait_for(what: str, cond: Callable[[], bool], timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def spins(pid: int, seconds: float = 1.0) -> float:
+    """The share of a core the process ran over `seconds`."""
+    before = cpu_s(pid)
+    time.sleep(seconds)
+    return (cpu_s(pid) - before) / seconds
+
+
+def test_a_keeper_spins_on_its_core_below_everything_else_and_ends_with_its_parent(tmp_path: Path) -> None:
+    parent = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from pathlib import Path; from vrx_sim.worker.keepawake import KeepAwake\n"
+            f"k = KeepAwake([{CORE}], Path({str(tmp_path)!r})); k.start()\n"
+            "print(k.procs[0].pid, flush=True); time.sleep(600)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert parent.stdout is not None
+        keeper = int(parent.stdout.readline())
+        wait_for("the keeper to take the lowest priority", lambda: os.sched_getscheduler(keeper) == os.SCHED_IDLE)
+        assert os.getpriority(os.PRIO_PROCESS, keeper) == 19  # its time shows as "nice" in /proc/stat
+        assert os.sched_getaffinity(keeper) == {CORE}
+        assert spins(keeper) > 0.2  # it runs whenever nothing else wants the core
+        assert lock_path(CORE, tmp_path).exists()
+        parent.kill()  # no chance to stop it: the keeper goes with it all the same
+        parent.wait()
+        wait_for("the keeper to end with its parent", lambda: not alive(keeper), 10)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+
+
+def test_one_keeper_spins_per_core_and_a_second_takes_over_when_the_first_is_gone(tmp_path: Path) -> None:
+    first, second = KeepAwake([CORE], tmp_path), KeepAwake([CORE], tmp_path)
+    try:
+        first.start()
+        (a,) = first.procs
+        wait_for("the first keeper to spin", lambda: a.poll() is None and spins(a.pid, 0.3) > 0.2)
+        second.start()
+        (b,) = second.procs
+        wait_for("the second keeper to reach its lock", lambda: os.sched_getscheduler(b.pid) == os.SCHED_IDLE)
+        time.sleep(0.5)  # its start-up over
+        assert spins(b.pid) < 0.05  # it waits on the core's lock: the machine spins once a core
+        first.stop()
+        assert a.returncode == -signal.SIGTERM or a.returncode == 0
+        wait_for("the second keeper to spin", lambda: spins(b.pid, 0.3) > 0.2)
+    finally:
+        first.stop()
+        second.stop()
+    assert b.poll() is not None and not alive(b.pid)
+
+
+def test_no_cores_no_keepers_and_a_core_out_of_reach_is_refused() -> None:
+    none = KeepAwake([])
+    none.start()
+    assert none.procs == []
+    beyond = max(os.sched_getaffinity(0)) + 1
+    run = subprocess.run(
+        [sys.executable, "-m", "vrx_sim.worker.keepawake", "--core", str(beyond)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 2 and f"core {beyond} is not one this process may use" in run.stderr
