@@ -246,6 +246,81 @@ def test_spinning_scheduler_yields_between_working_ticks_and_sleeps_between_idle
     assert len(yields) == 120 and sleeps == [pytest.approx(0.006)] * 2  # idle: nothing to keep the CPU for
 
 
+def _shared_run(late_wake_s: dict[str, float], ticks: int, period_s: float = 0.01) -> tuple[DeadlineScheduler, list]:
+    """Threads "a" and "b" run `ticks` ticks of one scheduler (run_shared); each one's wake-ups come
+    late_wake_s[name] late (a core the host is running something else on). Returns the scheduler and, per tick,
+    (index, the thread that ran it, whether it overlapped another tick or started before its deadline)."""
+    names = threading.local()
+
+    def sleep(seconds: float) -> None:
+        time.sleep(seconds + late_wake_s[names.name])
+
+    sched = DeadlineScheduler(period_s=period_s, tolerance_s=0.004, sleep=sleep)
+    lock = threading.Lock()
+    ran: list[tuple[int, str, bool]] = []
+    inside = [0]
+
+    def tick(info: TickInfo) -> None:
+        inside[0] += 1
+        ran.append((info.index, names.name, inside[0] > 1 or info.lateness_ns < 0))
+        time.sleep(period_s / 5)  # releases the GIL: the other thread runs meanwhile, as in a worker
+        inside[0] -= 1
+
+    def run(name: str) -> None:
+        names.name = name
+        sched.run_shared(tick, lambda: len(ran) >= ticks, lambda: True, lock)
+
+    threads = [threading.Thread(target=run, args=(name,)) for name in late_wake_s]
+    sched.start()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=30)
+    assert not any(t.is_alive() for t in threads)  # one saw stop() true: they all returned
+    return sched, ran
+
+
+def test_shared_ticks_run_once_each_on_whichever_thread_is_awake_first() -> None:
+    sched, ran = _shared_run({"a": 0.0, "b": 0.0}, ticks=60)
+    assert {name for _, name, _ in ran} == {"a", "b"}  # both awake at each deadline: either one wins
+    assert [index for index, _, _ in ran] == list(range(60))  # none skipped, none run twice
+    assert not any(wrong for _, _, wrong in ran)  # one tick at a time, none before its deadline
+    assert sched.ticks == 60 and sched.working_ticks == 60
+
+
+def test_a_shared_tick_run_while_a_thread_waited_for_the_lock_is_not_run_again_nor_the_next_one_early() -> None:
+    sched = DeadlineScheduler(period_s=0.1, tolerance_s=0.01)
+    lock = threading.Lock()
+    ran: list[TickInfo] = []
+    stop = threading.Event()
+    lock.acquire()  # as another thread running a tick holds it
+    sched.start()  # tick 0 is due now
+    thread = threading.Thread(target=sched.run_shared, args=(ran.append, stop.is_set, lambda: True, lock), daemon=True)
+    thread.start()
+    try:
+        time.sleep(0.02)  # it found tick 0 due and waits for the lock
+        other = sched.begin(sched.clock())  # the other thread runs tick 0
+        sched.end(other, sched.clock())
+        lock.release()
+        time.sleep(0.03)  # tick 1 is due 0.1 s after tick 0
+        assert ran == []
+        wait_for("tick 1", lambda: bool(ran), 2)
+    finally:
+        stop.set()
+        thread.join(timeout=2)
+    assert not thread.is_alive() and ran[0].index == 1 and ran[0].lateness_ns >= 0
+
+
+def test_shared_ticks_go_on_time_while_one_thread_wakes_late() -> None:
+    """Thread a's wake-ups come 25 ms late (its core taken by the host): b, on time, runs the ticks."""
+    alone, _ = _shared_run({"a": 0.025}, ticks=10)
+    assert alone.late_ticks >= 5  # alone, most ticks started late (some caught up within the tolerance)
+    sched, ran = _shared_run({"a": 0.025, "b": 0.0}, ticks=40)
+    by_b = sum(name == "b" for _, name, _ in ran)
+    assert [index for index, _, _ in ran] == list(range(40))
+    assert by_b >= 30 and sched.late_ticks <= 8, (by_b, sched.late_ticks)
+
+
 @pytest.mark.parametrize(("sessions", "flushed_after"), [(3, [3]), (4, [2, 4]), (7, [4, 7]), (20, [10, 20])])
 def test_a_tick_hands_its_states_over_midway_and_at_its_end(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sessions: int, flushed_after: list[int]
@@ -1119,10 +1194,18 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 fifo = sorted(prio for policy, prio in others if policy == getattr(os, "SCHED_FIFO", None))
                 # real-time: the tick thread and, just below it, the preparation, sending and upload threads (and
                 # with real-time Zenoh, the threads Zenoh starts for a session, named after their parent: "python")
+                # The ticks: one thread a core the worker may use, each held on its own (one, on any, for one core)
+                fifo_policy = getattr(os, "SCHED_FIFO", None)
+                cores = sorted(os.sched_getaffinity(proc.pid))
+                ticks = [int(priority)] * (len(cores) if len(cores) > 1 else 1) if priority != "0" else []
+                tickers = [tid for tid in threads if priority != "0" and _policy_of(tid) == (fifo_policy, ticks[0])]
+                assert len(tickers) == len(ticks)
+                if len(tickers) > 1:
+                    assert sorted(os.sched_getaffinity(tid).pop() for tid in tickers) == cores
                 helpers = [int(priority) - 1] * 3 if priority != "0" else []
                 if zenoh_policy[0] == getattr(os, "SCHED_FIFO", None):
-                    helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - 1)
-                assert fifo == ([*helpers, int(priority)] if priority != "0" else [])
+                    helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - len(ticks))
+                assert fifo == [*helpers, *ticks]
             # real-time, it keeps every core it may use awake between ticks: a keeper process each
             keepers = _keepers_of(proc.pid)
             assert sorted(os.sched_getaffinity(k).pop() for k in keepers) == (

@@ -39,6 +39,7 @@ import contextlib
 import functools
 import gc
 import logging
+import os
 import queue
 import sys
 import threading
@@ -238,6 +239,7 @@ class WorkerRuntime:
         self._stopped = threading.Event()
         self._stats_every = max(1, round(self.worker_settings.stats_interval_s * self.physics.tick_hz))
         self._thread: threading.Thread | None = None
+        self._tick_lock = threading.Lock()  # real-time tick threads: the one that runs a tick holds it
         self._token: Any = None
         self._worker_entities: list[Any] = []
         self.inputs_received = 0  # every session, since start (tick thread)
@@ -552,13 +554,51 @@ class WorkerRuntime:
             log.info("tick thread runs real-time", extra={"priority": ws.realtime_priority})
         elif ws.batch_helpers:
             cpu.deadline_thread()
+        cores = self._tick_cores() if self.realtime else []
+        others = [
+            threading.Thread(target=self._run_on, args=(core,), name=f"vrx-tick{k + 1}-{self.worker_id}", daemon=True)
+            for k, core in enumerate(cores[1:])
+        ]
         try:
-            self.scheduler.run(self._tick, self._drained, self._working)
+            if cores:
+                for thread in others:
+                    thread.start()
+                self._run_on(cores[0])
+            else:
+                self.scheduler.run(self._tick, self._drained, self._working)
         except Exception:
             log.exception("tick loop failed: ending every episode")
         finally:
+            for thread in others:
+                if thread.is_alive():
+                    thread.join()
             self._finish()
             sys.setswitchinterval(switch_s)
+
+    def _tick_cores(self) -> list[int]:
+        """The cores the real-time tick threads sleep on, one thread each (see realtime_tick_threads); [] for the
+        tick thread alone, unpinned."""
+        affinity = getattr(os, "sched_getaffinity", None)
+        cores = sorted(affinity(0)) if affinity is not None and hasattr(os, "sched_setaffinity") else []
+        wanted = self.worker_settings.realtime_tick_threads or len(cores)
+        return cores[:wanted] if wanted > 1 and len(cores) > 1 else []
+
+    def _run_on(self, core: int) -> None:
+        """One of the real-time tick threads: held on `core` (its sleeps wake by that core's timer), it runs the
+        ticks it is the first awake for (DeadlineScheduler.run_shared). When one stops (the drain, a failure),
+        they all do."""
+        primary = threading.current_thread() is self._thread
+        if not primary and not cpu.realtime_thread(self.worker_settings.realtime_priority):
+            return  # refused for this one (logged): the others run the ticks
+        try:
+            os.sched_setaffinity(0, {core})
+            self.scheduler.run_shared(self._tick, self._drained, self._working, self._tick_lock)
+        except Exception:
+            if primary:
+                raise
+            log.exception("tick loop failed: ending every episode")
+        finally:
+            self.scheduler.stop_shared()
 
     def _working(self) -> bool:
         """Whether the next tick simulates anything (an episode is running): only those ticks can be late."""

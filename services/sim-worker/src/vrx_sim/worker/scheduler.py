@@ -20,6 +20,12 @@ what made it long: near 100 the tick's own work; below, the thread waited meanwh
 of the machine (more runnable threads than cores) or waiting for the GIL that another thread of the process
 held, time no change to the tick's own code wins back.
 
+Several threads can run the same ticks (`run_shared`), each sleeping on a core of its own: the first one awake
+at a deadline runs the tick. On a virtual machine a core's timer now and then wakes its thread milliseconds late
+(the host ran something else on that core meanwhile); the cores are seldom late together. A bare 100 Hz deadline
+on this 2-core machine, idle and beside 40 operators: 1.7-2.4 % of the wake-ups of a thread held on one core came
+over 1 ms late, 0.3 % of the first of two threads, one per core.
+
 The logic is separate from time: the clocks (integer nanoseconds) and the sleep are passed in, so tests drive
 the scheduler with fake clocks and production uses time.perf_counter_ns, time.thread_time_ns and time.sleep.
 """
@@ -27,6 +33,7 @@ the scheduler with fake clocks and production uses time.perf_counter_ns, time.th
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -134,6 +141,7 @@ class DeadlineScheduler:
         # Stage timings: name -> [total ns, calls]. Pre-declared stages keep the dict from growing while another
         # thread copies it.
         self._stages: dict[str, list[int]] = {name: [0, 0] for name in stages}
+        self._shared_stop = False  # run_shared: a thread saw stop() true, the others return too
 
     # ---- pure logic: everything takes `now` --------------------------------------------------------------
     def start(self, now_ns: int | None = None) -> None:
@@ -263,3 +271,37 @@ class DeadlineScheduler:
         """Run ticks until stop() is true (checked before each tick); working() says whether the next one has work."""
         while not stop():
             self.run_once(tick, working())
+
+    def stop_shared(self) -> None:
+        """Every thread in run_shared returns (at its next wake-up) without another tick."""
+        self._shared_stop = True
+
+    def run_shared(
+        self,
+        tick: Callable[[TickInfo], object],
+        stop: Callable[[], bool],
+        working: Callable[[], bool],
+        lock: threading.Lock,
+    ) -> None:
+        """One of several threads that run the same ticks (see the module's doc): each sleeps to the next deadline
+        on its own, the first one awake runs the tick under `lock`, the others find it started (its deadline has
+        moved on) and sleep to the next. stop() and working() are asked under the lock, before each tick; once
+        one thread sees stop() true, every other one returns too. Sleeping only: a spinning thread would hold a
+        core for nothing."""
+        clock = self.clock
+        while not self._shared_stop:
+            wait = self.wait_ns(clock())
+            if wait > 0:
+                self.sleep(wait / NS_PER_S)
+                continue
+            with lock:
+                if self._shared_stop or stop():
+                    self._shared_stop = True
+                    return
+                now = clock()
+                if self.wait_ns(now) > 0:
+                    continue  # another thread ran this tick while this one waited for the lock
+                info = self.begin(now, working())
+                cpu0 = self.cpu_clock()
+                tick(info)
+                self.end(info, clock(), self.cpu_clock() - cpu0)

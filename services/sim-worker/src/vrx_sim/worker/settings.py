@@ -171,6 +171,15 @@ class WorkerSettings(BaseSettings):
         "One per core on a machine, however many workers. False for machines shared with other work: the cores "
         "then show busy all the time.",
     )
+    realtime_tick_threads: int = Field(
+        0,
+        ge=0,
+        le=64,
+        description="With a real-time tick thread: how many threads run the ticks, each sleeping on a core of its "
+        "own, the first awake at a deadline running the tick (a virtual machine's core now and then wakes its "
+        "thread milliseconds late; see vrx_sim.worker.scheduler). 0: one per core the process may use; 1: the "
+        "tick thread alone, on any core.",
+    )
     realtime_zenoh: bool = Field(
         False,
         description="With a real-time tick thread: Zenoh's threads (its runtime, started with the worker's "
