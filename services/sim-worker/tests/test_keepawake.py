@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from vrx_sim.worker.keepawake import KeepAwake, lock_path
+from vrx_sim.worker.keepawake import KeepAwake, cpu_quota, lock_path
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "SCHED_IDLE") or not Path("/proc/self/stat").exists(), reason="Linux scheduling and /proc"
@@ -111,3 +111,23 @@ def test_no_cores_no_keepers_and_a_core_out_of_reach_is_refused() -> None:
         timeout=60,
     )
     assert run.returncode == 2 and f"core {beyond} is not one this process may use" in run.stderr
+
+
+def test_a_cgroup_cpu_quota_is_read_from_cgroup_v2_and_v1(tmp_path: Path) -> None:
+    def files(membership: str, texts: dict[str, str]) -> tuple[Path, Path]:
+        root = tmp_path / str(len(list(tmp_path.iterdir())))
+        for rel, text in texts.items():
+            (root / rel).parent.mkdir(parents=True, exist_ok=True)
+            (root / rel).write_text(text)
+        (root / "self_cgroup").write_text(membership)
+        return root, root / "self_cgroup"
+
+    assert cpu_quota(*files("0::/svc\n", {"svc/cpu.max": "150000 100000\n"})) == 1.5  # cpus: 1.5
+    assert cpu_quota(*files("0::/svc\n", {"svc/cpu.max": "max 100000\n"})) is None
+    assert cpu_quota(*files("0::/\n", {"cpu.max": "200000 100000\n"})) == 2.0  # a container's own namespace
+    v1 = "4:memory:/x\n1:cpu,cpuacct:/docker/abc\n"
+    limited = {"cpu/docker/abc/cpu.cfs_quota_us": "50000", "cpu/docker/abc/cpu.cfs_period_us": "100000"}
+    assert cpu_quota(*files(v1, limited)) == 0.5
+    assert cpu_quota(*files(v1, {"cpu/cpu.cfs_quota_us": "-1", "cpu/cpu.cfs_period_us": "100000"})) is None
+    assert cpu_quota(tmp_path / "none", tmp_path / "no_membership") is None
+    assert cpu_quota(*files("garbage\n0::/svc\n", {"svc/cpu.max": "lots 0\n"})) is None  # unreadable: none

@@ -24,7 +24,7 @@ from vrx_sim.storage import LocalRegistry, Spool, TrajectoryStore, Uploader, def
 from vrx_sim.storage.http_registry import HttpRegistry
 from vrx_sim.storage.registry import TrajectoryRegistry
 from vrx_sim.worker import cpu, logs
-from vrx_sim.worker.keepawake import KeepAwake
+from vrx_sim.worker.keepawake import KeepAwake, cpu_quota
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
 
@@ -105,6 +105,13 @@ def main() -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     awake = worker_settings.realtime_priority and worker_settings.keep_cores_awake
+    if awake and (quota := cpu_quota()) is not None:
+        awake = 0
+        log.warning(
+            "not keeping the cores awake between ticks: this cgroup has a CPU quota, which the spinning would use "
+            "up (give the container whole cores without a quota, or set VRX_WORKER_KEEP_CORES_AWAKE=false)",
+            extra={"quota_cores": round(quota, 3)},
+        )
     keepers = KeepAwake(os.sched_getaffinity(0) if awake else ())
     keepers.start()
     runtime.start()

@@ -47,6 +47,45 @@ def lock_path(core: int, folder: Path | None = None) -> Path:
     return (folder or Path(tempfile.gettempdir())) / f"vrx-keepawake-cpu{core}.lock"
 
 
+def cpu_quota(cgroups: Path = Path("/sys/fs/cgroup"), membership: Path = Path("/proc/self/cgroup")) -> float | None:
+    """The cores a CPU quota of this process's cgroup allows (cgroup v2 cpu.max, v1 cpu.cfs_quota_us), None
+    where there is none or it cannot be read. A keeper's spinning counts against a quota: with one, the cores
+    are not kept awake (the ticks' own time would be throttled)."""
+
+    def first(*candidates: Path) -> str | None:
+        for path in candidates:
+            with contextlib.suppress(OSError):
+                return path.read_text().strip()
+        return None
+
+    try:
+        lines = membership.read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        _, controllers, group = parts
+        rel = group.lstrip("/")
+        if controllers == "":  # v2: "0::/path"
+            text = first(cgroups / rel / "cpu.max", cgroups / "cpu.max")
+            if text is not None:
+                quota, _, period = text.partition(" ")
+                with contextlib.suppress(ValueError, ZeroDivisionError):
+                    return None if quota == "max" else int(quota) / int(period or 100000)
+                return None
+        elif "cpu" in controllers.split(","):  # v1: "N:cpu,cpuacct:/path"
+            base = cgroups / ("cpu" if (cgroups / "cpu").exists() else controllers)
+            quota_text = first(base / rel / "cpu.cfs_quota_us", base / "cpu.cfs_quota_us")
+            period_text = first(base / rel / "cpu.cfs_period_us", base / "cpu.cfs_period_us")
+            if quota_text is not None and period_text is not None:
+                with contextlib.suppress(ValueError, ZeroDivisionError):
+                    return None if int(quota_text) < 0 else int(quota_text) / int(period_text)
+                return None
+    return None
+
+
 def _die_with(parent: int) -> None:
     """This process gets SIGKILL when the thread that started it ends (Linux; elsewhere the parent check)."""
     with contextlib.suppress(OSError, AttributeError):
