@@ -16,6 +16,7 @@ from vrx_session.auth import LocalTokens
 from vrx_session.settings import SessionSettings
 from vrx_session.stack import ServiceThread, free_port, spawn_service, spawn_worker, worker_env
 from vrx_sim.settings import SimWorkerSettings
+from vrx_sim.worker.processes import terminate_all
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
 
@@ -111,12 +112,4 @@ class Processes:
 def processes() -> Iterator[Processes]:
     p = Processes()
     yield p
-    for proc in p.procs:
-        if proc.poll() is None:
-            proc.terminate()
-    for proc in p.procs:
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    terminate_all(p.procs, 30.0)

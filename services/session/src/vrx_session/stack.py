@@ -304,22 +304,9 @@ class UpStack:
 
     def stop(self, timeout_s: float = 90.0) -> None:
         """Workers first (they drain and upload), then the service."""
-        procs = list(self.worker_procs.values())
-        for proc in procs:
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in procs:
-            _wait_or_kill(proc, timeout_s)
+        from vrx_sim.worker.processes import terminate_all
+
+        terminate_all(self.worker_procs.values(), timeout_s)
         for other in (self.service, self.replay, self.api):  # the API last: the others report to it
             if other is not None:
-                if other.poll() is None:
-                    other.terminate()
-                _wait_or_kill(other, 30.0)
-
-
-def _wait_or_kill(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
-    try:
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+                terminate_all([other], 30.0)

@@ -104,9 +104,9 @@ def main() -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    awake = worker_settings.realtime_priority and worker_settings.keep_cores_awake
+    awake = bool(worker_settings.realtime_priority) and worker_settings.keep_cores_awake
     if awake and (quota := cpu_quota()) is not None:
-        awake = 0
+        awake = False
         log.warning(
             "not keeping the cores awake between ticks: this cgroup has a CPU quota, which the spinning would use "
             "up (give the container whole cores without a quota, or set VRX_WORKER_KEEP_CORES_AWAKE=false)",

@@ -36,6 +36,8 @@ import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
+from vrx_sim.worker.processes import terminate_all
+
 log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -137,14 +139,7 @@ class KeepAwake:
         log.info("keeping cores awake between ticks", extra={"cores": self.cores})
 
     def stop(self) -> None:
-        for proc in self.procs:
-            proc.terminate()
-        for proc in self.procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        terminate_all(self.procs, 5.0)
         self.procs = []
 
     def __enter__(self) -> KeepAwake:

@@ -259,7 +259,11 @@ class DeadlineScheduler:
             else:
                 self.sleep(wait / NS_PER_S)
             now = self.clock()
-        info = self.begin(now, working)
+        return self._run_tick(tick, now, working)
+
+    def _run_tick(self, tick: Callable[[TickInfo], object], now_ns: int, working: bool) -> TickInfo:
+        """Begin the next tick at now_ns, run it, end it with the thread's CPU time during it."""
+        info = self.begin(now_ns, working)
         cpu0 = self.cpu_clock()
         tick(info)
         self.end(info, self.clock(), self.cpu_clock() - cpu0)
@@ -301,7 +305,4 @@ class DeadlineScheduler:
                 now = clock()
                 if self.wait_ns(now) > 0:
                     continue  # another thread ran this tick while this one waited for the lock
-                info = self.begin(now, working())
-                cpu0 = self.cpu_clock()
-                tick(info)
-                self.end(info, clock(), self.cpu_clock() - cpu0)
+                self._run_tick(tick, now, working())
