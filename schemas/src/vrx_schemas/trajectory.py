@@ -33,9 +33,12 @@ METADATA_OUTCOME = "vrx.outcome"  # EpisodeOutcome, written last
 
 # Attachments.
 # mj_saveModel of the compiled scene, zstd-compressed: exact (a recompiled XML is not bit-identical), specific
-# to the MuJoCo version in the header. Mesh BVHs dominate it: about 12 MB for the Panda scenes.
+# to the MuJoCo version in the header. Mesh BVHs dominate it: about 2.6 MB for the Panda scenes
+# (their visual meshes decimated to 3000 triangles a link when compiled; 11.6 MB with the meshes as shipped).
 ATTACHMENT_MODEL_MJB = "model.mjb.zst"
-ATTACHMENT_MODEL_XML = "model.xml"  # MjSpec.to_xml of the scene: readable, portable, references mesh files
+# MjSpec.to_xml of the scene: readable, portable; it references the mesh files as shipped, but for the
+# decimated visual meshes, which it holds (0.8 MB for the Panda).
+ATTACHMENT_MODEL_XML = "model.xml"
 MEDIA_MJB = "application/vnd.mujoco.mjb+zstd"
 MEDIA_XML = "application/xml"
 MODEL_ZSTD_LEVEL = 10

@@ -23,7 +23,7 @@ from playwright.sync_api import Browser, Page, sync_playwright
 
 from vrx_api.app import create_app
 from vrx_api.dashboard.cache import LruCache
-from vrx_api.dashboard.geometry import decimate, model_geometry
+from vrx_api.dashboard.geometry import fit_mesh, model_geometry
 from vrx_api.dashboard.scene import frame_rows
 from vrx_api.server import running_server
 from vrx_api.testing import ADMIN, ADMIN_SECRET, SERVICE, bearer, postgres_database, record, settings_for
@@ -185,19 +185,18 @@ def rows(page: Page, table: str) -> int:
 
 
 # ---- pure parts ---------------------------------------------------------------------------------------------
-def test_decimation_keeps_the_shape_within_a_cell() -> None:
+def test_decimation_keeps_the_shape_within_the_budget() -> None:
     spec = mujoco.MjSpec()
     spec.add_mesh(name="ball", uservert=_sphere_vertices(4000).reshape(-1).tolist())
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="ball")
     model = spec.compile()
     vertices = np.asarray(model.mesh_vert, dtype=np.float64)
     faces = np.asarray(model.mesh_face, dtype=np.int64)
-    cell = 0.01
-    mesh = decimate(vertices, faces, cell)
-    assert 0 < mesh.triangles < faces.shape[0]
+    mesh = fit_mesh(vertices, faces, 600)
+    assert 300 <= mesh.triangles <= 600 < faces.shape[0]
     assert int(mesh.faces.max()) < mesh.vertices.shape[0]
-    np.testing.assert_allclose(mesh.vertices.min(axis=0), vertices.min(axis=0), atol=cell)
-    np.testing.assert_allclose(mesh.vertices.max(axis=0), vertices.max(axis=0), atol=cell)
+    np.testing.assert_allclose(mesh.vertices.min(axis=0), vertices.min(axis=0), atol=0.01)
+    np.testing.assert_allclose(mesh.vertices.max(axis=0), vertices.max(axis=0), atol=0.01)
     geometry = model_geometry(model, max_triangles=200)
     assert geometry.meshes[0].triangles <= 200 < geometry.source_triangles
 

@@ -221,6 +221,9 @@ def test_malformed_toml_is_an_error_naming_the_file(tmp_path: Path, text: str) -
         ("home = [0.0, -0.239, 0.0, -2.4535, 0.0, 0.6445, 0.0]", "home = 0.0", "'home'"),
         ('actuators = ["r_gripper_finger_joint", "l_gripper_finger_joint"]', "actuators = []", "gripper.actuators"),
         ('format = "mjcf-include"', 'format = "sdf"', "source.format"),
+        ("[end_effector]", "[visual]\nmax_faces = 0\n\n[end_effector]", "visual.max_faces"),
+        ("[end_effector]", '[visual]\nmax_faces = "few"\n\n[end_effector]', "visual.max_faces"),
+        ("base_pos = [0.0, 0.0, 0.0]", "base_pos = [0.0, 0.0, 0.0]\nvisual = 3", "[visual]"),
         ('package = "gymnasium_robotics"', 'package = "no_such_robot_package_xyz"', "no_such_robot_package_xyz"),
         (
             'path = "envs/assets/kitchen_franka/franka_assets"',

@@ -53,7 +53,7 @@ from vrx_sim.storage import store as store_module
 from vrx_sim.storage.spool import iter_quarantined
 from vrx_sim.world import shared_world
 
-# ---- recorded episodes (shared by the module: ~12 MB each, about 1-2 s to record) ----------------------------
+# ---- recorded episodes (shared by the module: ~3.5 MB each, about 1-2 s to record) ----------------------------
 
 
 @dataclass(frozen=True)

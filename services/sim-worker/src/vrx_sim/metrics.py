@@ -28,7 +28,7 @@ re-simulation and is exact for velocities that change linearly within a tick.
 
 Dof addresses come from the compiled model the trajectory carries. Models are loaded once per
 ``header.model_sha256`` (a small LRU cache), and the derived addresses are cached per (model, cube, robot), so
-metrics over a 50-episode campaign load the 12 MB model once.
+metrics over a 50-episode campaign load the model once.
 """
 
 from __future__ import annotations

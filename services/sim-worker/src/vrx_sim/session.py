@@ -97,10 +97,11 @@ class SimSession:
         self.out_dir = out_dir
         self.flush_interval_ticks = flush_interval_ticks
         # e.g. the spool's commit: a closed file is ready for upload. It gets the file's checksum where the
-        # recorder knows it (a closed file), so that nobody reads 12 MB again to learn it; None for an aborted one.
+        # recorder knows it (a closed file), so that nobody reads the file again to learn it; None for an aborted one.
         self.on_closed = on_closed
         # Runs the slow end of closing a file (its fsync, then on_closed) elsewhere, e.g. on a worker's background
-        # thread: an fsync of a 12 MB file stalls for tens of ms, which a 100 Hz tick thread cannot. None: inline.
+        # thread: an fsync of a file of megabytes stalls for milliseconds, which a 100 Hz tick thread cannot.
+        # None: inline.
         # The file itself is complete (outcome, summary, footer) when end_episode returns, either way.
         self.finisher = finisher
         self.model = world.model

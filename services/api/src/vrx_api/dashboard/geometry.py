@@ -1,11 +1,10 @@
 """What the browser draws of a compiled MuJoCo model: its visible geoms as primitives and its meshes decimated.
 
 Primitives (plane, sphere, capsule, ellipsoid, cylinder, box) keep MuJoCo's own size convention (half sizes,
-radius and half length along z), so the client builds each from three numbers. Meshes are decimated by vertex
-clustering: vertices are snapped to a grid cell, merged per cell (at their mean), and the triangles that
-collapse are dropped; the cell doubles until the mesh fits its triangle budget. The Panda's visual meshes
-(~130k triangles, most of the 12 MB model) come down to a few thousand triangles that still read as the
-robot, at a few hundred kB of JSON.
+radius and half length along z), so the client builds each from three numbers. Meshes are decimated to their
+triangle budget by the sim-worker's quadric decimation (`vrx_sim.robots.meshes.decimate`, which also lightens
+the robots' visual meshes when a scene is compiled): the Panda's visual meshes (3000 triangles a link in the
+compiled model) come down to 1500 that still read as the robot, at a few hundred kB of JSON.
 
 Only geoms of the groups MuJoCo's viewer shows by default (0-2) and with some opacity are drawn: collision
 geoms (group 3 in the robot descriptions) would hide the visual ones.
@@ -19,10 +18,11 @@ from typing import Any, Final, Literal
 import mujoco
 import numpy as np
 
+from vrx_sim.robots.meshes import decimate
+
 GeomKind = Literal["plane", "sphere", "capsule", "ellipsoid", "cylinder", "box", "mesh"]
 
 VISIBLE_GROUPS: Final = (0, 1, 2)
-DEFAULT_CELL_M: Final = 0.004
 MAX_TRIANGLES_PER_MESH: Final = 1500
 INFINITE_PLANE_HALF_M: Final = 2.0
 
@@ -73,43 +73,10 @@ class ModelGeometry:
         return sorted({g.body for g in self.geoms})
 
 
-def _linear(keys: Ints) -> Ints:
-    """Rows of non-negative integer triples as one int64 each (order-preserving), so that np.unique runs on a
-    flat array: several times faster than np.unique(axis=0) on rows."""
-    keys = keys - keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    return (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-
-
-def decimate(vertices: Floats, faces: Ints, cell: float) -> Mesh:
-    """Vertex clustering on a grid of `cell` metres: one vertex per occupied cell, degenerate and repeated
-    triangles dropped, unused vertices removed. Winding of the surviving triangles is kept."""
-    keys = np.floor(vertices / cell).astype(np.int64)
-    _, cluster, counts = np.unique(_linear(keys), return_inverse=True, return_counts=True)
-    merged = np.zeros((counts.shape[0], 3), dtype=np.float64)
-    np.add.at(merged, cluster, vertices)
-    merged /= counts[:, None]
-    tri = cluster[faces]
-    alive = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
-    tri = tri[alive]
-    if tri.shape[0]:
-        _, first = np.unique(_linear(np.sort(tri, axis=1)), return_index=True)
-        tri = tri[np.sort(first)]
-    used, remap = np.unique(tri.reshape(-1), return_inverse=True)
-    return Mesh(vertices=merged[used], faces=remap.reshape(-1, 3).astype(np.int64))
-
-
 def fit_mesh(vertices: Floats, faces: Ints, max_triangles: int = MAX_TRIANGLES_PER_MESH) -> Mesh:
-    """The mesh itself when small enough, else decimated with the smallest cell (doubling from
-    DEFAULT_CELL_M) that brings it under `max_triangles`."""
-    if faces.shape[0] <= max_triangles:
-        return Mesh(vertices=vertices.astype(np.float64), faces=faces.astype(np.int64))
-    cell = DEFAULT_CELL_M
-    while True:
-        mesh = decimate(vertices, faces, cell)
-        if mesh.triangles <= max_triangles:
-            return mesh
-        cell *= 2.0
+    """The mesh itself when small enough, else decimated to at most about `max_triangles`."""
+    fitted_vertices, fitted_faces = decimate(vertices, faces, max_triangles)
+    return Mesh(vertices=fitted_vertices.astype(np.float64), faces=fitted_faces.astype(np.int64))
 
 
 def _mesh_arrays(model: mujoco.MjModel, mesh_id: int) -> tuple[Floats, Ints]:

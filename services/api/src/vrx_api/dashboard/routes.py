@@ -1,7 +1,7 @@
 """The dashboard's HTTP side: its pages and static files, and the JSON it needs that the resource routes lack:
 the 3D scene of a trajectory and the list of exports.
 
-The scene is the heaviest call of the pages: reading a 12 MB trajectory, loading its model, decimating the meshes
+The scene is the heaviest call of the pages: reading a trajectory, loading its model, decimating the meshes
 and running kinematics takes about a second, so the encoded answer (plain and gzip) is cached per trajectory
 content (sha256) and replay rate, and the model and its geometry per model hash (a new trajectory of a known
 scene costs only its read); a cached scene costs no work beyond the token and row lookups, and carries an ETag

@@ -16,7 +16,7 @@ Why it is shaped like this:
   chunk and counts every message. The one difference: a chunk that outgrows ``_MAX_CHUNK_BYTES`` (never at
   50-tick chunks) is cut after the tick that crossed it, where mcap would cut after the message, so a tick
   never straddles chunks.
-* Every file of one model starts with the same bytes: magic, header and the model attachments (12 MB), built
+* Every file of one model starts with the same bytes: magic, header and the model attachments (3 MB), built
   once per model with their CRCs and the sha256 state after them. The rest of the file goes through a running
   sha256 as it is written, so a closed writer knows its file's checksum (``digest``) and the upload does not
   read the file again to learn it.
@@ -146,7 +146,8 @@ _WriterIndexes.of(Writer(io.BytesIO()))  # fail at import, not in the middle of 
 @dataclass(frozen=True)
 class _ModelPrefix:
     """The start every episode file of one model shares: magic, Header, and the two model attachments (the
-    compiled model, 12 MB, and its XML), with the sha256 state after them and their summary index entries."""
+    compiled model, 2.6 MB for the Panda scenes, and its XML), with the sha256 state after them and their
+    summary index entries."""
 
     pieces: tuple[bytes, ...]
     sha256: hashlib._Hash
@@ -335,7 +336,7 @@ class TrajectoryWriter:
         self.digest: tuple[str, int] | None = None  # (sha256, size) of the file, once closed
         try:
             # The file opens with the part every episode of this model shares (magic, header, the model
-            # attachments: 12 MB), written as it is (in slices the kernel writes back as they go: see
+            # attachments: 3 MB), written as it is (in slices the kernel writes back as they go: see
             # files.write_through), its sha256 taken over from the shared part; everything after goes through the
             # file's running hash, so a closed file's checksum costs nothing to know.
             write_through(self._raw, prefix.pieces)

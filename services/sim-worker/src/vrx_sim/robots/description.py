@@ -114,6 +114,7 @@ class RobotDescription:
     geom_replacements: tuple[GeomReplacement, ...] = ()  # applied first
     geom_overrides: tuple[GeomOverride, ...] = ()  # then these, on the replaced geoms too
     prefix: str = ""  # names in the scene are prefixed by the loader to avoid clashes
+    visual_max_faces: int | None = None  # visual-only STL meshes decimated to about this many faces (meshes.py)
     text: str = ""  # the TOML it was read from (recorded with every episode)
 
     @property
@@ -246,6 +247,18 @@ def _geom_overrides(file: Path, data: dict[str, Any]) -> tuple[GeomOverride, ...
     return tuple(out)
 
 
+def _visual_max_faces(path: Path, data: dict[str, Any]) -> int | None:
+    visual = data.get("visual", {})
+    if not isinstance(visual, dict):
+        raise RobotDescriptionError(f"{path}: [visual] must be a table")
+    value = visual.get("max_faces")
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 4):
+        raise RobotDescriptionError(
+            f"{path}: visual.max_faces must be a whole number of triangles of at least 4, not {value!r}"
+        )
+    return value
+
+
 def load_description(name_or_path: str | Path) -> RobotDescription:
     """Load a robot description by name (a file in descriptions/) or by path to a TOML file."""
     path = Path(name_or_path)
@@ -305,6 +318,7 @@ def parse_description(text: str, path: Path, recorded: bool = False) -> RobotDes
             geom_replacements=_geom_replacements(path, data),
             geom_overrides=_geom_overrides(path, data),
             prefix=data.get("prefix", ""),
+            visual_max_faces=_visual_max_faces(path, data),
             text=text,
         )
     except KeyError as exc:

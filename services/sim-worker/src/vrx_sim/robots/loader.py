@@ -9,6 +9,7 @@ import numpy as np
 
 from vrx_sim.errors import RobotDescriptionError
 from vrx_sim.robots.description import GEOM_TYPES, OVERRIDE_SETTINGS, RobotDescription
+from vrx_sim.robots.meshes import lighten_visual_meshes
 
 _COMMENT = re.compile(r"<!--.*?-->", re.S)
 _INCLUDE_TAG = re.compile(r"</?mujocoinclude>")
@@ -146,6 +147,8 @@ def robot_spec(desc: RobotDescription) -> mujoco.MjSpec:
         _add_urdf_extras(spec, desc)
     _add_sites(spec, desc)
     edit_geoms(spec, desc)
+    if desc.visual_max_faces is not None:
+        lighten_visual_meshes(spec, desc.visual_max_faces, f"robot {desc.name!r}")
     roots = [b for b in spec.worldbody.bodies]
     if not roots:
         raise RobotDescriptionError(f"robot {desc.name!r}: the model has no bodies")

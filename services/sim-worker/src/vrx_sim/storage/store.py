@@ -175,7 +175,7 @@ class TrajectoryStore:
 
     def _link(self, key: str, path: Path) -> bool | None:
         """On the local folder store, the object becomes a hard link to the file where both are on one file
-        system (the embedded default: spool and objects in one data folder): no 12 MB copy, and no read-back,
+        system (the embedded default: spool and objects in one data folder): no copy of megabytes, and no read-back,
         since the object is the very bytes hashed. True: linked; False: the key exists already; None: not
         linkable here (other store, other file system), so the caller copies."""
         target = self._local_path(key)

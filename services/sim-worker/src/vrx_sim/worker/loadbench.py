@@ -509,7 +509,7 @@ def recordings_for(task: str, count: int) -> list[RecordedInputs]:
 
 @contextmanager
 def run_folder(prefix: str) -> Iterator[Path]:
-    """A scratch folder for one benchmark run: removed once the run succeeded (its trajectories take ~12 MB per
+    """A scratch folder for one benchmark run: removed once the run succeeded (its trajectories take ~3.5 MB per
     episode), kept and named in the error when it failed (the worker logs are in it)."""
     root = Path(tempfile.mkdtemp(prefix=prefix))
     try:

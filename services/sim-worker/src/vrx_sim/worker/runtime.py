@@ -15,7 +15,7 @@ Threads and who owns what:
   (queue.SimpleQueue); the load queryable answers from counters directly.
 - one preparation thread does what would stall a tick: declaring a session's Zenoh entities, compiling a (robot,
   task) world the process has not compiled yet, creating a SimSession and starting its episode (which writes the
-  trajectory header and the 12 MB model attachment), and the end of closing an episode's file (its fsync, tens of
+  trajectory header and the model attachments, 3 MB), and the end of closing an episode's file (its fsync, tens of
   ms, and the spool commit). A session being prepared is marked pending by the tick thread, which leaves it alone
   until the result comes back on the command queue.
 - beside a real-time tick thread, the sending and preparation threads run real-time one priority below it
