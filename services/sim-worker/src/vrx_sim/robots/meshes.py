@@ -7,7 +7,8 @@ it. Every episode wrote that to its spool file and the object store, five episod
 and the block I/O beside the real-time workers doubled their late ticks (three alternating pairs with the
 model cut down: late ticks 0.8 / 2.9 / 2.6 % against 2.8 / 4.1 / 5.2 %). At 3000 faces a link (quadric
 decimation) the model is 5.5 MB, 2.6 MB compressed, and a 640x480 view of the arm looks the same but for the
-faceting of close-ups; what a camera of the replay renders costs less too.
+faceting of close-ups; the replay renders faster too (`vrobotix bench replay`, 256x256 on this machine's CPU:
+the bare renderer 93 against 33 frames/s, the whole replay-render-export pipeline 125 against 69).
 
 Only meshes whose every geom collides with nothing (contype and conaffinity 0) and adds no mass (mass 0, or
 its body's inertia given explicitly) are touched, so the physics is the same to the bit: the collision
