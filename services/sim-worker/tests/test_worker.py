@@ -815,6 +815,35 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     assert gc.get_freeze_count() > 10_000  # what the worker loaded (modules, the world) is out of the collector's way
 
 
+def test_a_file_closing_held_up_by_the_disk_holds_up_no_open_nor_start(make_worker: Callable[..., Worker]) -> None:
+    """The ends of closing files (fsync: most of a second when the journal is busy) queue apart from the opens and
+    starts, in the order the episodes ended."""
+    worker = make_worker(capacity=2)
+    held, release, after = threading.Event(), threading.Event(), threading.Event()
+
+    def a_stuck_fsync() -> None:
+        held.set()
+        release.wait(30.0)
+
+    worker.runtime._finish_file(a_stuck_fsync)
+    try:
+        wait_for("the closing thread to be held up", held.is_set)
+        with worker.client() as client:  # opens its session on the worker meanwhile
+            reply = client.start("push", seed=2)
+            assert reply.ok, reply.error
+            wait_for("the episode's first state", lambda: client.latest_state() is not None)
+            assert client.end().ok
+        worker.runtime._finish_file(after.set)
+        time.sleep(0.2)
+        assert not after.is_set()  # behind the closing that waits on the disk
+    finally:
+        release.set()
+    wait_for("the closings queued behind it", after.is_set)
+    (path,) = worker.data_dir.glob("push_controller_000002_*.mcap")
+    traj = read_trajectory(path)
+    assert traj.outcome is not None and not traj.truncated
+
+
 @pytest.mark.parametrize("tick_group", [5, 1])
 def test_a_frame_pump_plays_recorded_inputs_for_headsets_end_to_end(
     make_worker: Callable[..., Worker], tick_group: int

@@ -2,12 +2,29 @@
 
 from __future__ import annotations
 
+import logging
 import os
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import IO
 
 FileDigest = tuple[str, int]  # (sha256 hex, size in bytes) of a file's contents
+
+log = logging.getLogger("vrx_sim.files")
+
+# An fsync slower than this is logged: a disk that stalls holds up whatever thread waits on it (a worker's
+# preparation thread opens sessions and starts episodes between the fsyncs of the files it closes).
+SLOW_FSYNC_S = 0.2
+
+
+def fsync_fd(fd: int, what: str | Path) -> None:
+    """os.fsync, logged with its duration when slower than SLOW_FSYNC_S; `what` names the file in the log."""
+    start = time.monotonic()
+    os.fsync(fd)
+    spent = time.monotonic() - start
+    if spent > SLOW_FSYNC_S:
+        log.warning("slow fsync", extra={"path": str(what), "seconds": round(spent, 3)})
 
 
 def fsync_path(path: Path) -> None:
@@ -15,7 +32,7 @@ def fsync_path(path: Path) -> None:
     vanish: new or renamed entries need their directory synced too)."""
     fd = os.open(path, os.O_RDONLY)
     try:
-        os.fsync(fd)
+        fsync_fd(fd, path)
     finally:
         os.close(fd)
 

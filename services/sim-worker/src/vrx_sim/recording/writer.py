@@ -23,8 +23,10 @@ Why it is shaped like this:
 * Crash safety comes from closing a chunk every ``flush_interval_ticks`` ticks and handing it to the OS.
   The OS page cache survives a SIGKILL of the process, so a killed worker loses at most the chunk in
   progress (0.5 s at the default of 50 ticks at 100 Hz) and readers recover every earlier chunk. An fsync
-  per chunk would only add power-loss safety at a cost the hot path cannot pay; the file is fsynced after
-  its header part and in ``close()``.
+  per chunk would only add power-loss safety at a cost the hot path cannot pay; the file is fsynced in
+  ``close()``. Not after its header part: a file that holds nothing else has nothing a power loss could take,
+  and that fsync at every episode start waited for the file system's journal (up to 0.8 s at 40 operators),
+  holding up the thread that opens sessions and starts episodes.
 * Chunks are LZ4-compressed by default: it costs about 30 µs per 50-tick chunk (< 1 µs per tick) and saves
   10-20 % on typical states; zstd saves a little more at six times the CPU, so it is left to offline tools.
 """
@@ -34,7 +36,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
-import os
 import struct
 import time
 import zlib
@@ -59,7 +60,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
-from vrx_sim.files import fsync_path, write_through
+from vrx_sim.files import fsync_fd, write_through
 from vrx_sim.protowire import as_uint8
 from vrx_sim.recording import ticks
 
@@ -360,8 +361,7 @@ class TrajectoryWriter:
             self._channels = np.array([self._state_id, self._status_id, self._input_id], dtype=np.int64)
             self._chunk = _Chunk(definitions.end(), flush_interval_ticks)  # type: ignore[no-untyped-call]
             self._writer.add_metadata(trajectory.METADATA_EPISODE, header.to_metadata())
-            self._sync()
-            fsync_path(self.path.parent)
+            self._writer.flush()  # type: ignore[no-untyped-call]
         except BaseException:
             # Nothing was recorded yet: remove the stub so that a retry can create the file again.
             self._closed = True
@@ -542,7 +542,7 @@ class TrajectoryWriter:
             self._writer.finish()  # type: ignore[no-untyped-call]
             self._file.flush()
             if durable:
-                os.fsync(self._file.fileno())
+                fsync_fd(self._file.fileno(), self.path)
             self.digest = self._file.digest()
         finally:
             self._raw.close()
@@ -562,10 +562,6 @@ class TrajectoryWriter:
             pass
         finally:
             self._raw.close()
-
-    def _sync(self) -> None:
-        self._writer.flush()  # type: ignore[no-untyped-call]
-        os.fsync(self._file.fileno())
 
     def __enter__(self) -> TrajectoryWriter:
         return self

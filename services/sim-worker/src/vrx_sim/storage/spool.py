@@ -30,7 +30,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import random
 import shutil
 import time
@@ -40,7 +39,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vrx_sim.errors import VrxSimError
-from vrx_sim.files import FileDigest, fsync_path
+from vrx_sim.files import FileDigest, fsync_fd, fsync_path
 from vrx_sim.recording.reader import read_outline, read_trajectory
 from vrx_sim.storage.layout import TRAJECTORY_SUFFIX, TrajectoryRecord
 from vrx_sim.storage.registry import RegistrationConflictError, TrajectoryRegistry, UnavailableError
@@ -127,7 +126,7 @@ def _write_atomic(path: Path, text: str) -> None:
     with tmp.open("w") as f:
         f.write(text)
         f.flush()
-        os.fsync(f.fileno())
+        fsync_fd(f.fileno(), tmp)
     tmp.replace(path)
     fsync_path(path.parent)
 

@@ -15,10 +15,11 @@ Threads and who owns what:
   (queue.SimpleQueue); the load queryable answers from counters directly.
 - one preparation thread does what would stall a tick: declaring a session's Zenoh entities, compiling a (robot,
   task) world the process has not compiled yet, creating a SimSession and starting its episode (which writes the
-  trajectory header and the model attachments, 3 MB), and the end of closing an episode's file (its fsync, tens of
-  ms, and the spool commit). A session being prepared is marked pending by the tick thread, which leaves it alone
-  until the result comes back on the command queue.
-- beside a real-time tick thread, the sending and preparation threads run real-time one priority below it
+  trajectory header and the model attachments, 3 MB). A session being prepared is marked pending by the tick
+  thread, which leaves it alone until the result comes back on the command queue.
+- one closing thread does the end of closing an episode's file (its fsync, which can wait most of a second for the
+  file system's journal, and the spool commit), so that no open or start waits on the disk.
+- beside a real-time tick thread, the sending, preparation and closing threads run real-time one priority below it
   (cpu.helper_thread): they hold the GIL the tick thread waits for.
 
 Per hosted session (keys from vrx_schemas.keys): a subscriber on session_input (OperatorInput), a publisher on
@@ -226,6 +227,10 @@ class WorkerRuntime:
         self._ticking: list[HostedSession] = []  # tick thread only
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
         self._prep = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-prep", initializer=self._prep_policy)
+        # The ends of closing episode files (their fsync, the spool commit), apart from the preparation thread: an
+        # fsync waits for the file system's journal, which another file's writes can hold for most of a second (40
+        # operators through the gateway: 21 fsyncs of 0.3-0.8 s in four runs), and opens and starts queued behind.
+        self._closer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-close", initializer=self._prep_policy)
         # Zenoh calls for the sending thread (puts, undeclares), one list per tick in the order the tick thread made
         # them; None stops it. _batch collects the current tick's (tick thread only).
         self._outgoing: queue.SimpleQueue[list[Callable[[], object]] | None] = queue.SimpleQueue()
@@ -485,8 +490,8 @@ class WorkerRuntime:
         self._commands.put(_Prepared(hosted, seq, query, sim))
 
     def _finish_file(self, finish: Callable[[], None]) -> None:
-        """Runs the end of an episode file's closing (fsync, spool commit) on the preparation thread, before any
-        later start of the same session; inline once that thread is shut down (the runtime is stopping)."""
+        """Runs the end of an episode file's closing (fsync, spool commit) on the closing thread, in the order the
+        episodes ended; inline once that thread is shut down (the runtime is stopping)."""
 
         def logged() -> None:
             try:
@@ -495,7 +500,7 @@ class WorkerRuntime:
                 log.exception("closing a trajectory file failed")
 
         try:
-            self._prep.submit(logged)
+            self._closer.submit(logged)
         except RuntimeError:
             logged()
 
@@ -897,6 +902,7 @@ class WorkerRuntime:
                     cmd.hosted.closed = True
                     self._undeclare(cmd.hosted)
                     _reply(cmd.query if isinstance(cmd, _Close) else None, 0, True)
+            self._closer.shutdown(wait=True)  # every file ended above is committed to the spool, for the uploader
             with self._lock:
                 leftover = list(self.sessions.values())
                 self.sessions.clear()
