@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -37,3 +38,40 @@ def test_a_slow_fsync_is_logged_with_its_file_and_duration(
     (record,) = caplog.records
     assert record.getMessage() == "slow fsync"
     assert record.path == str(path) and record.seconds >= 0  # type: ignore[attr-defined]
+
+
+def test_write_behind_takes_writes_the_kernel_holds_up_without_waiting_and_lands_them_in_order(tmp_path: Path) -> None:
+    fifo = tmp_path / "slow-disk"
+    os.mkfifo(fifo)
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+    fd = os.open(fifo, os.O_WRONLY)  # a pipe's writer waits in the kernel once its buffer (64 kB) is full
+    behind = files.WriteBehind()
+    try:
+        pieces = [bytes([k]) * 100_000 for k in range(5)]
+        start = time.monotonic()
+        for piece in pieces:
+            behind.write(fd, piece)
+        assert time.monotonic() - start < 0.5  # 500 kB handed over while the kernel holds the first write up
+        assert not behind.wait(fd, timeout_s=0.2)  # nobody reads: the writes are still waiting
+        os.set_blocking(reader, True)
+        got = bytearray()
+        while len(got) < 500_000:
+            got += os.read(reader, 1 << 16)
+        assert behind.wait(fd, timeout_s=10.0)
+        assert bytes(got) == b"".join(pieces)
+    finally:
+        os.close(fd)
+        os.close(reader)
+
+
+def test_write_behind_raises_a_failed_write_where_the_caller_waits() -> None:
+    behind = files.WriteBehind()
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        behind.write(write_end, b"lost")  # a pipe nobody can read: EPIPE
+        with pytest.raises(OSError):
+            behind.wait(write_end)
+        assert behind.wait(write_end)  # raised once
+    finally:
+        os.close(write_end)

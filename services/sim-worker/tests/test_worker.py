@@ -1221,7 +1221,8 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 others = [_policy_of(tid) for tid in threads if tid not in zenoh_threads]
                 assert (os.SCHED_BATCH, 0) in others  # the main thread (and without real-time, every helper)
                 fifo = sorted(prio for policy, prio in others if policy == getattr(os, "SCHED_FIFO", None))
-                # real-time: the tick thread and, just below it, the preparation, sending and upload threads (and
+                # real-time: the tick thread and, just below it, the preparation, sending, upload and write-behind
+                # threads (the last started by the preparation thread's first recording, with its policy; and
                 # with real-time Zenoh, the threads Zenoh starts for a session, named after their parent: "python")
                 # The ticks: one thread a core the worker may use, each held on its own (one, on any, for one core)
                 fifo_policy = getattr(os, "SCHED_FIFO", None)
@@ -1231,7 +1232,7 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 assert len(tickers) == len(ticks)
                 if len(tickers) > 1:
                     assert sorted(os.sched_getaffinity(tid).pop() for tid in tickers) == cores
-                helpers = [int(priority) - 1] * 3 if priority != "0" else []
+                helpers = [int(priority) - 1] * 4 if priority != "0" else []
                 if zenoh_policy[0] == getattr(os, "SCHED_FIFO", None):
                     helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - len(ticks))
                 assert fifo == [*helpers, *ticks]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
+import threading
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -63,3 +65,60 @@ def write_through(file: IO[bytes], pieces: Iterable[bytes]) -> int:
             written += done
     file.seek(position + written)
     return written
+
+
+class WriteBehind:
+    """One thread that writes the bytes handed to it, to each file descriptor at its position, in the order they
+    were handed over: for writers that must not wait on the disk. A write can wait in the kernel for seconds while
+    the file system's journal commits (or under dirty-page throttling): a real-time tick thread that wrote its
+    sessions' trajectory chunks itself was seen blocked 2-3 s, all of its sessions with it. `wait` is where the
+    caller meets the disk (before an fsync or a close), and where a failed write is raised."""
+
+    def __init__(self) -> None:
+        self._queue: queue.SimpleQueue[tuple[int, bytes] | threading.Event] = queue.SimpleQueue()
+        self._errors: dict[int, OSError] = {}
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+
+    def write(self, fd: int, data: bytes) -> None:
+        """Queues data to be written at fd's position (after everything queued for it before)."""
+        if self._thread is None:
+            with self._lock:
+                if self._thread is None:  # the thread takes the policy of the one that starts it
+                    self._thread = threading.Thread(target=self._run, name="vrx-write-behind", daemon=True)
+                    self._thread.start()
+        self._queue.put((fd, data))
+
+    def wait(self, fd: int, timeout_s: float | None = None) -> bool:
+        """True once everything queued so far is written, False if timeout_s passed first (fd must then stay open:
+        its bytes are still to come); raises the first OSError a write to fd met (the bytes queued for fd after
+        it were dropped: they would have landed out of place)."""
+        if self._thread is not None:
+            written = threading.Event()
+            self._queue.put(written)
+            if not written.wait(timeout_s):
+                return False
+        error = self._errors.pop(fd, None)
+        if error is not None:
+            raise error
+        return True
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if isinstance(item, threading.Event):
+                item.set()
+                continue
+            fd, data = item
+            if fd in self._errors:
+                continue
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(fd, view) :]
+            except OSError as exc:
+                self._errors[fd] = exc
+
+
+# The recorder's: one thread for every episode file of the process.
+WRITE_BEHIND = WriteBehind()

@@ -22,7 +22,11 @@ Why it is shaped like this:
   read the file again to learn it.
 * Crash safety comes from closing a chunk every ``flush_interval_ticks`` ticks and handing it to the OS.
   The OS page cache survives a SIGKILL of the process, so a killed worker loses at most the chunk in
-  progress (0.5 s at the default of 50 ticks at 100 Hz) and readers recover every earlier chunk. An fsync
+  progress (0.5 s at the default of 50 ticks at 100 Hz) and readers recover every earlier chunk. The chunks
+  reach the OS through one write-behind thread (``files.WRITE_BEHIND``), milliseconds behind: a write can wait
+  in the kernel for seconds while the file system's journal commits, and a real-time tick thread that wrote
+  them itself was seen blocked 2-3 s with all its sessions; a disk stalled that long at a SIGKILL takes what it
+  held back too. ``close()`` and ``abort()`` wait for the file's writes before its fsync and its close. An fsync
   per chunk would only add power-loss safety at a cost the hot path cannot pay; the file is fsynced in
   ``close()``. Not after its header part: a file that holds nothing else has nothing a power loss could take,
   and that fsync at every episode start waited for the file system's journal (up to 0.8 s at 40 operators),
@@ -60,7 +64,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
-from vrx_sim.files import fsync_fd, write_through
+from vrx_sim.files import WRITE_BEHIND, fsync_fd, write_through
 from vrx_sim.protowire import as_uint8
 from vrx_sim.recording import ticks
 
@@ -214,30 +218,47 @@ def _model_prefix(model_mjb_zst: bytes, model_xml: str) -> _ModelPrefix:
     return prefix
 
 
+# How long abort() waits for the write-behind thread, and the handles it left open when that ran out.
+ABORT_WAIT_S = 10.0
+_UNWRITTEN: list[IO[bytes]] = []
+
+
 class _HashingFile:
     """The episode file as the mcap writer and the chunk writer see it: what they write also updates the file's
-    running sha256 (hashlib releases the GIL on blocks this size; ~0.1 ms per chunk)."""
+    running sha256 (hashlib releases the GIL on blocks this size; ~0.1 ms per chunk), and goes to the file through
+    the write-behind thread (files.WRITE_BEHIND), so that the tick thread that closes a chunk never waits on the
+    disk; `wait` is where the file meets it (before the closing fsync). Its position is counted here."""
 
     def __init__(self, raw: IO[bytes], digest: hashlib._Hash) -> None:
+        raw.flush()
         self._raw = raw
+        self._fd = raw.fileno()
+        self._position = raw.tell()
         self._digest = digest
 
     def write(self, data: bytes | bytearray | memoryview) -> int:
         self._digest.update(data)
-        return self._raw.write(data)
+        WRITE_BEHIND.write(self._fd, bytes(data))
+        self._position += len(data)
+        return len(data)
 
     def tell(self) -> int:
-        return self._raw.tell()
+        return self._position
 
     def flush(self) -> None:
-        self._raw.flush()
+        """Nothing to do: what was written is on its way to the OS already (`wait` waits until it is there)."""
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """True once everything written is in the OS's hands, False if timeout_s passed first; raises the error
+        a write met."""
+        return WRITE_BEHIND.wait(self._fd, timeout_s)
 
     def fileno(self) -> int:
-        return self._raw.fileno()
+        return self._fd
 
     def digest(self) -> tuple[str, int]:
         """(sha256 hex, size) of everything written."""
-        return self._digest.hexdigest(), self._raw.tell()
+        return self._digest.hexdigest(), self._position
 
 
 class _Chunk:
@@ -365,6 +386,9 @@ class TrajectoryWriter:
         except BaseException:
             # Nothing was recorded yet: remove the stub so that a retry can create the file again.
             self._closed = True
+            if hasattr(self, "_file"):
+                with contextlib.suppress(OSError):
+                    self._file.wait()
             self._raw.close()
             self.path.unlink(missing_ok=True)
             raise
@@ -504,7 +528,6 @@ class TrajectoryWriter:
                       rows.astype("<u8").tobytes())  # fmt: skip
             at += 9 + _MESSAGE_INDEX_FIELDS + n
         self._file.write(b"".join(parts))
-        self._file.flush()
         self._indexes.chunk_indexes.append(
             ChunkIndex(
                 message_start_time=start,
@@ -540,7 +563,7 @@ class TrajectoryWriter:
             self._close_chunk()
             self._writer.add_metadata(trajectory.METADATA_OUTCOME, outcome.to_metadata())
             self._writer.finish()  # type: ignore[no-untyped-call]
-            self._file.flush()
+            self._file.wait()
             if durable:
                 fsync_fd(self._file.fileno(), self.path)
             self.digest = self._file.digest()
@@ -556,12 +579,20 @@ class TrajectoryWriter:
         if self._closed:
             return
         self._closed = True
+        written = False
         try:
             self._close_chunk()
+            # The handle closes after the writes queued for it: closed before, its number could be another file's
+            # when they land. Bounded, since an abort may come at interpreter shutdown, with no thread to write;
+            # the handle then stays open for the bytes still to come.
+            written = self._file.wait(ABORT_WAIT_S)
         except (OSError, ValueError):
-            pass
+            written = True
         finally:
-            self._raw.close()
+            if written:
+                self._raw.close()
+            else:
+                _UNWRITTEN.append(self._raw)
 
     def __enter__(self) -> TrajectoryWriter:
         return self
