@@ -218,7 +218,8 @@ def _model_prefix(model_mjb_zst: bytes, model_xml: str) -> _ModelPrefix:
     return prefix
 
 
-# How long abort() waits for the write-behind thread, and the handles it left open when that ran out.
+# How long closing a handle waits for the write-behind thread (TrajectoryWriter._release), and the handles left
+# open when that ran out.
 ABORT_WAIT_S = 10.0
 _UNWRITTEN: list[IO[bytes]] = []
 
@@ -235,11 +236,13 @@ class _HashingFile:
         self._fd = raw.fileno()
         self._position = raw.tell()
         self._digest = digest
+        self._unwaited = False  # written since the last wait
 
     def write(self, data: bytes | bytearray | memoryview) -> int:
         self._digest.update(data)
         WRITE_BEHIND.write(self._fd, bytes(data))
         self._position += len(data)
+        self._unwaited = True
         return len(data)
 
     def tell(self) -> int:
@@ -249,9 +252,13 @@ class _HashingFile:
         """Nothing to do: what was written is on its way to the OS already (`wait` waits until it is there)."""
 
     def wait(self, timeout_s: float | None = None) -> bool:
-        """True once everything written is in the OS's hands, False if timeout_s passed first; raises the error
-        a write met."""
-        return WRITE_BEHIND.wait(self._fd, timeout_s)
+        """True once everything written is in the OS's hands (at once where nothing was written since the last
+        wait), False if timeout_s passed first; raises the error a write met."""
+        if self._unwaited:
+            if not WRITE_BEHIND.wait(self._fd, timeout_s):
+                return False
+            self._unwaited = False
+        return True
 
     def fileno(self) -> int:
         return self._fd
@@ -386,10 +393,7 @@ class TrajectoryWriter:
         except BaseException:
             # Nothing was recorded yet: remove the stub so that a retry can create the file again.
             self._closed = True
-            if hasattr(self, "_file"):
-                with contextlib.suppress(OSError):
-                    self._file.wait()
-            self._raw.close()
+            self._release()
             self.path.unlink(missing_ok=True)
             raise
 
@@ -568,7 +572,7 @@ class TrajectoryWriter:
                 fsync_fd(self._file.fileno(), self.path)
             self.digest = self._file.digest()
         finally:
-            self._raw.close()
+            self._release()
 
     def abort(self) -> None:
         """Stops without outcome or summary: the file reads back as interrupted (``truncated``, no outcome).
@@ -579,20 +583,26 @@ class TrajectoryWriter:
         if self._closed:
             return
         self._closed = True
-        written = False
         try:
             self._close_chunk()
-            # The handle closes after the writes queued for it: closed before, its number could be another file's
-            # when they land. Bounded, since an abort may come at interpreter shutdown, with no thread to write;
-            # the handle then stays open for the bytes still to come.
-            written = self._file.wait(ABORT_WAIT_S)
         except (OSError, ValueError):
-            written = True
+            pass
         finally:
-            if written:
-                self._raw.close()
-            else:
-                _UNWRITTEN.append(self._raw)
+            self._release()
+
+    def _release(self) -> None:
+        """Closes the handle once the writes queued for it have landed: closed before, its number could be another
+        file's when they do. Bounded (ABORT_WAIT_S), since an abort may come at interpreter shutdown, with no
+        thread to write: the handle then stays open for the bytes still to come. A failed write is not raised
+        here (close() raised it already, abort() swallows it)."""
+        written = True
+        if hasattr(self, "_file"):  # a writer that failed before its file was set up has queued nothing
+            with contextlib.suppress(OSError):
+                written = self._file.wait(ABORT_WAIT_S)
+        if written:
+            self._raw.close()
+        else:
+            _UNWRITTEN.append(self._raw)
 
     def __enter__(self) -> TrajectoryWriter:
         return self

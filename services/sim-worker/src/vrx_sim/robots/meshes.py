@@ -78,11 +78,10 @@ def visual_meshes(spec: mujoco.MjSpec) -> list[mujoco.MjsMesh]:
     return [mesh for mesh in spec.meshes if visual.get(mesh.name, False)]
 
 
-def lighten_visual_meshes(spec: mujoco.MjSpec, max_faces: int, where: str) -> int:
+def lighten_visual_meshes(spec: mujoco.MjSpec, max_faces: int, where: str) -> None:
     """Decimates every visual mesh of the spec (`visual_meshes`) read from an STL file to at most about
     max_faces triangles, in place (the mesh's file becomes its vertices and faces; its scale and frame
-    stay). Returns how many meshes it decimated; where names the robot in errors."""
-    done = 0
+    stay); where names the robot in errors."""
     for mesh in visual_meshes(spec):
         if not mesh.file.lower().endswith(".stl"):
             continue
@@ -96,5 +95,3 @@ def lighten_visual_meshes(spec: mujoco.MjSpec, max_faces: int, where: str) -> in
         mesh.file = ""
         mesh.uservert = vertices.ravel().tolist()
         mesh.userface = faces.ravel().tolist()
-        done += 1
-    return done

@@ -230,7 +230,9 @@ class WorkerRuntime:
         # The ends of closing episode files (their fsync, the spool commit), apart from the preparation thread: an
         # fsync waits for the file system's journal, which another file's writes can hold for most of a second (40
         # operators through the gateway: 21 fsyncs of 0.3-0.8 s in four runs), and opens and starts queued behind.
-        self._closer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-close", initializer=self._prep_policy)
+        priority = self.worker_settings.realtime_priority
+        closing_policy = functools.partial(cpu.helper_thread, priority, "the closing thread")
+        self._closer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrx-close", initializer=closing_policy)
         # Zenoh calls for the sending thread (puts, undeclares), one list per tick in the order the tick thread made
         # them; None stops it. _batch collects the current tick's (tick thread only).
         self._outgoing: queue.SimpleQueue[list[Callable[[], object]] | None] = queue.SimpleQueue()
