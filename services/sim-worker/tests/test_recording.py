@@ -33,6 +33,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import trajectory
 from vrx_schemas.trajectory import EpisodeHeader, EpisodeOutcome
+from vrx_sim.files import WRITE_BEHIND
 from vrx_sim.recording import Trajectory, TrajectoryError, TrajectoryWriter, read_summary, read_trajectory
 from vrx_sim.recording import writer as recording_writer
 from vrx_sim.recording.ticks import sim_arrays
@@ -462,10 +463,47 @@ def test_close_without_fsync_still_leaves_a_complete_file(tmp_path: Path) -> Non
     assert not traj.truncated and traj.outcome == OUTCOME and len(traj) == 60
 
 
+def test_end_hands_the_last_bytes_over_without_waiting_on_the_disk_and_settle_waits(tmp_path: Path) -> None:
+    """end() (the tick thread's part) returns while the kernel holds the writes up, the file's digest known;
+    settle() (the closing thread's) returns once the file is complete, and comes once."""
+    fifo = tmp_path / "slow-disk"
+    os.mkfifo(fifo)
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+    fd = os.open(fifo, os.O_WRONLY)  # a pipe's writer waits in the kernel once its buffer (64 kB) is full
+    path = tmp_path / "held.mcap"
+    rng = np.random.default_rng(4)
+    try:
+        writer = TrajectoryWriter(path, HEADER, MODEL_MJB_ZST, MODEL_XML, flush_interval_ticks=7)
+        for t in range(30):
+            writer.write_tick(T0_NS + t, *make_tick(t, rng), None)
+        WRITE_BEHIND.write(fd, b"x" * 200_000)  # what comes after waits behind a write the kernel holds
+        start = time.monotonic()
+        writer.end(OUTCOME)
+        assert time.monotonic() - start < 0.5 and writer.digest is not None
+        assert read_trajectory(path).truncated  # its last bytes are not written yet
+        os.set_blocking(reader, True)
+        got = 0
+        while got < 200_000:
+            got += len(os.read(reader, 1 << 16))
+        writer.settle(durable=False)
+        data = path.read_bytes()
+        assert writer.digest == (hashlib.sha256(data).hexdigest(), len(data))
+        traj = read_trajectory(path)
+        assert not traj.truncated and traj.outcome == OUTCOME and len(traj) == 30
+        with pytest.raises(RuntimeError, match="once, after end"):
+            writer.settle()
+    finally:
+        os.close(fd)
+        os.close(reader)
+
+
 def test_header_part_is_on_disk_before_the_first_tick(tmp_path: Path) -> None:
+    """The header goes out first, through the same in-order write-behind queue as every chunk after it: a file
+    whose ticks reached the disk holds its header."""
     path = tmp_path / "fresh.mcap"
     writer = TrajectoryWriter(path, HEADER, MODEL_MJB_ZST, MODEL_XML)
     try:
+        assert WRITE_BEHIND.wait(writer._raw.fileno(), timeout_s=10.0)  # what the write-behind thread holds landed
         traj = read_trajectory(path)  # read while the writer is open, as after a crash
         assert traj.header == HEADER and traj.model_mjb == MODEL_MJB and len(traj) == 0
         assert traj.qpos.shape == (0, 0) and traj.truncated

@@ -596,11 +596,11 @@ def test_a_finisher_commits_the_closed_file_later_and_the_upload_reads_only_its_
     outcome = session.end_episode("ended", "test over")
     path = session.path
     assert path is not None and len(later) == 1
-    traj = read_trajectory(path)  # complete already: outcome, summary and footer are written
-    assert not traj.truncated and traj.outcome == outcome
-    assert not list(spool.ready_dir.iterdir())  # not handed over before its fsync ran
+    assert not list(spool.ready_dir.iterdir())  # not handed over before its last writes and its fsync ran
     later.pop()()
     assert not path.exists() and (spool.ready_dir / path.name).exists()
+    traj = read_trajectory(spool.ready_dir / path.name)  # outcome, summary and footer written
+    assert not traj.truncated and traj.outcome == outcome
 
     store = TrajectoryStore.from_url((tmp_path / "objects").as_uri())
     registry = LocalRegistry(tmp_path / "registry.sqlite")

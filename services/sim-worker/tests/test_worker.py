@@ -28,6 +28,7 @@ import zenoh
 from vrx.v1 import episode_pb2, input_pb2, state_pb2, worker_pb2
 from vrx_schemas import keys
 from vrx_sim.collect import scripted_operator
+from vrx_sim.files import WRITE_BEHIND
 from vrx_sim.recording import read_trajectory
 from vrx_sim.session import SimSession, TickResult
 from vrx_sim.settings import SimWorkerSettings
@@ -844,6 +845,50 @@ def test_a_file_closing_held_up_by_the_disk_holds_up_no_open_nor_start(make_work
     assert traj.outcome is not None and not traj.truncated
 
 
+def test_an_episode_ending_while_the_disk_holds_its_writes_up_holds_up_no_tick(
+    make_worker: Callable[..., Worker], tmp_path: Path
+) -> None:
+    """An episode's last writes (outcome, summary, footer) are waited for on the closing thread: the tick thread
+    that ended it answers the end and goes on ticking the other sessions while the kernel holds the writes up."""
+    worker = make_worker(capacity=2)
+    fifo = tmp_path / "slow-disk"
+    os.mkfifo(fifo)
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+    fd = os.open(fifo, os.O_WRONLY)  # a pipe's writer waits in the kernel once its buffer (64 kB) is full
+    held = 200_000
+
+    def read_all() -> None:
+        os.set_blocking(reader, True)
+        got = 0
+        while got < held:
+            got += len(os.read(reader, 1 << 16))
+
+    release = threading.Thread(target=read_all, daemon=True)
+    try:
+        with worker.client() as first, worker.client() as second:
+            for client, seed in ((first, 2), (second, 4)):
+                reply = client.start("push", seed=seed)
+                assert reply.ok, reply.error
+                wait_for("the episode's first state", lambda c=client: c.latest_state() is not None)
+            WRITE_BEHIND.write(fd, b"x" * held)  # the recorder's writes now queue behind one the kernel holds
+            reply = first.end()
+            assert reply.ok, reply.error
+            ticks = worker.runtime.stats().ticks
+            wait_for("the other session's ticks", lambda: worker.runtime.stats().ticks > ticks + 50, timeout_s=5.0)
+            (path,) = worker.data_dir.glob("push_controller_000002_*.mcap")
+            assert read_trajectory(path).truncated  # its last bytes still wait behind the held-up write
+            release.start()
+            wait_for("the file's last bytes", lambda: not release.is_alive() and not read_trajectory(path).truncated)
+            traj = read_trajectory(path)
+            assert traj.outcome is not None and traj.outcome.status == "ended"
+    finally:
+        if not release.is_alive() and not release.ident:
+            release.start()
+        release.join(timeout=10.0)
+        os.close(fd)
+        os.close(reader)
+
+
 @pytest.mark.parametrize("tick_group", [5, 1])
 def test_a_frame_pump_plays_recorded_inputs_for_headsets_end_to_end(
     make_worker: Callable[..., Worker], tick_group: int
@@ -1221,9 +1266,9 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 others = [_policy_of(tid) for tid in threads if tid not in zenoh_threads]
                 assert (os.SCHED_BATCH, 0) in others  # the main thread (and without real-time, every helper)
                 fifo = sorted(prio for policy, prio in others if policy == getattr(os, "SCHED_FIFO", None))
-                # real-time: the tick thread and, just below it, the preparation, sending, upload and write-behind
-                # threads (the last started by the preparation thread's first recording, with its policy; and
-                # with real-time Zenoh, the threads Zenoh starts for a session, named after their parent: "python")
+                # real-time: the tick thread and, just below it, the preparation, sending, upload, logging and
+                # write-behind threads (the last started by the preparation thread's first recording, with its policy;
+                # and with real-time Zenoh, the threads Zenoh starts for a session, named after their parent: "python")
                 # The ticks: one thread a core the worker may use, each held on its own (one, on any, for one core)
                 fifo_policy = getattr(os, "SCHED_FIFO", None)
                 cores = sorted(os.sched_getaffinity(proc.pid))
@@ -1232,7 +1277,7 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 assert len(tickers) == len(ticks)
                 if len(tickers) > 1:
                     assert sorted(os.sched_getaffinity(tid).pop() for tid in tickers) == cores
-                helpers = [int(priority) - 1] * 4 if priority != "0" else []
+                helpers = [int(priority) - 1] * 5 if priority != "0" else []
                 if zenoh_policy[0] == getattr(os, "SCHED_FIFO", None):
                     helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - len(ticks))
                 assert fifo == [*helpers, *ticks]

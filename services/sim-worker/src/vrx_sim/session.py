@@ -6,6 +6,7 @@ runs in real time behind Zenoh, as fast as possible in `vrobotix collect`, and u
 
 from __future__ import annotations
 
+import logging
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -22,13 +23,15 @@ from vrx_sim.control.ik import IKProblem, IKSolver, solve_many
 from vrx_sim.control.inputs import InputGate
 from vrx_sim.control.mapping import Actuators, ControlConfig, ControlMapping
 from vrx_sim.errors import ConfigurationError, InputRejected, PhysicsError, attempt
-from vrx_sim.files import FileDigest, fsync_path
+from vrx_sim.files import FileDigest
 from vrx_sim.physics import CheckedStepper, clear_warnings
 from vrx_sim.protowire import as_uint8
 from vrx_sim.recording import TrajectoryWriter
 from vrx_sim.recording.ticks import sim_arrays
 from vrx_sim.tasks.base import TaskStep
 from vrx_sim.world import World
+
+log = logging.getLogger("vrx_sim.session")
 
 SUCCESS_HOLD_S = 0.5  # the success condition must hold this long: a cube sliding through the zone is no success
 
@@ -285,21 +288,32 @@ class SimSession:
             status, episode_pb2.EVENT_KIND_ENDED
         )
         self._event(kind, reason)
-        if self.writer is not None:
-            self.writer.close(self.outcome, durable=self.finisher is None)
-            digest = self.writer.digest
-            self.writer = None
-            if self.finisher is None:
-                self._closed(digest=digest)
-            else:
-                path = self.path
-                assert path is not None
+        writer, self.writer = self.writer, None
+        finisher = self.finisher
+        if writer is None:
+            pass
+        elif finisher is None:
+            writer.close(self.outcome)
+            self._closed(digest=writer.digest)
+        else:
+            # The file's last bytes are handed over; the wait for them (seconds, when the disk's journal stalls),
+            # the fsync and the commit are the finisher's (the worker's closing thread), not the tick thread's.
+            writer.end(self.outcome)
+            path = self.path
+            assert path is not None
 
-                def finish() -> None:
-                    fsync_path(path)
-                    self._closed(path, digest)
+            def finish() -> None:
+                try:
+                    writer.settle()
+                except OSError:
+                    # What reached the disk is handed over all the same, without the checksum its writer took:
+                    # the uploader reads the file itself (a cut-short file registers as interrupted).
+                    log.exception("writing a trajectory failed", extra={"path": str(path)})
+                    self._closed(path)
+                    return
+                self._closed(path, writer.digest)
 
-                self.finisher(finish)
+            finisher(finish)
         return self.outcome
 
     def abort(self) -> None:

@@ -363,6 +363,7 @@ class TrajectoryWriter:
         self._raw: IO[bytes] = self.path.open("xb")
         self._closed = False
         self.digest: tuple[str, int] | None = None  # (sha256, size) of the file, once closed
+        self._unsettled = False  # ended, its handle still open (see settle)
         try:
             # The file opens with the part every episode of this model shares (magic, header, the model
             # attachments: 3 MB), written as it is (in slices the kernel writes back as they go: see
@@ -555,11 +556,16 @@ class TrajectoryWriter:
             stats.message_count += len(rows)
 
     def close(self, outcome: EpisodeOutcome, durable: bool = True) -> None:
-        """Writes the outcome after the last chunk, then the summary and footer, and makes the file durable
-        (``durable=False`` leaves the fsync to the caller, e.g. off a real-time thread: files.fsync_path).
+        """Writes the outcome after the last chunk, then the summary and footer, and makes the file durable: `end`
+        then `settle`, for a caller that may wait on the disk."""
+        self.end(outcome)
+        self.settle(durable)
 
-        The chunk in progress is closed first so that a file holding the outcome record holds every tick.
-        """
+    def end(self, outcome: EpisodeOutcome) -> None:
+        """Hands the outcome, summary and footer over after the last chunk, without waiting for the disk: the
+        file's digest is known from here on, and the file is complete once `settle` (off a real-time thread, for
+        one) has returned. The chunk in progress is closed first, so that a file holding the outcome record
+        holds every tick."""
         if self._closed:
             raise RuntimeError(f"trajectory {self.path} is already closed")
         self._closed = True
@@ -567,10 +573,22 @@ class TrajectoryWriter:
             self._close_chunk()
             self._writer.add_metadata(trajectory.METADATA_OUTCOME, outcome.to_metadata())
             self._writer.finish()  # type: ignore[no-untyped-call]
+        except BaseException:
+            self._release()
+            raise
+        self.digest = self._file.digest()
+        self._unsettled = True
+
+    def settle(self, durable: bool = True) -> None:
+        """After `end`: waits until every byte of the file is in the OS's hands, fsyncs it (`durable`) and closes
+        the handle; raises the error a write met (the file then lacks what came after it)."""
+        if not self._unsettled:
+            raise RuntimeError(f"trajectory {self.path}: settle() comes once, after end()")
+        self._unsettled = False
+        try:
             self._file.wait()
             if durable:
                 fsync_fd(self._file.fileno(), self.path)
-            self.digest = self._file.digest()
         finally:
             self._release()
 
@@ -618,3 +636,7 @@ class TrajectoryWriter:
         if not getattr(self, "_closed", True):
             with contextlib.suppress(Exception):  # nothing to report to at shutdown; the file reads as interrupted
                 self.abort()
+        elif getattr(self, "_unsettled", False):  # ended, never settled: its handle still waits for its writes
+            self._unsettled = False
+            with contextlib.suppress(Exception):
+                self._release()

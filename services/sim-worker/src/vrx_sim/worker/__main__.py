@@ -53,9 +53,13 @@ def open_zenoh(zenoh_settings: ZenohSettings, worker_settings: WorkerSettings) -
 
 def main() -> int:
     worker_settings = WorkerSettings()
-    logs.configure(worker_settings.log_level)
     if worker_settings.batch_helpers:
         cpu.background_thread()  # before any thread starts: they all inherit it; the tick thread leaves it
+    # The tick thread's records are written by a logging thread (a helper, as the others that take the GIL).
+    tick_priority = worker_settings.realtime_priority
+    logs.configure(
+        worker_settings.log_level, behind=True, setup=lambda: cpu.helper_thread(tick_priority, "the log thread")
+    )
     sim_settings = SimWorkerSettings()
     zenoh_settings = ZenohSettings()
     # Spool first: files a killed predecessor left behind become interrupted trajectories before any session.
