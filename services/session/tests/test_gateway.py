@@ -8,7 +8,9 @@ import contextlib
 import json
 import math
 import struct
+import threading
 import time
+from collections import Counter
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
@@ -20,8 +22,10 @@ from websockets.exceptions import ConnectionClosed
 
 from vrx.v1 import common_pb2, gateway_pb2, input_pb2
 from vrx_session import limits
+from vrx_session.auth import Operator
 from vrx_session.client import GatewayClient, Refused
 from vrx_session.gateway import STATE_QUEUE_LIMIT, Connection, Waker
+from vrx_session.service import Request
 from vrx_session.stack import wait_for
 
 WAIT_S = 30.0
@@ -327,3 +331,56 @@ def test_a_resume_token_of_a_closed_session_gets_a_fresh_session_and_a_forged_on
     assert again is not None and again.session_id != first.session_id and not again.resumed
     assert again.reason == "session gone" and again.worker_id == "gw-resume" and again.task == "push"
     assert any("cannot resume" in e and "not one this service issued" in e for e in errors), errors
+
+
+class _Discard:
+    """A sink for sessions opened straight on the service (no connection behind them)."""
+
+    def push(self, data: bytes, droppable: bool = False) -> None:
+        pass
+
+    def rebind(self, binding: Any) -> None:
+        pass
+
+
+def test_requests_at_the_same_moment_open_side_by_side_and_spread_over_the_workers(
+    service: Any, make_worker: Callable[..., Any]
+) -> None:
+    """Only the choice of a worker is serialized, and the sessions being opened count against their worker: eight
+    requests at once split over two idle workers as eight one after another would (the loads each asked for
+    before any open answered say 0 and 0)."""
+    workers = ("sp-a", "sp-b")
+    for wid in workers:
+        make_worker(service.zenoh_endpoint, wid, capacity=8)
+    svc = service.app.service
+
+    def ready() -> bool:
+        return {ld.worker_id for ld in svc.directory.loads() if "panda/push" in ld.scenes} == set(workers)
+
+    wait_for("both workers with their scene", ready, WAIT_S)
+    together = threading.Barrier(8)
+    opened: list[Any] = []
+    failed: list[BaseException] = []
+
+    def request(k: int) -> None:
+        together.wait(WAIT_S)
+        try:
+            opened.append(
+                svc.open(Operator(f"op-{k}", "operator", f"op-{k}"), Request("panda", "push", 0, ""), _Discard())
+            )
+        except BaseException as exc:  # reported below
+            failed.append(exc)
+
+    threads = [threading.Thread(target=request, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(WAIT_S)
+    try:
+        assert not failed and len(opened) == 8
+        per_worker = Counter(b.worker_id for b in opened)
+        assert sorted(per_worker.values()) in ([4, 4], [3, 5]), per_worker  # all eight on one without reservations
+        assert not svc.reservations.pending(svc.reservations.clock())  # every open answered: nothing in flight
+    finally:
+        for binding in opened:
+            svc.detach(binding, close_on_worker=True)

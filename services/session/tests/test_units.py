@@ -14,7 +14,7 @@ import zenoh
 from vrx.v1 import common_pb2, episode_pb2, gateway_pb2, input_pb2, state_pb2, worker_pb2
 from vrx_schemas import keys
 from vrx_session import envelope, limits
-from vrx_session.assign import NoWorker, rank_workers
+from vrx_session.assign import NoWorker, Reservations, rank_workers
 from vrx_session.auth import Operator
 from vrx_session.service import Binding, Request
 from vrx_session.settings import SessionSettings
@@ -191,3 +191,27 @@ def test_a_binding_detached_while_inputs_are_put_undeclares_its_publisher_and_re
                 raw.put(b"x")  # undeclared
     finally:
         z.close()  # type: ignore[no-untyped-call]
+
+
+def test_sessions_being_opened_count_against_their_worker_in_the_ranking() -> None:
+    loads = [load("a", 0), load("b", 1)]
+    assert rank_workers(loads, "panda", "push") == ["a", "b"]
+    assert rank_workers(loads, "panda", "push", pending={"a": 2}) == ["b", "a"]
+    with pytest.raises(NoWorker, match="1 full"):
+        rank_workers([load("a", 1, capacity=2)], "panda", "push", pending={"a": 1})
+
+
+def test_a_reservation_counts_until_loads_asked_for_after_its_worker_answered() -> None:
+    now = [10.0]
+    taken = Reservations(clock=lambda: now[0])
+    first, second = taken.reserve("a"), taken.reserve("b")
+    assert taken.pending(9.0) == {"a": 1, "b": 1}  # in flight: no load counts them yet
+    now[0] = 11.0
+    taken.answered(first)  # a holds it from 11 s on
+    assert taken.pending(10.5) == {"a": 1, "b": 1}  # loads asked before a answered may not hold it
+    assert taken.pending(11.5) == {"b": 1}  # loads asked after it do
+    taken.cancel(second)  # b refused: it holds nothing
+    assert taken.pending(0.0) == {"a": 1}
+    now[0] = 11.0 + Reservations.KEEP_S + 1
+    taken.answered(taken.reserve("c"))  # answering forgets the answered ones long past
+    assert taken.pending(0.0) == {"c": 1}

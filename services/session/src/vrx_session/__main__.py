@@ -43,7 +43,7 @@ async def serve(settings: SessionSettings) -> None:
 
 def main() -> int:
     settings = SessionSettings()
-    logs.configure(settings.log_level)
+    logs.configure(settings.log_level, behind=True)  # the event loop never waits on stderr
     try:
         asyncio.run(serve(settings))
     except RuntimeError as exc:

@@ -4,14 +4,19 @@ queryables), and the choice of a worker for a session request.
 rank_workers is pure: from WorkerLoad answers it orders the workers a session may go to (least loaded first,
 scenes already compiled before those that would compile on demand, workers whose ticks leave little of each
 second after the others; full and draining workers are left out) or raises NoWorker saying why none fits.
-WorkerDirectory is the thin Zenoh adapter around it.
+Reservations counts the sessions being opened that a load answer may not hold yet, so that requests assigned at
+the same moment (40 operators connecting at once) spread as if they had come one after another without waiting
+for each other. WorkerDirectory is the thin Zenoh adapter around it.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import threading
-from collections.abc import Callable, Iterable
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import zenoh
@@ -34,9 +39,15 @@ class NoWorker(Exception):
 
 
 def rank_workers(
-    loads: Iterable[worker_pb2.WorkerLoad], robot: str, task: str, exclude: Iterable[str] = ()
+    loads: Iterable[worker_pb2.WorkerLoad],
+    robot: str,
+    task: str,
+    exclude: Iterable[str] = (),
+    pending: Mapping[str, int] | None = None,
 ) -> list[str]:
-    """Worker ids that can host a (robot, task) session, best first."""
+    """Worker ids that can host a (robot, task) session, best first; `pending`: sessions each worker is taking
+    that its load does not count yet (Reservations.pending)."""
+    more = pending or {}
     scene = f"{robot}/{task}"
     skip = set(exclude)
     fits: list[tuple[bool, bool, float, float, int, str]] = []
@@ -49,18 +60,58 @@ def rank_workers(
         if ld.draining:
             draining += 1
             continue
-        if ld.capacity and ld.sessions >= ld.capacity:
+        sessions = ld.sessions + more.get(ld.worker_id, 0)
+        if ld.capacity and sessions >= ld.capacity:
             full += 1
             continue
         compiled = scene in ld.scenes
         saturated = ld.tick_busy_pct >= SATURATED_BUSY_PCT
-        fill = ld.sessions / max(ld.capacity, 1)
-        fits.append((not compiled, saturated, fill, ld.tick_busy_pct, ld.sessions, ld.worker_id))
+        fill = sessions / max(ld.capacity, 1)
+        fits.append((not compiled, saturated, fill, ld.tick_busy_pct, sessions, ld.worker_id))
     if not fits:
         if not seen:
             raise NoWorker("no sim-worker is running: start one (python -m vrx_sim.worker or vrobotix up)")
         raise NoWorker(f"no sim-worker can take a session: {full} full, {draining} draining of {seen}; try later")
     return [wid for *_rest, wid in sorted(fits)]
+
+
+class Reservations:
+    """Sessions being opened on each worker. A reservation counts against its worker until the loads a ranking
+    uses were asked for after the worker answered the open: a load asked for before that may not hold it yet.
+    Thread-safe; the clock is monotonic seconds."""
+
+    KEEP_S = 60.0  # answered reservations older than this are forgotten (no load query waits that long)
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self._lock = threading.Lock()
+        self._ids = itertools.count()
+        self._taken: dict[int, tuple[str, float | None]] = {}  # id -> (worker, when it answered; None: not yet)
+
+    def reserve(self, worker_id: str) -> int:
+        with self._lock:
+            rid = next(self._ids)
+            self._taken[rid] = (worker_id, None)
+            return rid
+
+    def answered(self, rid: int) -> None:
+        """The worker took the session: loads asked for from now on count it."""
+        now = self.clock()
+        with self._lock:
+            worker_id, _ = self._taken[rid]
+            self._taken[rid] = (worker_id, now)
+            for old in [r for r, (_, at) in self._taken.items() if at is not None and at < now - self.KEEP_S]:
+                del self._taken[old]
+
+    def cancel(self, rid: int) -> None:
+        """The worker refused the session (or never answered): it holds nothing."""
+        with self._lock:
+            self._taken.pop(rid, None)
+
+    def pending(self, loads_asked_at: float) -> Counter[str]:
+        """Per worker, the sessions that loads asked for at `loads_asked_at` may not count."""
+        with self._lock:
+            return Counter(w for w, at in self._taken.values() if at is None or at >= loads_asked_at)
 
 
 class WorkerDirectory:

@@ -3,8 +3,10 @@
 For each session bound to a client (a Sink: the gateway's connection, anything with push/rebind) the service
 holds the Zenoh entities that bridge it: subscribers on the session's state and events (forwarded to the sink as
 ServerMessage bytes, unparsed) and a publisher of its inputs. Requests are assigned to the least-loaded live
-worker (assign.rank_workers); when a worker's liveliness token goes, every session bound on it is told
-(Notice WORKER_LOST) and moved to a fresh session on another worker (SessionAssigned, reason 'worker lost').
+worker (assign.rank_workers, counting the sessions other requests are opening meanwhile: assign.Reservations;
+only the choice is serialized, each request then opens on its worker without waiting for the others); when a
+worker's liveliness token goes, every session bound on it is told (Notice WORKER_LOST) and moved to a fresh
+session on another worker (SessionAssigned, reason 'worker lost').
 
 A client that reconnects presents its resume token (resume.py): the session goes on when its worker still
 hosts it (the worker's control queryable answers), else a fresh session is opened for the same request. The
@@ -29,7 +31,7 @@ import zenoh
 from vrx.v1 import episode_pb2, gateway_pb2
 from vrx_schemas import keys
 from vrx_session import envelope
-from vrx_session.assign import NoWorker, WorkerDirectory, rank_workers
+from vrx_session.assign import NoWorker, Reservations, WorkerDirectory, rank_workers
 from vrx_session.auth import Operator, TokenRefused, TokenVerifier
 from vrx_session.metrics import Metrics
 from vrx_session.reporting import ApiReporter
@@ -141,6 +143,7 @@ class SessionService:
         self.bindings: dict[str, Binding] = {}
         self._lock = threading.Lock()
         self._assign_lock = threading.Lock()
+        self.reservations = Reservations()
         self._moves = ThreadPoolExecutor(max_workers=4, thread_name_prefix="vrx-reassign")
         self.reporter: ApiReporter | None = None
         if settings.auth_url:  # the API that checks tokens also keeps the live view of sessions and workers
@@ -239,34 +242,47 @@ class SessionService:
         request.check()
         session_id = uuid.uuid4().hex[:20]
         errors: list[str] = []
-        with self._assign_lock:
+        asked_at = self.reservations.clock()
+        loads = self.directory.loads()
+        with self._assign_lock:  # the choice alone: concurrent requests then open on their workers side by side
             try:
-                candidates = rank_workers(self.directory.loads(), request.robot, request.task, exclude)
+                candidates = rank_workers(
+                    loads, request.robot, request.task, exclude, self.reservations.pending(asked_at)
+                )
             except NoWorker as exc:
                 self.metrics.refusals.labels("no_worker").inc()
                 raise SessionRefused(str(exc)) from None
-            for worker_id in candidates:
+            reserved = self.reservations.reserve(candidates[0])
+        for i, worker_id in enumerate(candidates):
+            if i:
+                reserved = self.reservations.reserve(worker_id)
+            try:
                 binding = self._bind(session_id, worker_id, operator, request, sink)
                 reply = self.directory.open_session(worker_id, session_id, operator.id)
-                if reply.ok:
-                    self._await_routable(session_id)
-                    self._register(binding)
-                    self.metrics.assignments.labels(kind).inc()
-                    if self.reporter is not None:
-                        self.reporter.session_opened(session_id, operator.id, request.campaign_id, worker_id)
-                    log.info(
-                        "session assigned",
-                        extra={
-                            "session_id": session_id,
-                            "worker_id": worker_id,
-                            "operator_id": operator.id,
-                            "task": request.task,
-                            "kind": kind,
-                        },
-                    )
-                    return binding
-                self.detach(binding)
-                errors.append(f"{worker_id}: {reply.error}")
+            except BaseException:
+                self.reservations.cancel(reserved)
+                raise
+            if reply.ok:
+                self.reservations.answered(reserved)
+                self._await_routable(session_id)
+                self._register(binding)
+                self.metrics.assignments.labels(kind).inc()
+                if self.reporter is not None:
+                    self.reporter.session_opened(session_id, operator.id, request.campaign_id, worker_id)
+                log.info(
+                    "session assigned",
+                    extra={
+                        "session_id": session_id,
+                        "worker_id": worker_id,
+                        "operator_id": operator.id,
+                        "task": request.task,
+                        "kind": kind,
+                    },
+                )
+                return binding
+            self.reservations.cancel(reserved)
+            self.detach(binding)
+            errors.append(f"{worker_id}: {reply.error}")
         self.metrics.refusals.labels("no_worker").inc()
         raise SessionRefused("no sim-worker took the session: " + "; ".join(errors))
 
