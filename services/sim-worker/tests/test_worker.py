@@ -159,6 +159,26 @@ def test_scheduler_reports_the_share_of_tick_time_its_thread_ran() -> None:
     assert st.oncpu_pct == pytest.approx(50.0, abs=1.0) and st.busy_pct == pytest.approx(80.0, abs=1.0)
 
 
+def test_scheduler_keeps_each_long_tick_with_how_much_of_it_the_thread_ran() -> None:
+    clock = FakeClock()
+    cpu = [0]
+    sched = DeadlineScheduler(
+        period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep, cpu_clock=lambda: cpu[0], long_tick_s=0.02
+    )
+    ran = 0
+
+    def tick(info: TickInfo) -> None:
+        nonlocal ran
+        ran += 1
+        wall, work = {30: (66_000_000, 3_000_000), 60: (25_000_000, 25_000_000)}.get(info.index, (4_000_000, 4_000_000))
+        clock.now += wall  # tick 30 waits 63 ms (blocked, or preempted), tick 60 computes for 25 ms
+        cpu[0] += work
+
+    sched.run(tick, lambda: ran >= 100)
+    assert [(t.index, t.busy_ms, t.oncpu_ms) for t in sched.long_ticks] == [(30, 66.0, 3.0), (60, 25.0, 25.0)]
+    assert sched.long_ticks[0].late_ms == 0.0 and sched.long_ticks[1].late_ms == 0.0  # the catching up: short ticks
+
+
 def test_idle_ticks_do_not_catch_up_and_are_never_late() -> None:
     clock = FakeClock()
     sched = DeadlineScheduler(period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep)

@@ -37,6 +37,7 @@ and stops the tick thread; wait() returns once that is done.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import gc
 import logging
@@ -629,6 +630,9 @@ class WorkerRuntime:
         self._flush_sends()
         if info.index % self._stats_every == 0 and info.index and self._ticking:
             log.info("tick stats", extra={"sessions": len(self._ticking), **self.scheduler.stats().to_json()})
+        if self.scheduler.long_ticks:  # those before this one: what made a tick long is then in the logs
+            long, self.scheduler.long_ticks = self.scheduler.long_ticks, []
+            log.warning("long ticks", extra={"ticks": [dataclasses.asdict(t) for t in long]})
 
     def _tick_group(self, group: list[HostedSession], flush_midway: bool) -> None:
         """Inputs, `advance_many` and each session's end of tick (recording, state) for a group of sessions."""

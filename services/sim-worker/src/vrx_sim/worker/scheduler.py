@@ -90,6 +90,18 @@ class SchedulerStats:
 _YIELD_CPU: Callable[[], None] = getattr(os, "sched_yield", lambda: time.sleep(0))  # releases the GIL either way
 
 
+@dataclass(frozen=True)
+class LongTick:
+    """A tick that took longer than the scheduler's `long_tick_s`: its own duration and how much of it the tick
+    thread ran (near all of it: its own work was slow; much less: it waited, preempted, for the GIL or in the
+    kernel)."""
+
+    index: int
+    late_ms: float  # how long after its deadline it started
+    busy_ms: float
+    oncpu_ms: float
+
+
 class DeadlineScheduler:
     def __init__(
         self,
@@ -103,6 +115,7 @@ class DeadlineScheduler:
         spin: bool = False,
         yield_cpu: Callable[[], None] = _YIELD_CPU,
         phase: float | None = None,
+        long_tick_s: float = 0.02,
     ) -> None:
         if period_s <= 0:
             raise ValueError(f"period must be positive, not {period_s}")
@@ -115,6 +128,8 @@ class DeadlineScheduler:
         self.sleep = sleep
         self.cpu_clock = cpu_clock
         self.rate_window_ns = round(rate_window_s * NS_PER_S)
+        self.long_tick_ns = round(long_tick_s * NS_PER_S)
+        self.long_ticks: list[LongTick] = []  # the ticks over long_tick_s, for the caller to report and clear
         # Between working ticks, yield the CPU in a loop instead of sleeping: on the virtual machines measured
         # here a tick after a pause costs more than back to back, least after yielding (one session every 10 ms:
         # 220 us back to back, 423 yielding, 515 spinning in Python, 562 sleeping; five: 243, 213, 308, 341).
@@ -203,6 +218,9 @@ class DeadlineScheduler:
         cpu = busy if cpu_ns is None else min(cpu_ns, busy)
         self.busy_ns += busy
         self.max_busy_ns = max(self.max_busy_ns, busy)
+        if busy > self.long_tick_ns and len(self.long_ticks) < 64:
+            late = (info.started_ns - info.deadline_ns) / 1e6
+            self.long_ticks.append(LongTick(info.index, round(late, 3), round(busy / 1e6, 3), round(cpu / 1e6, 3)))
         ends = self._busy
         ends.append((now_ns, busy, cpu))
         self._window_busy_ns += busy
