@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from vrx_sim.worker.keepawake import KeepAwake, cpu_quota, lock_path
+from vrx_sim.worker.keepawake import KeepAwake, cpu_quota, kept_cores, lock_path
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "SCHED_IDLE") or not Path("/proc/self/stat").exists(), reason="Linux scheduling and /proc"
@@ -111,6 +111,14 @@ def test_no_cores_no_keepers_and_a_core_out_of_reach_is_refused() -> None:
         timeout=60,
     )
     assert run.returncode == 2 and f"core {beyond} is not one this process may use" in run.stderr
+
+
+def test_the_kept_cores_leave_the_headroom_out_the_same_on_every_worker() -> None:
+    assert kept_cores({3, 1, 0, 2}, 1) == [0, 1, 2]  # the lowest: two workers' keepers meet on the same locks
+    assert kept_cores([1, 0], 0) == [0, 1] and kept_cores([1, 0], 1) == [0]
+    assert kept_cores([0], 1) == [] and kept_cores([0, 1], 5) == []
+    with pytest.raises(ValueError, match="headroom must be 0 or more cores, not -1"):
+        kept_cores([0, 1], -1)
 
 
 def test_a_cgroup_cpu_quota_is_read_from_cgroup_v2_and_v1(tmp_path: Path) -> None:

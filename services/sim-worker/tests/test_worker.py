@@ -1301,10 +1301,11 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 if zenoh_policy[0] == getattr(os, "SCHED_FIFO", None):
                     helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - len(ticks))
                 assert fifo == [*helpers, *ticks]
-            # real-time, it keeps every core it may use awake between ticks: a keeper process each
+            # real-time, it keeps the cores it may use awake between ticks, but one (the host's headroom): a keeper
+            # process each
             keepers = _keepers_of(proc.pid)
             assert sorted(os.sched_getaffinity(k).pop() for k in keepers) == (
-                sorted(os.sched_getaffinity(proc.pid)) if priority != "0" else []
+                sorted(os.sched_getaffinity(proc.pid))[:-1] if priority != "0" else []
             )
             ended = client.end("test over")
             assert ended.ok, ended.error

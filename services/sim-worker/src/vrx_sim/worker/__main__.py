@@ -24,7 +24,7 @@ from vrx_sim.storage import LocalRegistry, Spool, TrajectoryStore, Uploader, def
 from vrx_sim.storage.http_registry import HttpRegistry
 from vrx_sim.storage.registry import TrajectoryRegistry
 from vrx_sim.worker import cpu, logs
-from vrx_sim.worker.keepawake import KeepAwake, cpu_quota
+from vrx_sim.worker.keepawake import KeepAwake, cpu_quota, kept_cores
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
 
@@ -116,7 +116,7 @@ def main() -> int:
             "up (give the container whole cores without a quota, or set VRX_WORKER_KEEP_CORES_AWAKE=false)",
             extra={"quota_cores": round(quota, 3)},
         )
-    keepers = KeepAwake(os.sched_getaffinity(0) if awake else ())
+    keepers = KeepAwake(kept_cores(os.sched_getaffinity(0), worker_settings.keep_awake_headroom_cores) if awake else ())
     keepers.start()
     runtime.start()
     log.info(

@@ -17,6 +17,16 @@ for that core waits on the lock, spinning only once the first is gone. The cost:
 to the host, which is why the deployment asks for them (VRX_WORKER_KEEP_CORES_AWAKE, on where the ticks run
 real-time).
 
+Not every core is kept awake: `kept_cores` leaves VRX_WORKER_KEEP_AWAKE_HEADROOM_CORES (1) of them out. The host
+does a virtual machine's disk and network work (its device emulation) on the machine's own CPU allowance; with
+every virtual core spinning, that work went over the allowance, and the host then held the whole machine, every
+core at once, until its next 100 ms accounting period. Measured on this 2-core machine, a program that reads the
+clock in a loop beside another spinning core and 20 MB/s of fsynced 4 MB files (about what 40 operators' episodes
+write): stalls over 2 ms 0.7-4.1 % of the time, each 10-30 ms, all ending together on a 100 ms grid; beside an
+idle core instead, none. Traced under the load benchmark (sched_switch), the long ticks were these stalls: both
+cores silent for 20-30 ms, then every timer at once; with one keeper the machine's steal fell from 1.2-1.6 % to
+0.1-0.9 % (four alternating pairs).
+
 `python -m vrx_sim.worker.keepawake --core N [--parent PID]` is one keeper; `KeepAwake` starts and stops one per
 core for a worker process.
 """
@@ -42,6 +52,16 @@ log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 CHECK_EVERY = 1 << 20  # loop turns between two looks at the parent (a few ms of spinning)
+
+
+def kept_cores(allowed: Iterable[int], headroom: int) -> list[int]:
+    """The cores to keep awake out of those allowed: all but `headroom` of them, the lowest numbered (the same on
+    every worker of a machine, so that their keepers meet on the same locks). The cores left out go idle when
+    nothing runs there, and the host does the machine's disk and network work in that time (see the module)."""
+    if headroom < 0:
+        raise ValueError(f"headroom must be 0 or more cores, not {headroom}")
+    cores = sorted(set(allowed))
+    return cores[: max(len(cores) - headroom, 0)]
 
 
 def lock_path(core: int, folder: Path | None = None) -> Path:

@@ -171,6 +171,15 @@ class WorkerSettings(BaseSettings):
         "One per core on a machine, however many workers. False for machines shared with other work: the cores "
         "then show busy all the time.",
     )
+    keep_awake_headroom_cores: int = Field(
+        1,
+        ge=0,
+        le=64,
+        description="With keep_cores_awake: how many of the worker's cores are left without a keeper (the "
+        "highest numbered). A virtual machine's disk and network work runs on the host within the machine's CPU "
+        "allowance; with every core spinning it went over it and the host held all the cores at once, 10-30 ms "
+        "to the end of its 100 ms period (see vrx_sim.worker.keepawake). 0: every core, for bare metal.",
+    )
     realtime_tick_threads: int = Field(
         0,
         ge=0,
