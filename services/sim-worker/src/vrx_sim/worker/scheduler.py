@@ -90,6 +90,9 @@ class SchedulerStats:
 _YIELD_CPU: Callable[[], None] = getattr(os, "sched_yield", lambda: time.sleep(0))  # releases the GIL either way
 
 
+LONG_TICKS_KEPT = 64  # long ticks kept between two reports (the caller's); later ones show in the stats alone
+
+
 @dataclass(frozen=True)
 class LongTick:
     """A tick that took longer than the scheduler's `long_tick_s`: its own duration and how much of it the tick
@@ -218,7 +221,7 @@ class DeadlineScheduler:
         cpu = busy if cpu_ns is None else min(cpu_ns, busy)
         self.busy_ns += busy
         self.max_busy_ns = max(self.max_busy_ns, busy)
-        if busy > self.long_tick_ns and len(self.long_ticks) < 64:
+        if busy > self.long_tick_ns and len(self.long_ticks) < LONG_TICKS_KEPT:
             late = (info.started_ns - info.deadline_ns) / 1e6
             self.long_ticks.append(LongTick(info.index, round(late, 3), round(busy / 1e6, 3), round(cpu / 1e6, 3)))
         ends = self._busy

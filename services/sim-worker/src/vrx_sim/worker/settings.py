@@ -165,8 +165,9 @@ class WorkerSettings(BaseSettings):
     )
     keep_cores_awake: bool = Field(
         True,
-        description="With a real-time tick thread: one process per core the worker may use spins at the lowest "
-        "priority (SCHED_IDLE, nice 19), so that no core goes idle between ticks; on a virtual machine an idle core "
+        description="With a real-time tick thread: one process per core the worker may use (all but "
+        "keep_awake_headroom_cores of them) spins at the lowest priority (SCHED_IDLE, nice 19), so that those cores "
+        "do not go idle between ticks; on a virtual machine an idle core "
         "goes back to the host, and a tick after that cost 1.4x and woke later (see vrx_sim.worker.keepawake). "
         "One per core on a machine, however many workers. False for machines shared with other work: the cores "
         "then show busy all the time.",
