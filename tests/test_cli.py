@@ -189,6 +189,8 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     realtime = _realtime_allowed()
     assert result["realtime"] is realtime and result["zenoh_realtime"] is realtime
     assert result["headsets_realtime"] is realtime  # just below real-time workers
+    cap = cpu.realtime_cap_pct()  # the kernel's cap on real-time threads the workers ran under: this machine's
+    assert result["realtime_cap_pct"] == (None if cap is None else round(cap, 3))
     assert result["inputs"] == "recorded"
     # the way back is part of each latency: its p99 is at most theirs
     assert 0 < float(result["state_return_ms_p99"]) <= float(result["input_to_state_ms_p99"])  # type: ignore[arg-type]

@@ -506,7 +506,7 @@ def _prep_threads(runtime: WorkerRuntime) -> list[tuple[int | None, int]]:
 
 @pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
 def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_states_itself(
-    make_worker: Callable[..., Worker], monkeypatch: pytest.MonkeyPatch
+    make_worker: Callable[..., Worker], monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     switch_s = sys.getswitchinterval()
     compiled_under: list[tuple[int | None, int]] = []
@@ -541,7 +541,12 @@ def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_stat
     assert send is not None and send.native_id is not None
     tid = send.native_id  # it may be undeclaring the closed session's entities (under SCHED_BATCH) right now
     wait_for("the sending thread real-time", lambda: _policy_of(tid) == (os.SCHED_FIFO, 4), 5)
-    assert query_load(worker.peer(), runtime.worker_id).realtime
+    load = query_load(worker.peer(), runtime.worker_id)
+    assert load.realtime
+    # Its load carries the kernel's cap on real-time threads, as this machine has it, and its start said so.
+    cap = cpu.realtime_cap_pct()
+    assert (load.realtime_cap_pct if load.HasField("realtime_cap_pct") else None) == cap
+    assert ("the kernel caps real-time threads" in caplog.text) is (cap is not None)
     runtime.close()
     assert sys.getswitchinterval() == pytest.approx(switch_s)  # the process's own interval again
 

@@ -20,6 +20,18 @@ It is off by default: where the ticks take most of the cores, the threads it pre
 headsets') starve instead (p99 latency of 130-240 ms, when the ticks cost twice what they do now). Beside a
 real-time tick thread, the helpers that take the GIL run real-time one priority below it (`helper_thread`): a
 batch thread holding the GIL the tick thread waits for would wait itself behind every real-time thread.
+
+Linux caps real-time threads (`realtime_cap_pct`): by default they may run 95 % of each second on a core
+(kernel.sched_rt_runtime_us = 950000 of sched_rt_period_us = 1000000), and once a core's real-time threads have
+used that, they all wait to the end of the second, up to 50 ms, while the fair scheduler's threads run. On this
+2-core machine at 40 operators the real-time threads (two workers' ticks, their Zenoh threads, the benchmark's
+headsets) take about 1.7 of the 2 cores, and in a slow spell a core's share went over the cap: the kernel logged
+"sched: RT throttling activated", and both workers had ticks of 55-71 ms of which their tick threads ran 5-12 ms,
+followed by a backlog (that run: 5.7 % late ticks, p99 input-to-state 42 ms). Kernels from 6.12 on keep 5 % of
+each core for fair threads anyway (their fair server), so a host dedicated to workers can lift the cap
+(kernel.sched_rt_runtime_us = -1: infra/sysctl.d/90-vrobotix-worker.conf). The worker says at start when its
+tick thread runs real-time under a cap, and its load carries the cap, so that benchmark figures say which they
+were measured under.
 """
 
 from __future__ import annotations
@@ -28,8 +40,11 @@ import contextlib
 import logging
 import os
 from collections.abc import Iterator
+from pathlib import Path
 
 log = logging.getLogger(__name__)
+
+PROC_SYS_KERNEL = Path("/proc/sys/kernel")
 
 
 def _apply(policy: int, priority: int = 0) -> Exception | None:
@@ -127,4 +142,25 @@ def policy_of_thread(tid: int) -> int | None:
     try:
         return int(getter(tid))
     except OSError:
+        return None
+
+
+def cap_pct(runtime_us: int, period_us: int) -> float | None:
+    """The share of each period real-time threads may run, in percent, from kernel.sched_rt_runtime_us and
+    kernel.sched_rt_period_us; None for no cap (a runtime of -1, or one that covers the whole period)."""
+    if period_us <= 0:
+        raise ValueError(f"a real-time period of {period_us} us: the kernel's is positive")
+    if runtime_us < 0 or runtime_us >= period_us:
+        return None
+    return 100.0 * runtime_us / period_us
+
+
+def realtime_cap_pct(proc_sys_kernel: Path = PROC_SYS_KERNEL) -> float | None:
+    """The kernel's cap on this machine's real-time threads (`cap_pct` of its two settings; see the module
+    docstring); None where there is none or it cannot be read (not Linux, a sandbox hiding /proc/sys)."""
+    try:
+        runtime = int((proc_sys_kernel / "sched_rt_runtime_us").read_text())
+        period = int((proc_sys_kernel / "sched_rt_period_us").read_text())
+        return cap_pct(runtime, period)
+    except (OSError, ValueError):
         return None

@@ -101,6 +101,9 @@ class LoadBenchResult:
     machine_steal_pct: float
     realtime: bool | None  # every busy worker's tick thread ran real-time (VRX_WORKER_REALTIME_PRIORITY)
     zenoh_realtime: bool | None  # and every one's Zenoh threads (VRX_WORKER_REALTIME_ZENOH)
+    # The kernel's cap on real-time threads the workers ran under (WorkerLoad.realtime_cap_pct, the tightest; 95 by
+    # default): past it, a core's real-time threads wait to the end of the second (vrx_sim.worker.cpu). None: none.
+    realtime_cap_pct: float | None
     headsets_cpu_cores: float
     headsets_realtime: bool | None  # the headsets' process ran real-time (`headsets_thread`); None: not said
     # Through the gateway: the cores of the session service's process (gateway, router, assignment); None direct.
@@ -162,6 +165,9 @@ class LoadBenchResult:
             machine_steal_pct=meters.machine.steal_pct if meters is not None else math.nan,
             realtime=all(ld.realtime for ld in samples) if samples else None,
             zenoh_realtime=all(ld.zenoh_realtime for ld in samples) if samples else None,
+            realtime_cap_pct=min(
+                (ld.realtime_cap_pct for ld in samples if ld.HasField("realtime_cap_pct")), default=None
+            ),
             headsets_cpu_cores=meters.headsets.cores if meters is not None else math.nan,
             headsets_realtime=headsets_realtime,
             service_cpu_cores=meters.service.cores if meters is not None and meters.service is not None else math.nan,

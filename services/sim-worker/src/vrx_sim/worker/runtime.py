@@ -337,6 +337,7 @@ class WorkerRuntime:
             realtime=self.realtime,
             tick_phase=self.worker_settings.tick_phase,
             zenoh_realtime=self.zenoh_realtime,
+            realtime_cap_pct=cpu.realtime_cap_pct(),  # read each time: an operator may lift it meanwhile
         )
 
     # ---- Zenoh callbacks (Zenoh threads) --------------------------------------------------------------------
@@ -560,6 +561,12 @@ class WorkerRuntime:
             # 0.5-4.0 % (mean 1.8) at 0.5 ms against 1.6-4.5 % (mean 2.9) at Python's 5 ms.
             sys.setswitchinterval(ws.realtime_gil_switch_ms / 1e3)
             log.info("tick thread runs real-time", extra={"priority": ws.realtime_priority})
+            if (cap := cpu.realtime_cap_pct()) is not None:
+                log.warning(
+                    "the kernel caps real-time threads: past the cap, a core's ticks wait to the end of its period "
+                    "(up to 50 ms); on a host dedicated to workers, lift it (infra/sysctl.d/90-vrobotix-worker.conf)",
+                    extra={"cap_pct": round(cap, 3), "setting": "kernel.sched_rt_runtime_us"},
+                )
         elif ws.batch_helpers:
             cpu.deadline_thread()
         cores = self._tick_cores() if self.realtime else []
