@@ -91,8 +91,12 @@ services:
     cap_add: [SYS_NICE]
     ulimits:
       rtprio: 99
+    # /healthz (the tick loop runs), /readyz (takes sessions) and Prometheus /metrics (vrx_sim.worker.observe)
+    healthcheck: {test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:9102/healthz')"], interval: 10s, retries: 6}
     environment:
       <<: *s3
+      VRX_WORKER_METRICS_HOST: 0.0.0.0
+      VRX_WORKER_METRICS_PORT: "9102"
       VRX_WORKER_REALTIME_PRIORITY: "10"
       VRX_ZENOH_MODE: peer
       VRX_ZENOH_CONNECT: tcp/session:7447

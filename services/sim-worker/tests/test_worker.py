@@ -16,6 +16,8 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.error
+import urllib.request
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +26,7 @@ import mujoco
 import numpy as np
 import pytest
 import zenoh
+from prometheus_client.parser import text_string_to_metric_families
 
 from vrx.v1 import episode_pb2, input_pb2, state_pb2, worker_pb2
 from vrx_schemas import keys
@@ -54,6 +57,7 @@ from vrx_sim.worker.loadbench import (
     late_share_pct,
     serving_workers,
 )
+from vrx_sim.worker.observe import ObserveServer
 from vrx_sim.worker.render import body_poses, session_state, session_state_bytes
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, TickInfo
@@ -809,6 +813,73 @@ def wait_for(what: str, cond: Callable[[], object], timeout_s: float = WAIT_S) -
         time.sleep(0.02)
 
 
+def http_get(url: str) -> tuple[int, str]:
+    """Status and body of a GET (an error status too, with its body)."""
+    try:
+        with urllib.request.urlopen(url, timeout=10) as reply:
+            return int(reply.status), reply.read().decode()
+    except urllib.error.HTTPError as err:
+        return int(err.code), err.read().decode()
+
+
+def scraped(url: str) -> dict[str, float]:
+    """A /metrics page as {sample name (with its labels): value}."""
+    status, text = http_get(url)
+    assert status == 200, text
+    out: dict[str, float] = {}
+    for family in text_string_to_metric_families(text):
+        for sample in family.samples:
+            labels = ",".join(f"{k}={v}" for k, v in sorted(sample.labels.items()))
+            out[f"{sample.name}{{{labels}}}" if labels else sample.name] = float(sample.value)
+    return out
+
+
+def test_a_worker_serves_its_health_its_readiness_and_prometheus_metrics(make_worker: Callable[..., Worker]) -> None:
+    worker = make_worker(capacity=1)
+    runtime = worker.runtime
+    server = ObserveServer(runtime, "127.0.0.1", 0, spool=None)
+    server.start()
+    base = f"http://127.0.0.1:{server.port}"
+    try:
+        status, body = http_get(f"{base}/healthz")
+        assert status == 200 and json.loads(body)["status"] == "ok"
+        status, body = http_get(f"{base}/readyz")
+        assert status == 200 and json.loads(body) == {
+            "status": "ready",
+            "worker_id": runtime.worker_id,
+            "sessions": 0,
+            "capacity": 1,
+        }
+        with worker.client() as client:
+            started = client.start("push", seed=1)
+            assert started.ok, started.error
+            wait_for("a state", lambda: (st := client.latest_state()) is not None and st.tick > 20, 30)
+            status, body = http_get(f"{base}/readyz")  # its one place is taken
+            assert status == 503 and json.loads(body)["status"] == "full"
+            m = scraped(f"{base}/metrics")
+            assert m["vrx_worker_up"] == 1 and m["vrx_worker_sessions"] == 1 and m["vrx_worker_capacity"] == 1
+            assert m[f"vrx_worker_info{{worker_id={runtime.worker_id}}}"] == 1
+            assert m["vrx_worker_ticks_total"] >= m["vrx_worker_working_ticks_total"] >= 20
+            assert 0 <= m["vrx_worker_late_ticks_total"] <= m["vrx_worker_working_ticks_total"]
+            assert m["vrx_worker_episodes_started_total"] == 1 and m["vrx_worker_draining"] == 0
+            assert m["vrx_worker_tick_stage_us{stage=physics}"] > 0  # read from the scheduler, as its stats log
+            assert m["vrx_worker_realtime"] == float(runtime.realtime)
+            assert "vrx_worker_spool_ready" not in m  # no spool given
+            ended = client.end("test over")
+            assert ended.ok, ended.error
+        status, body = http_get(f"{base}/nothing")
+        assert status == 404 and "/healthz" in json.loads(body)["error"]
+        runtime.drain(0.0)
+        status, body = http_get(f"{base}/readyz")
+        assert status == 503 and json.loads(body)["status"] in ("draining", "stopped")
+        assert runtime.wait(30)
+        status, body = http_get(f"{base}/healthz")  # the tick loop has stopped: restart the worker
+        assert status == 503 and json.loads(body)["status"] == "stopped"
+        assert scraped(f"{base}/metrics")["vrx_worker_up"] == 0
+    finally:
+        server.stop()
+
+
 def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[..., Worker]) -> None:
     gc.unfreeze()  # what other tests froze in this process: the freeze below must be the worker's
     worker = make_worker(capacity=2, tick_phase=0.25)
@@ -1261,6 +1332,7 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
         "VRX_WORKER_CAPACITY": "3",
         "VRX_WORKER_REALTIME_PRIORITY": priority,
         "VRX_WORKER_REALTIME_ZENOH": realtime_zenoh,
+        "VRX_WORKER_METRICS_PORT": str(metrics_port := free_port()),
         "VRX_SIM_DATA_DIR": str(tmp_path),
     }
     proc = subprocess.Popen(
@@ -1274,6 +1346,10 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
         wait_for("the worker process's token", lambda: token in live_workers(observer), 30)
         load = query_load(observer, "proc-worker")
         assert load.capacity == 3 and load.zenoh_realtime == (zenoh_policy[0] == getattr(os, "SCHED_FIFO", None))
+        metrics = f"http://127.0.0.1:{metrics_port}"  # its health and metrics (VRX_WORKER_METRICS_PORT)
+        assert http_get(f"{metrics}/healthz")[0] == 200
+        scrape = scraped(f"{metrics}/metrics")
+        assert scrape["vrx_worker_capacity"] == 3 and scrape["vrx_worker_spool_ready"] >= 0
         keepers: list[int] = []
         with HeadsetClient(observer, "proc-worker") as client:
             started = client.start("push", seed=2)
@@ -1291,9 +1367,10 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 others = [_policy_of(tid) for tid in threads if tid not in zenoh_threads]
                 assert (os.SCHED_BATCH, 0) in others  # the main thread (and without real-time, every helper)
                 fifo = sorted(prio for policy, prio in others if policy == getattr(os, "SCHED_FIFO", None))
-                # real-time: the tick thread and, just below it, the preparation, sending, upload, logging and
-                # write-behind threads (the last started by the preparation thread's first recording, with its policy;
-                # and with real-time Zenoh, the threads Zenoh starts for a session, named after their parent: "python")
+                # real-time: the tick thread and, just below it, the preparation, sending, upload, logging, metrics
+                # and write-behind threads (the last started by the preparation thread's first recording, with its
+                # policy; and with real-time Zenoh, the threads Zenoh starts for a session, named after their
+                # parent: "python")
                 # The ticks: one thread a core the worker may use, each held on its own (one, on any, for one core)
                 fifo_policy = getattr(os, "SCHED_FIFO", None)
                 cores = sorted(os.sched_getaffinity(proc.pid))
@@ -1302,7 +1379,7 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 assert len(tickers) == len(ticks)
                 if len(tickers) > 1:
                     assert sorted(os.sched_getaffinity(tid).pop() for tid in tickers) == cores
-                helpers = [int(priority) - 1] * 5 if priority != "0" else []
+                helpers = [int(priority) - 1] * 6 if priority != "0" else []
                 if zenoh_policy[0] == getattr(os, "SCHED_FIFO", None):
                     helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - len(ticks))
                 assert fifo == [*helpers, *ticks]

@@ -25,6 +25,7 @@ from vrx_sim.storage.http_registry import HttpRegistry
 from vrx_sim.storage.registry import TrajectoryRegistry
 from vrx_sim.worker import cpu, logs
 from vrx_sim.worker.keepawake import KeepAwake, cpu_quota, kept_cores
+from vrx_sim.worker.observe import ObserveServer
 from vrx_sim.worker.runtime import WorkerRuntime
 from vrx_sim.worker.settings import WorkerSettings, ZenohSettings
 
@@ -119,6 +120,10 @@ def main() -> int:
     keepers = KeepAwake(kept_cores(os.sched_getaffinity(0), worker_settings.keep_awake_headroom_cores) if awake else ())
     keepers.start()
     runtime.start()
+    observer = None
+    if worker_settings.metrics_port is not None:
+        observer = ObserveServer(runtime, worker_settings.metrics_host, worker_settings.metrics_port, spool)
+        observer.start()
     log.info(
         "listening",
         extra={
@@ -129,6 +134,7 @@ def main() -> int:
             "spool": str(sim_settings.spool_dir),
             "recovered": len(recovered.recovered),
             "quarantined": len(recovered.quarantined),
+            "metrics": f"http://{worker_settings.metrics_host}:{observer.port}/metrics" if observer else None,
         },
     )
     while not runtime.wait(0.5):
@@ -138,6 +144,8 @@ def main() -> int:
     uploads_stop.set()
     uploads.join()
     uploader.drain(time.time() + UPLOAD_DRAIN_S)  # one more try for what the episodes just closed
+    if observer is not None:
+        observer.stop()
     log.info("exited", extra={"worker_id": runtime.worker_id})
     return 0
 

@@ -294,6 +294,11 @@ class WorkerRuntime:
     def draining(self) -> bool:
         return self._draining
 
+    @property
+    def alive(self) -> bool:
+        """Whether the tick loop runs: started, and neither stopped nor failed."""
+        return self._thread is not None and self._thread.is_alive() and not self._stopped.is_set()
+
     def wait(self, timeout: float | None = None) -> bool:
         """Block until the runtime has drained and stopped (True) or timeout passes (False)."""
         return self._stopped.wait(timeout)

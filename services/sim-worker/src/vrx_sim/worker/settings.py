@@ -225,6 +225,14 @@ class WorkerSettings(BaseSettings):
     )
     service_token: str = Field("", description="Bearer token of the service role, for the API (with api_url).")
     stats_interval_s: float = Field(30.0, gt=0.0, description="Tick statistics are logged this often.")
+    metrics_port: int | None = Field(
+        None,
+        ge=0,
+        le=65535,
+        description="Serve /healthz, /readyz and Prometheus /metrics on this port (0: a free one, logged); unset: "
+        "none (vrx_sim.worker.observe).",
+    )
+    metrics_host: str = Field("127.0.0.1", description="The address /metrics listens on (0.0.0.0: every one).")
 
     @field_validator("preload", mode="before")
     @classmethod
