@@ -68,8 +68,8 @@ def up(
             token = LocalTokens(stack.data_dir / "session" / "tokens.json").add(operator, name=f"{operator} (dev)")
         console.print(
             f"[bold]VRobotix is up[/]: gateway {stack.url} (health {stack.url.replace('ws', 'http', 1)}/healthz), "
-            f"Zenoh router {stack.endpoint}, {workers} workers ({', '.join(stack.worker_ids())}), "
-            f"data in {stack.data_dir}, logs in {stack.logs}\n"
+            f"Zenoh router {stack.endpoint}, {workers} workers ({', '.join(stack.worker_ids())}; metrics "
+            f"{', '.join(stack.worker_metrics_urls().values())}), data in {stack.data_dir}, logs in {stack.logs}\n"
             f"operator token for '{operator}': [bold]{token}[/]\nCtrl-C stops everything."
         )
         print_json_line(
@@ -80,6 +80,7 @@ def up(
                 "token": token,
                 "operator_id": operator,
                 "workers": stack.worker_ids(),
+                "worker_metrics": stack.worker_metrics_urls(),
                 "data_dir": str(stack.data_dir),
                 **api_info,
             }

@@ -9,6 +9,8 @@ import json
 import signal
 import subprocess
 import sys
+import urllib.error
+import urllib.request
 from pathlib import Path
 
 from vrx_session.client import GatewayClient
@@ -17,6 +19,17 @@ from vrx_sim.storage import LocalRegistry
 
 WAIT_S = 60.0
 UP = "import typer; from vrobotix.up_cli import up; app = typer.Typer(); app.command()(up); app()"
+
+
+def _http_status(url: str) -> int:
+    """The status of a GET; 0 when nothing answers yet."""
+    try:
+        with urllib.request.urlopen(url, timeout=5) as reply:
+            return int(reply.status)
+    except urllib.error.HTTPError as err:
+        return int(err.code)
+    except OSError:
+        return 0
 
 
 def test_up_serves_an_episode_into_the_object_store_and_registry(tmp_path: Path) -> None:
@@ -34,6 +47,10 @@ def test_up_serves_an_episode_into_the_object_store_and_registry(tmp_path: Path)
         line = proc.stdout.readline()
         info = json.loads(line)
         assert info["gateway"] == f"ws://127.0.0.1:{port}" and info["workers"] == ["up-0"] and info["token"]
+        metrics = info["worker_metrics"]["up-0"]  # the worker's Prometheus metrics, its health beside them
+        wait_for("the worker's /healthz", lambda: _http_status(metrics.replace("/metrics", "/healthz")) == 200, WAIT_S)
+        with urllib.request.urlopen(metrics, timeout=10) as reply:
+            assert "vrx_worker_up 1.0" in reply.read().decode()
 
         async def episode() -> object:
             async with GatewayClient(info["gateway"], info["token"], timeout_s=WAIT_S) as client:

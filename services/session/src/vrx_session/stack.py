@@ -149,6 +149,8 @@ class UpStack:
         self.replay: subprocess.Popen[bytes] | None = None
         self.restarts = 0
         self.secrets = stack_secrets(self.data_dir / "secrets.json") if self.api_port is not None else {}
+        # Each worker's /healthz, /readyz and /metrics (vrx_sim.worker.observe), on a port kept across restarts.
+        self.metrics_ports = {wid: free_port() for wid in self.worker_ids()}
 
     @property
     def api_url(self) -> str:
@@ -201,12 +203,20 @@ class UpStack:
     def endpoint(self) -> str:
         """Where processes on this machine reach the router (it listens on the gateway's host too, so that
         headsets and load benchmarks elsewhere reach it when that host is not the loopback)."""
-        local = "127.0.0.1" if self.host in ("0.0.0.0", "127.0.0.1", "localhost") else self.host
-        return f"tcp/{local}:{self.zenoh_port}"
+        return f"tcp/{self._local_host}:{self.zenoh_port}"
 
     @property
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
+
+    @property
+    def _local_host(self) -> str:
+        """The address processes of this machine use for what listens on `host`."""
+        return "127.0.0.1" if self.host in ("0.0.0.0", "127.0.0.1", "localhost") else self.host
+
+    def worker_metrics_urls(self) -> dict[str, str]:
+        """Each worker's Prometheus /metrics (its /healthz and /readyz beside it)."""
+        return {wid: f"http://{self._local_host}:{port}/metrics" for wid, port in self.metrics_ports.items()}
 
     @property
     def logs(self) -> Path:
@@ -242,6 +252,8 @@ class UpStack:
             self.preload,
             VRX_SIM_STORE_URL=default_store_url(self.data_dir),
             VRX_WORKER_TICK_PHASE=spread_phase(self.worker_ids().index(worker_id), self.workers),
+            VRX_WORKER_METRICS_HOST=self.host,
+            VRX_WORKER_METRICS_PORT=str(self.metrics_ports[worker_id]),
             **(
                 {"VRX_WORKER_API_URL": self.api_url, "VRX_WORKER_SERVICE_TOKEN": self.secrets["service"]}
                 if self.api_url
