@@ -880,6 +880,26 @@ def test_a_worker_serves_its_health_its_readiness_and_prometheus_metrics(make_wo
         server.stop()
 
 
+def test_a_worker_process_whose_metrics_port_is_taken_says_which_setting_and_exits(tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        env = {
+            **os.environ,
+            "VRX_ZENOH_LISTEN": f"tcp/127.0.0.1:{free_port()}",
+            "VRX_WORKER_WORKER_ID": "taken-port",
+            "VRX_WORKER_METRICS_PORT": str(port),
+            "VRX_SIM_DATA_DIR": str(tmp_path),
+        }
+        run = subprocess.run(
+            [sys.executable, "-m", "vrx_sim.worker"], env=env, capture_output=True, text=True, timeout=120
+        )
+    assert run.returncode == 2, run.stderr
+    assert "VRX_WORKER_METRICS_PORT" in run.stderr and f":{port}" in run.stderr
+    assert '"msg": "listening"' not in run.stderr  # it never started serving sessions
+
+
 def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[..., Worker]) -> None:
     gc.unfreeze()  # what other tests froze in this process: the freeze below must be the worker's
     worker = make_worker(capacity=2, tick_phase=0.25)

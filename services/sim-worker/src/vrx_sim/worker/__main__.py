@@ -94,6 +94,22 @@ def main() -> int:
         spool=spool,
         zenoh_realtime=zenoh_realtime,
     )
+    observer = None
+    if worker_settings.metrics_port is not None:
+        try:  # bound before anything starts: a port taken is a setting to change, not a worker to half start
+            observer = ObserveServer(runtime, worker_settings.metrics_host, worker_settings.metrics_port, spool)
+        except OSError as exc:
+            log.error(
+                "cannot serve /metrics on %s:%s (VRX_WORKER_METRICS_HOST, VRX_WORKER_METRICS_PORT): %s; choose "
+                "a free port (0: any) or leave VRX_WORKER_METRICS_PORT unset",
+                worker_settings.metrics_host,
+                worker_settings.metrics_port,
+                exc,
+            )
+            session.close()  # type: ignore[no-untyped-call]
+            uploads_stop.set()
+            uploads.join()
+            return 2
     signals = 0
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -120,9 +136,7 @@ def main() -> int:
     keepers = KeepAwake(kept_cores(os.sched_getaffinity(0), worker_settings.keep_awake_headroom_cores) if awake else ())
     keepers.start()
     runtime.start()
-    observer = None
-    if worker_settings.metrics_port is not None:
-        observer = ObserveServer(runtime, worker_settings.metrics_host, worker_settings.metrics_port, spool)
+    if observer is not None:
         observer.start()
     log.info(
         "listening",
