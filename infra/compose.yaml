@@ -92,7 +92,7 @@ services:
     ulimits:
       rtprio: 99
     # /healthz (the tick loop runs), /readyz (takes sessions) and Prometheus /metrics (vrx_sim.worker.observe)
-    healthcheck: {test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:9102/healthz')"], interval: 10s, retries: 6}
+    healthcheck: {test: ["CMD", "python", "-c", "import httpx; httpx.get('http://127.0.0.1:9102/healthz').raise_for_status()"], interval: 10s, retries: 6}
     environment:
       <<: *s3
       VRX_WORKER_METRICS_HOST: 0.0.0.0

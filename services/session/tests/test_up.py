@@ -9,9 +9,9 @@ import json
 import signal
 import subprocess
 import sys
-import urllib.error
-import urllib.request
 from pathlib import Path
+
+import httpx
 
 from vrx_session.client import GatewayClient
 from vrx_session.stack import free_port, wait_for
@@ -24,11 +24,8 @@ UP = "import typer; from vrobotix.up_cli import up; app = typer.Typer(); app.com
 def _http_status(url: str) -> int:
     """The status of a GET; 0 when nothing answers yet."""
     try:
-        with urllib.request.urlopen(url, timeout=5) as reply:
-            return int(reply.status)
-    except urllib.error.HTTPError as err:
-        return int(err.code)
-    except OSError:
+        return httpx.get(url, timeout=5).status_code
+    except httpx.TransportError:
         return 0
 
 
@@ -49,8 +46,7 @@ def test_up_serves_an_episode_into_the_object_store_and_registry(tmp_path: Path)
         assert info["gateway"] == f"ws://127.0.0.1:{port}" and info["workers"] == ["up-0"] and info["token"]
         metrics = info["worker_metrics"]["up-0"]  # the worker's Prometheus metrics, its health beside them
         wait_for("the worker's /healthz", lambda: _http_status(metrics.replace("/metrics", "/healthz")) == 200, WAIT_S)
-        with urllib.request.urlopen(metrics, timeout=10) as reply:
-            assert "vrx_worker_up 1.0" in reply.read().decode()
+        assert "vrx_worker_up 1.0" in httpx.get(metrics, timeout=10).text
 
         async def episode() -> object:
             async with GatewayClient(info["gateway"], info["token"], timeout_s=WAIT_S) as client:

@@ -16,12 +16,11 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.error
-import urllib.request
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import httpx
 import mujoco
 import numpy as np
 import pytest
@@ -813,21 +812,12 @@ def wait_for(what: str, cond: Callable[[], object], timeout_s: float = WAIT_S) -
         time.sleep(0.02)
 
 
-def http_get(url: str) -> tuple[int, str]:
-    """Status and body of a GET (an error status too, with its body)."""
-    try:
-        with urllib.request.urlopen(url, timeout=10) as reply:
-            return int(reply.status), reply.read().decode()
-    except urllib.error.HTTPError as err:
-        return int(err.code), err.read().decode()
-
-
 def scraped(url: str) -> dict[str, float]:
     """A /metrics page as {sample name (with its labels): value}."""
-    status, text = http_get(url)
-    assert status == 200, text
+    reply = httpx.get(url, timeout=10)
+    assert reply.status_code == 200, reply.text
     out: dict[str, float] = {}
-    for family in text_string_to_metric_families(text):
+    for family in text_string_to_metric_families(reply.text):
         for sample in family.samples:
             labels = ",".join(f"{k}={v}" for k, v in sorted(sample.labels.items()))
             out[f"{sample.name}{{{labels}}}" if labels else sample.name] = float(sample.value)
@@ -841,10 +831,10 @@ def test_a_worker_serves_its_health_its_readiness_and_prometheus_metrics(make_wo
     server.start()
     base = f"http://127.0.0.1:{server.port}"
     try:
-        status, body = http_get(f"{base}/healthz")
-        assert status == 200 and json.loads(body)["status"] == "ok"
-        status, body = http_get(f"{base}/readyz")
-        assert status == 200 and json.loads(body) == {
+        reply = httpx.get(f"{base}/healthz", timeout=10)
+        assert reply.status_code == 200 and reply.json()["status"] == "ok"
+        reply = httpx.get(f"{base}/readyz", timeout=10)
+        assert reply.status_code == 200 and reply.json() == {
             "status": "ready",
             "worker_id": runtime.worker_id,
             "sessions": 0,
@@ -854,8 +844,8 @@ def test_a_worker_serves_its_health_its_readiness_and_prometheus_metrics(make_wo
             started = client.start("push", seed=1)
             assert started.ok, started.error
             wait_for("a state", lambda: (st := client.latest_state()) is not None and st.tick > 20, 30)
-            status, body = http_get(f"{base}/readyz")  # its one place is taken
-            assert status == 503 and json.loads(body)["status"] == "full"
+            reply = httpx.get(f"{base}/readyz", timeout=10)  # its one place is taken
+            assert reply.status_code == 503 and reply.json()["status"] == "full"
             m = scraped(f"{base}/metrics")
             assert m["vrx_worker_up"] == 1 and m["vrx_worker_sessions"] == 1 and m["vrx_worker_capacity"] == 1
             assert m[f"vrx_worker_info{{worker_id={runtime.worker_id}}}"] == 1
@@ -867,14 +857,14 @@ def test_a_worker_serves_its_health_its_readiness_and_prometheus_metrics(make_wo
             assert "vrx_worker_spool_ready" not in m  # no spool given
             ended = client.end("test over")
             assert ended.ok, ended.error
-        status, body = http_get(f"{base}/nothing")
-        assert status == 404 and "/healthz" in json.loads(body)["error"]
+        reply = httpx.get(f"{base}/nothing", timeout=10)
+        assert reply.status_code == 404 and "/healthz" in reply.json()["error"]
         runtime.drain(0.0)
-        status, body = http_get(f"{base}/readyz")
-        assert status == 503 and json.loads(body)["status"] in ("draining", "stopped")
+        reply = httpx.get(f"{base}/readyz", timeout=10)
+        assert reply.status_code == 503 and reply.json()["status"] in ("draining", "stopped")
         assert runtime.wait(30)
-        status, body = http_get(f"{base}/healthz")  # the tick loop has stopped: restart the worker
-        assert status == 503 and json.loads(body)["status"] == "stopped"
+        reply = httpx.get(f"{base}/healthz", timeout=10)  # the tick loop has stopped: restart the worker
+        assert reply.status_code == 503 and reply.json()["status"] == "stopped"
         assert scraped(f"{base}/metrics")["vrx_worker_up"] == 0
     finally:
         server.stop()
@@ -1367,7 +1357,7 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
         load = query_load(observer, "proc-worker")
         assert load.capacity == 3 and load.zenoh_realtime == (zenoh_policy[0] == getattr(os, "SCHED_FIFO", None))
         metrics = f"http://127.0.0.1:{metrics_port}"  # its health and metrics (VRX_WORKER_METRICS_PORT)
-        assert http_get(f"{metrics}/healthz")[0] == 200
+        assert httpx.get(f"{metrics}/healthz", timeout=10).status_code == 200
         scrape = scraped(f"{metrics}/metrics")
         assert scrape["vrx_worker_capacity"] == 3 and scrape["vrx_worker_spool_ready"] >= 0
         keepers: list[int] = []
