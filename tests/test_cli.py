@@ -177,6 +177,7 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert float(result["tick_rate_p50_hz"]) > 50  # type: ignore[arg-type]
     assert 0 < float(result["tick_busy_pct"]) <= 100  # type: ignore[arg-type]  # two sessions' ticks took time
     assert 0 < float(result["tick_oncpu_pct"]) <= 100  # type: ignore[arg-type]
+    assert 0 < float(result["session_tick_us"]) < 10_000  # type: ignore[arg-type]  # a session's tick, measured
     assert float(result["tick_busy_pct"]) <= float(result["tick_busy_p90_pct"]) <= 100  # type: ignore[arg-type]
     # the machine worked while they played (its workers and headsets at least), and its shares add up
     busy, steal = float(result["machine_busy_pct"]), float(result["machine_steal_pct"])  # type: ignore[arg-type]

@@ -853,6 +853,7 @@ def test_a_worker_serves_its_health_its_readiness_and_prometheus_metrics(make_wo
             assert 0 <= m["vrx_worker_late_ticks_total"] <= m["vrx_worker_working_ticks_total"]
             assert m["vrx_worker_episodes_started_total"] == 1 and m["vrx_worker_draining"] == 0
             assert m["vrx_worker_tick_stage_us{stage=physics}"] > 0  # read from the scheduler, as its stats log
+            assert 0 < m["vrx_worker_session_tick_seconds"] < 0.1  # a session's tick, from the tick budget's window
             assert m["vrx_worker_realtime"] == float(runtime.realtime)
             assert "vrx_worker_spool_ready" not in m  # no spool given
             ended = client.end("test over")
@@ -1278,6 +1279,31 @@ def test_a_full_worker_refuses_a_new_session(make_worker: Callable[..., Worker])
     wait_for("the session to close", lambda: not worker.runtime.sessions)
     second.open()
     second.close()
+
+
+def test_a_worker_at_its_tick_budget_refuses_a_new_session_and_the_one_it_hosts_ticks_on(
+    make_worker: Callable[..., Worker],
+) -> None:
+    # 0.5 % of a 10 ms tick is 50 us: less than any session's tick, so one running session fills the budget
+    worker = make_worker(capacity=4, tick_budget_pct=0.5)
+    runtime = worker.runtime
+    first, second = worker.client(), worker.client()
+    first.open()
+    second.open()  # nothing has ticked yet: only the configured capacity holds
+    assert query_load(worker.peer(), runtime.worker_id).capacity == 4
+    second.close()
+    wait_for("the second session to close", lambda: len(runtime.sessions) == 1)
+    assert first.start("push", seed=4).ok
+    wait_for("a measured session tick", lambda: query_load(worker.peer(), runtime.worker_id).session_tick_us > 0)
+    third = worker.client()
+    with pytest.raises(ClientError, match=r"tick budget holds 1 sessions .* VRX_WORKER_TICK_BUDGET_PCT=0.5"):
+        third.open()
+    load = query_load(worker.peer(), runtime.worker_id)
+    assert load.sessions == 1 and load.capacity == 1 and load.session_tick_us > 50
+    ticked = first.wait_state(lambda s: s.tick >= 50, timeout_s=WAIT_S)  # the hosted session carries on
+    assert ticked is not None and ticked.tick >= 50
+    first.end()
+    first.close()
 
 
 def test_drain_refuses_new_work_then_ends_running_episodes_and_closes_files(

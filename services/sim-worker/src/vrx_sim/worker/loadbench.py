@@ -91,6 +91,9 @@ class LoadBenchResult:
     tick_busy_pct: float
     # Of that tick time, the share the tick threads ran (median): below 100 they waited for the cores or the GIL.
     tick_oncpu_pct: float
+    # The wall time of one session's tick (WorkerLoad.session_tick_us, median over the samples): with the tick
+    # budget (VRX_WORKER_TICK_BUDGET_PCT) it sets how many sessions a worker takes on this machine now.
+    session_tick_us: float
     # The busiest seconds: the 90th percentile of the same per-second shares. Ticks fall behind in those seconds
     # (near 100 a tick that overruns is caught up slowly, and every tick until then starts late).
     tick_busy_p90_pct: float
@@ -160,6 +163,7 @@ class LoadBenchResult:
             client_errors=client_errors,
             tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
             tick_oncpu_pct=float(np.median([ld.tick_oncpu_pct for ld in samples])) if samples else float("nan"),
+            session_tick_us=_percentile([ld.session_tick_us for ld in samples if ld.HasField("session_tick_us")], 50),
             tick_busy_p90_pct=_percentile([ld.tick_busy_pct for ld in samples], 90),
             machine_busy_pct=meters.machine.busy_pct if meters is not None else math.nan,
             machine_steal_pct=meters.machine.steal_pct if meters is not None else math.nan,

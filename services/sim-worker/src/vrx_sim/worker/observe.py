@@ -1,7 +1,8 @@
 """A worker's health and Prometheus metrics over HTTP (VRX_WORKER_METRICS_PORT; off unless set).
 
 ``GET /healthz``: 200 while the tick loop runs, 503 once it has stopped (a failed or finished worker: restart it).
-``GET /readyz``: 200 while it accepts sessions; 503 while draining or full, the body saying which.
+``GET /readyz``: 200 while it accepts sessions; 503 while draining or full (its capacity, or its tick budget: see
+vrx_sim.worker.budget), the body saying which.
 ``GET /metrics``: the Prometheus text format. Nothing is counted on the tick path for it: every value is read at
 scrape time from what the worker keeps anyway (its load, the scheduler's counters, the spool's ready folder), so a
 scrape costs the ticks nothing but the GIL for about a millisecond.
@@ -47,6 +48,8 @@ def readiness(runtime: WorkerRuntime) -> tuple[int, dict[str, object]]:
     """/readyz: whether the worker takes new sessions (ticking, not draining, below its capacity)."""
     load = runtime.load()
     body: dict[str, object] = {"worker_id": runtime.worker_id, "sessions": load.sessions, "capacity": load.capacity}
+    if load.HasField("session_tick_us"):
+        body["session_tick_us"] = round(load.session_tick_us, 1)
     if not runtime.alive:
         return HTTPStatus.SERVICE_UNAVAILABLE, {"status": "stopped", **body}
     if load.draining:
@@ -76,7 +79,13 @@ class WorkerCollector(Collector):
         yield InfoMetricFamily("vrx_worker", "The worker's identity.", value={"worker_id": rt.worker_id})
         yield gauge("up", "1 while the tick loop runs.", float(rt.alive))
         yield gauge("sessions", "Sessions hosted now.", load.sessions)
-        yield gauge("capacity", "Sessions it accepts at most.", load.capacity)
+        yield gauge("capacity", "Sessions it accepts at most now (configured, or its tick budget).", load.capacity)
+        if load.HasField("session_tick_us"):
+            yield gauge(
+                "session_tick_seconds",
+                "Wall time of one session's tick, the median over the last second (it sets the tick budget).",
+                load.session_tick_us / 1e6,
+            )
         yield gauge("draining", "1 after SIGTERM: no new sessions.", float(load.draining))
         yield gauge("tick_rate_hz", "Ticks per second, over the last second.", st.tick_rate_hz)
         yield gauge("tick_busy_pct", "Share of the last second spent inside ticks.", st.busy_pct)

@@ -63,7 +63,7 @@ from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
 from vrx_sim.tasks.base import TaskStep
-from vrx_sim.worker import cpu, protocol
+from vrx_sim.worker import budget, cpu, protocol
 from vrx_sim.worker.render import session_state_bytes
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, SchedulerStats, TickInfo
 from vrx_sim.worker.settings import WorkerSettings
@@ -212,6 +212,7 @@ class WorkerRuntime:
         self.zenoh = session
         self.worker_id = worker_id
         self.capacity = capacity or self.worker_settings.capacity or settings.max_sessions
+        self.session_cost = budget.SessionTickCost()  # what a session's tick costs here now (see budget)
         self.physics = PhysicsOptions()
         self.clock = clock
         self.scheduler = DeadlineScheduler(
@@ -322,15 +323,24 @@ class WorkerRuntime:
     def stats(self) -> SchedulerStats:
         return self.scheduler.stats()
 
+    def room(self, hosted: int) -> tuple[int, float | None]:
+        """(the sessions it accepts at most now, the measured wall time of a session's tick in ns or None): its
+        capacity, or fewer where its tick budget holds fewer (see budget)."""
+        cost = self.session_cost.median_ns()
+        period = self.scheduler.period_ns
+        return budget.budget_capacity(self.capacity, hosted, cost, period, self.worker_settings.tick_budget_pct), cost
+
     def load(self) -> worker_pb2.WorkerLoad:
         st = self.scheduler.stats()
         with self._lock:
             n = len(self.sessions)
             scenes = sorted(self._scenes)
+        capacity, cost = self.room(n)
         return worker_pb2.WorkerLoad(
             worker_id=self.worker_id,
             sessions=n,
-            capacity=self.capacity,
+            capacity=capacity,
+            session_tick_us=cost / 1e3 if cost is not None else None,
             scenes=scenes,
             tick_rate_hz=st.tick_rate_hz,
             late_ticks_pct=st.late_pct,
@@ -366,8 +376,14 @@ class WorkerRuntime:
             if self._draining:
                 _reply(query, 0, False, f"{DRAINING}: no new sessions")
                 return
-            if len(self.sessions) >= self.capacity:
-                _reply(query, 0, False, f"worker full: {len(self.sessions)} of {self.capacity} sessions hosted")
+            hosted_now = len(self.sessions)
+            if hosted_now >= self.capacity:
+                _reply(query, 0, False, f"worker full: {hosted_now} of {self.capacity} sessions hosted")
+                return
+            room, cost = self.room(hosted_now)
+            if hosted_now >= room and cost is not None:
+                budget_pct = self.worker_settings.tick_budget_pct
+                _reply(query, 0, False, budget.refusal(hosted_now, cost, self.scheduler.period_ns, budget_pct))
                 return
             hosted = HostedSession(sid, operator, last_activity_ns=self.clock())
             self.sessions[sid] = hosted
@@ -631,23 +647,26 @@ class WorkerRuntime:
         sched.add_stage("commands", clock() - t0)
         ticking = self._ticking
         group = self.worker_settings.tick_group
+        simulated = 0
         if group and len(ticking) > group:
             for start in range(0, len(ticking), group):
-                self._tick_group(ticking[start : start + group], flush_midway=False)
+                simulated += self._tick_group(ticking[start : start + group], flush_midway=False)
                 self._flush_sends()
         else:
-            self._tick_group(ticking, flush_midway=True)
+            simulated = self._tick_group(ticking, flush_midway=True)
         if info.index % self.physics.tick_hz == 0:
             self._reap_idle()
         self._flush_sends()
+        self.session_cost.add(clock() - t0, simulated)
         if info.index % self._stats_every == 0 and info.index and self._ticking:
             log.info("tick stats", extra={"sessions": len(self._ticking), **self.scheduler.stats().to_json()})
         if self.scheduler.long_ticks:  # those before this one: what made a tick long is then in the logs
             long, self.scheduler.long_ticks = self.scheduler.long_ticks, []
             log.warning("long ticks", extra={"ticks": [dataclasses.asdict(t) for t in long]})
 
-    def _tick_group(self, group: list[HostedSession], flush_midway: bool) -> None:
-        """Inputs, `advance_many` and each session's end of tick (recording, state) for a group of sessions."""
+    def _tick_group(self, group: list[HostedSession], flush_midway: bool) -> int:
+        """Inputs, `advance_many` and each session's end of tick (recording, state) for a group of sessions;
+        returns how many it simulated (those with an episode running)."""
         clock, sched = time.perf_counter_ns, self.scheduler
         # The states of the first half go out while the second half ticks: a state no longer waits for the whole
         # round (20 operators: p50 input-to-state 9.2-9.6 -> 8.5 ms, p99 26-28 -> 21-23 ms, late ticks as before).
@@ -663,6 +682,7 @@ class WorkerRuntime:
             self._tick_session(hosted, sim, before, step)
             if k == midway:
                 self._flush_sends()
+        return len(running)
 
     def _inputs(self, hosted: HostedSession) -> list[tuple[input_pb2.OperatorInput, bytes]]:
         """The inputs that arrived since the last tick, parsed, with their bytes (the recorder keeps those);

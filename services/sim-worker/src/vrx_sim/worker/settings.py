@@ -130,6 +130,14 @@ class WorkerSettings(BaseSettings):
 
     worker_id: str = Field(default_factory=default_worker_id, pattern=r"^[A-Za-z0-9_\-]{1,64}$")
     capacity: int | None = Field(None, ge=1, description="Sessions hosted at most; default VRX_SIM_MAX_SESSIONS.")
+    tick_budget_pct: float = Field(
+        90.0,
+        gt=0.0,
+        le=100.0,
+        description="A new session is refused once one more, at the measured wall time of a session's tick, would "
+        "make the ticks take more than this share of each period (the sessions hosted carry on): the capacity of "
+        "a slower or shared host is then what it holds (see vrx_sim.worker.budget).",
+    )
     drain_timeout_s: float = Field(60.0, ge=0.0, description="After SIGTERM, how long running episodes may go on.")
     idle_timeout_s: float = Field(
         120.0, gt=0.0, description="A session without input or control for this long is ended and closed."
