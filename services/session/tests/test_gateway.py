@@ -21,7 +21,7 @@ from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed
 
 from vrx.v1 import common_pb2, gateway_pb2, input_pb2
-from vrx_session import limits
+from vrx_session import envelope, limits
 from vrx_session.auth import Operator
 from vrx_session.client import GatewayClient, Refused
 from vrx_session.gateway import STATE_QUEUE_LIMIT, Connection, Waker
@@ -236,8 +236,14 @@ def test_a_client_that_stops_reading_loses_states_never_events_and_then_gets_the
             got: list[tuple[int, bool]] = []
             while not got or got[-1][0] < 1200:
                 raw = await asyncio.wait_for(client.recv(), WAIT_S)
-                assert isinstance(raw, bytes) and len(raw) == 5 + len(big)
-                got.append(struct.unpack("<I?", raw[:5]))
+                assert isinstance(raw, bytes)
+                number, droppable = struct.unpack("<I?", raw[:5])
+                # a state goes out with the moment of its writing appended (ServerMessage.sent_ns), nothing else
+                stamp = raw[5 + len(big) :]
+                assert len(stamp) == (9 if droppable else 0) and stamp[:1] == envelope.SENT_TAG[: len(stamp)]
+                if droppable:
+                    assert abs(int.from_bytes(stamp[1:], "little") - time.time_ns()) < 60e9
+                got.append((number, droppable))
             await producer
             dropped = int(metrics.value("vrx_session_states_dropped_total") - dropped_before)
             assert len(got) == 1200 - dropped

@@ -80,6 +80,9 @@ def test_wrapped_states_events_and_replies_equal_the_typed_envelope(size: int) -
     wrapped = envelope.wrap(envelope.STATE_TAG, raw)
     assert wrapped == gateway_pb2.ServerMessage(state=state).SerializeToString()
     assert gateway_pb2.ServerMessage.FromString(wrapped).state == state
+    stamped = wrapped + envelope.sent_stamp(1_797_900_000_123_456_789)  # the gateway's stamp, appended as it writes
+    assert stamped == gateway_pb2.ServerMessage(state=state, sent_ns=1_797_900_000_123_456_789).SerializeToString()
+    assert gateway_pb2.ServerMessage.FromString(stamped).sent_ns == 1_797_900_000_123_456_789
     event = episode_pb2.EpisodeEvent(tick=size, kind=episode_pb2.EVENT_KIND_SUCCEEDED, detail="x" * size)
     assert (
         envelope.wrap(envelope.EVENT_TAG, event.SerializeToString())

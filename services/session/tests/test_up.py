@@ -129,6 +129,7 @@ def test_bench_load_via_gateway_prints_the_load_fields() -> None:
     assert line["tick_busy_pct"] <= line["tick_busy_p90_pct"] <= 100 and line["headset_frames_skipped"] >= 0
     assert 0 < line["machine_busy_pct"] <= 100 and 0 <= line["machine_steal_pct"] <= 100 - line["machine_busy_pct"]
     assert 0 < line["state_return_ms_p99"] <= line["input_to_state_ms_p99"]  # the way back is part of each
+    assert 0 < line["gateway_relay_ms_p99"] <= line["state_return_ms_p99"]  # its way through the gateway is part
     assert 0 < line["zenoh_rtt_loaded_ms_p50"] <= line["zenoh_rtt_loaded_ms_p99"]  # measured while they played
     assert 0 < line["service_cpu_cores"] < 4  # the gateway forwarded every frame and state: it used CPU
     assert line["headsets_realtime"] is False  # beside fair-scheduled workers the headsets never preempt them
@@ -166,7 +167,7 @@ def test_bench_load_plays_on_a_running_deployment_over_zenoh_and_through_its_gat
         assert line["trajectories_uploaded"] is None and line["service_cpu_cores"] is None  # not on this machine
         assert line["bare_late_ticks_pct"] is None  # the workers' machine is not this one: no baseline of theirs
         assert line["bare_tick_us"] is None
-        assert line["state_return_ms_p99"] is None  # nor their clock
+        assert line["state_return_ms_p99"] is None and line["gateway_relay_ms_p99"] is None  # nor their clock
         assert 0 < line["zenoh_rtt_loaded_ms_p50"] <= line["zenoh_rtt_loaded_ms_p99"]  # type: ignore[operator]
         assert 0 <= line["late_ticks_pct"] <= 100 and line["tick_rate_p50_hz"] > 10  # type: ignore[operator]
         assert 0 < line["input_to_state_ms_p50"] < 1000  # type: ignore[operator]

@@ -105,7 +105,7 @@ class ClientMessage(_message.Message):
     def __init__(self, hello: _Optional[_Union[Hello, _Mapping]] = ..., open: _Optional[_Union[OpenSession, _Mapping]] = ..., input: _Optional[_Union[_input_pb2.OperatorInput, _Mapping]] = ..., control: _Optional[_Union[_episode_pb2.ControlRequest, _Mapping]] = ...) -> None: ...
 
 class ServerMessage(_message.Message):
-    __slots__ = ("welcome", "session", "state", "event", "control", "notice", "error")
+    __slots__ = ("welcome", "session", "state", "event", "control", "notice", "error", "sent_ns")
     WELCOME_FIELD_NUMBER: _ClassVar[int]
     SESSION_FIELD_NUMBER: _ClassVar[int]
     STATE_FIELD_NUMBER: _ClassVar[int]
@@ -113,6 +113,7 @@ class ServerMessage(_message.Message):
     CONTROL_FIELD_NUMBER: _ClassVar[int]
     NOTICE_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
+    SENT_NS_FIELD_NUMBER: _ClassVar[int]
     welcome: Welcome
     session: SessionAssigned
     state: _state_pb2.SessionState
@@ -120,4 +121,5 @@ class ServerMessage(_message.Message):
     control: _episode_pb2.ControlReply
     notice: Notice
     error: GatewayError
-    def __init__(self, welcome: _Optional[_Union[Welcome, _Mapping]] = ..., session: _Optional[_Union[SessionAssigned, _Mapping]] = ..., state: _Optional[_Union[_state_pb2.SessionState, _Mapping]] = ..., event: _Optional[_Union[_episode_pb2.EpisodeEvent, _Mapping]] = ..., control: _Optional[_Union[_episode_pb2.ControlReply, _Mapping]] = ..., notice: _Optional[_Union[Notice, _Mapping]] = ..., error: _Optional[_Union[GatewayError, _Mapping]] = ...) -> None: ...
+    sent_ns: int
+    def __init__(self, welcome: _Optional[_Union[Welcome, _Mapping]] = ..., session: _Optional[_Union[SessionAssigned, _Mapping]] = ..., state: _Optional[_Union[_state_pb2.SessionState, _Mapping]] = ..., event: _Optional[_Union[_episode_pb2.EpisodeEvent, _Mapping]] = ..., control: _Optional[_Union[_episode_pb2.ControlReply, _Mapping]] = ..., notice: _Optional[_Union[Notice, _Mapping]] = ..., error: _Optional[_Union[GatewayError, _Mapping]] = ..., sent_ns: _Optional[int] = ...) -> None: ...

@@ -172,7 +172,7 @@ class GatewayClient:
     def _dispatch(self, msg: gateway_pb2.ServerMessage) -> None:
         kind = msg.WhichOneof("body")
         if kind == "state":
-            self._on_state(msg.state)
+            self._on_state(msg.state, msg.sent_ns)
         elif kind == "event":
             self.events.append(msg.event)
             self._event_q.put_nowait(msg.event)
@@ -205,12 +205,12 @@ class GatewayClient:
             if msg.error.fatal:
                 self._fatal = Refused(msg.error.reason, msg.error.code)
 
-    def _on_state(self, state: state_pb2.SessionState) -> None:
+    def _on_state(self, state: state_pb2.SessionState, relayed_ns: int = 0) -> None:
         now = time.time_ns()
         self._latest = state
         if self._report is not None:
             self._last_tick, self._measured_seq = count_state(
-                self._report, state, now, self._last_tick, self._measured_seq, self._sent_stamps
+                self._report, state, now, self._last_tick, self._measured_seq, self._sent_stamps, relayed_ns
             )
         self._state_evt.set()
 

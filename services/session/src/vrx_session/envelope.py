@@ -33,6 +33,16 @@ def wrap(tag: bytes, payload: bytes) -> bytes:
     return tag + _varint(len(payload)) + payload
 
 
+_FIXED64 = 1  # wire type of fixed64 fields
+SENT_TAG = bytes([(gateway_pb2.ServerMessage.SENT_NS_FIELD_NUMBER << 3) | _FIXED64])
+
+
+def sent_stamp(now_ns: int) -> bytes:
+    """ServerMessage.sent_ns as bytes to append to a wrapped message: a message's fields may come in any order,
+    so the stamp of the moment of writing goes on the end of bytes made earlier, with nothing re-encoded."""
+    return SENT_TAG + now_ns.to_bytes(8, "little")
+
+
 def server(**field: object) -> bytes:
     """A ServerMessage with one field set, serialized: server(error=GatewayError(...))."""
     return gateway_pb2.ServerMessage(**field).SerializeToString()  # type: ignore[arg-type]

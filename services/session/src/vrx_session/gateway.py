@@ -12,7 +12,9 @@ while the connection's socket takes them, they are framed and written at once, e
 write (see Connection.flush: no task switch, no send context per message); a socket that does not keep up hands
 the queue to the connection's writer task, which waits on websockets' flow control. A client that cannot keep up
 loses states (counted), never events or replies: past STATE_QUEUE_LIMIT queued states the oldest one goes, so
-what such a client gets next is the newest state, not one that waited seconds behind the others.
+what such a client gets next is the newest state, not one that waited seconds behind the others. Each state
+written carries the moment of its writing (ServerMessage.sent_ns, appended to the bytes as they go out): with the
+state's own stamps, a client tells the gateway's part of its latency from the network's and its own.
 """
 
 from __future__ import annotations
@@ -116,9 +118,10 @@ class Connection:
                 self.service.metrics.states_dropped.inc()
                 return
 
-    def _take(self) -> list[bytes]:
-        """Everything queued, in order, the queue emptied (the lock held)."""
-        batch = [data for data, _ in self._out]
+    def _take(self) -> list[tuple[bytes, bool]]:
+        """Everything queued, in order, each with whether it is a state (stamped as it is written), the queue
+        emptied (the lock held)."""
+        batch = list(self._out)
         self._out.clear()
         self._states = 0
         return batch
@@ -147,8 +150,9 @@ class Connection:
         with self._lock:
             batch = self._take()
             self._scheduled = False
-        for data in batch:
-            protocol.send_binary(data)  # frames the message (the protocol checks its state)
+        stamp = envelope.sent_stamp(time.time_ns())
+        for data, is_state in batch:
+            protocol.send_binary(data + stamp if is_state else data)  # frames it (the protocol checks its state)
         transport.write(b"".join(protocol.data_to_send()))  # only these frames: websockets flushes after each event
 
     async def writer(self) -> None:
@@ -162,8 +166,8 @@ class Connection:
                         self._scheduled = False
                         break
                     batch = self._take()
-                for data in batch:
-                    await self.ws.send(data)
+                for data, is_state in batch:
+                    await self.ws.send(data + envelope.sent_stamp(time.time_ns()) if is_state else data)
 
 
 class Gateway:

@@ -79,6 +79,9 @@ class EpisodeReport:
     # Of each latency, the leg from the state's making (its worker stamp) to its arrival: the way back
     # (the worker's sending, the network, this client's receiving). Both ends' wall clocks: one machine's only.
     return_ms: list[float] = field(default_factory=list, repr=False)
+    # Through the gateway, the first part of that way back: from the state's making to the gateway's writing it to
+    # this client's socket (ServerMessage.sent_ns); the rest is the socket and this client's receiving.
+    relay_ms: list[float] = field(default_factory=list, repr=False)
 
     def latency(self, q: float) -> float:
         return float(np.percentile(self.latency_ms, q)) if self.latency_ms else math.nan
@@ -184,9 +187,11 @@ def count_state(
     last_tick: int,
     measured_seq: int,
     sent_stamps: dict[int, int],
+    relayed_ns: int = 0,
 ) -> tuple[int, int]:
     """Counts one received state into the episode's report (frames, ticks skipped as dropped frames, the
     latency of the first state that applied each newer input); returns the new (last_tick, measured_seq).
+    relayed_ns: when the gateway wrote the state to this client (0: it came straight over Zenoh).
     Shared by the Zenoh headset and the gateway client, so both benchmarks measure the same way."""
     report.states += 1
     tick = int(state.tick)
@@ -199,6 +204,8 @@ def count_state(
         measured_seq = seq
         report.latency_ms.append((now_ns - state.input_stamp_ns) / 1e6)
         report.return_ms.append((now_ns - state.state_stamp_ns) / 1e6)
+        if relayed_ns:
+            report.relay_ms.append((relayed_ns - state.state_stamp_ns) / 1e6)
     return last_tick, measured_seq
 
 

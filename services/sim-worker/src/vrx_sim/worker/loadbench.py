@@ -70,6 +70,10 @@ class LoadBenchResult:
     # sending, the network, the headset's receiving; the rest is the input's way there, its wait for the tick and
     # the tick). None where the workers are elsewhere (two machines' clocks).
     state_return_ms_p99: float
+    # Through the gateway, the p99 of that way back's first part: from the state's making to the gateway's
+    # writing it to the headset's socket (ServerMessage.sent_ns); the rest is the socket and the headsets'
+    # receiving. None over Zenoh, or where the workers are elsewhere.
+    gateway_relay_ms_p99: float
     zenoh_rtt_us_p50: float
     # The same round trip while the headsets play (a query every RTT_PROBE_PERIOD_S from the headsets' process,
     # under their policy): what the machine's load alone makes of a message through that network and back,
@@ -141,6 +145,7 @@ class LoadBenchResult:
         workers are on this machine (their stamps and the headsets' clock compare)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
         returns = np.array([ms for r in reports for ms in r.return_ms]) if one_clock else np.array([])
+        relays = np.array([ms for r in reports for ms in r.relay_ms]) if one_clock else np.array([])
         return cls(
             operators=operators,
             workers=workers,
@@ -152,6 +157,7 @@ class LoadBenchResult:
             input_to_state_ms_p50=_percentile(latencies, 50),
             input_to_state_ms_p99=_percentile(latencies, 99),
             state_return_ms_p99=_percentile(returns, 99),
+            gateway_relay_ms_p99=_percentile(relays, 99),
             zenoh_rtt_us_p50=rtt_us,
             zenoh_rtt_loaded_ms_p50=_percentile(loaded_rtt_us, 50) / 1e3,
             zenoh_rtt_loaded_ms_p99=_percentile(loaded_rtt_us, 99) / 1e3,
