@@ -34,6 +34,8 @@ def test_the_budget_holds_the_sessions_whose_ticks_fit_in_its_share_of_the_perio
     assert budget_capacity(20, 5, 150_000, PERIOD_NS, 90.0) == 20
     # slower than it hosts: never below the sessions it has (they stay), so it is full
     assert budget_capacity(40, 25, 450_000, PERIOD_NS, 90.0) == 25
+    # a session costlier than the whole budget: one all the same, not none (the worker stays of use)
+    assert budget_capacity(8, 0, 20_000_000, PERIOD_NS, 90.0) == 1
     # nothing measured yet: the configured capacity
     assert budget_capacity(12, 3, None, PERIOD_NS, 90.0) == 12
 

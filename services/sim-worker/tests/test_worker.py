@@ -1106,7 +1106,7 @@ def test_serving_workers_fill_the_freest_workers_with_the_scene_and_say_when_pla
         worker_pb2.WorkerLoad(worker_id="d", sessions=0, capacity=9, scenes=["panda/push"], draining=True),
     ]
     assert serving_workers(loads, "panda/push", 5) == ["b", "a", "b", "a", "b"]
-    with pytest.raises(RuntimeError, match="5 free places, not 6"):
+    with pytest.raises(RuntimeError, match=r"5 free places \(by their capacity and tick budget.*\), not 6"):
         serving_workers(loads, "panda/push", 6)
     with pytest.raises(RuntimeError, match="no live worker has the panda/place scene"):
         serving_workers(loads, "panda/place", 1)

@@ -46,11 +46,12 @@ class SessionTickCost:
 
 def budget_capacity(configured: int, hosted: int, session_ns: float | None, period_ns: int, budget_pct: float) -> int:
     """The sessions a worker accepts at most now: its configured capacity, or fewer where `budget_pct` of a period
-    holds fewer session ticks of `session_ns` each; never fewer than it hosts (those stay). With no measurement
-    (session_ns None), the configured capacity."""
+    holds fewer session ticks of `session_ns` each; never fewer than it hosts (those stay), and never none (a
+    worker whose one session overruns the budget still serves one operator, late, rather than none). With no
+    measurement (session_ns None), the configured capacity."""
     if session_ns is None or session_ns <= 0:
         return configured
-    fits = int(budget_pct / 100.0 * period_ns // session_ns)
+    fits = max(1, int(budget_pct / 100.0 * period_ns // session_ns))
     return max(min(configured, fits), min(hosted, configured))
 
 

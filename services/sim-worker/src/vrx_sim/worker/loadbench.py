@@ -510,8 +510,8 @@ def serving_workers(loads: Iterable[worker_pb2.WorkerLoad], scene: str, sessions
         worker = max(sorted(free), key=lambda w: free[w])
         if free[worker] <= 0:
             raise RuntimeError(
-                f"the workers with the {scene} scene have {len(out)} free places, not {sessions}: "
-                "fewer operators, or more workers"
+                f"the workers with the {scene} scene have {len(out)} free places (by their capacity and tick "
+                f"budget, VRX_WORKER_TICK_BUDGET_PCT), not {sessions}: fewer operators, or more workers"
             )
         free[worker] -= 1
         out.append(worker)
