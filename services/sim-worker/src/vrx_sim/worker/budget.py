@@ -16,6 +16,7 @@ only the configured capacity holds.
 
 from __future__ import annotations
 
+import statistics
 from collections import deque
 
 COST_WINDOW_TICKS = 100  # one second of ticks at 100 Hz
@@ -37,11 +38,8 @@ class SessionTickCost:
 
     def median_ns(self) -> float | None:
         """The median over the window; None before any working tick."""
-        costs = sorted(tuple(self._per_session_ns))
-        if not costs:
-            return None
-        mid = len(costs) // 2
-        return costs[mid] if len(costs) % 2 else (costs[mid - 1] + costs[mid]) / 2
+        costs = tuple(self._per_session_ns)
+        return statistics.median(costs) if costs else None
 
 
 def budget_capacity(configured: int, hosted: int, session_ns: float | None, period_ns: int, budget_pct: float) -> int:

@@ -377,13 +377,17 @@ class WorkerRuntime:
                 _reply(query, 0, False, f"{DRAINING}: no new sessions")
                 return
             hosted_now = len(self.sessions)
-            if hosted_now >= self.capacity:
-                _reply(query, 0, False, f"worker full: {hosted_now} of {self.capacity} sessions hosted")
-                return
-            room, cost = self.room(hosted_now)
-            if hosted_now >= room and cost is not None:
+            room, cost = self.room(hosted_now)  # the configured capacity, or fewer by the tick budget
+            if hosted_now >= room:
                 budget_pct = self.worker_settings.tick_budget_pct
-                _reply(query, 0, False, budget.refusal(hosted_now, cost, self.scheduler.period_ns, budget_pct))
+                _reply(
+                    query,
+                    0,
+                    False,
+                    budget.refusal(hosted_now, cost, self.scheduler.period_ns, budget_pct)
+                    if cost is not None and room < self.capacity
+                    else f"worker full: {hosted_now} of {self.capacity} sessions hosted",
+                )
                 return
             hosted = HostedSession(sid, operator, last_activity_ns=self.clock())
             self.sessions[sid] = hosted
