@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from vrx_session import eventloop
 from vrx_session.app import App
 from vrx_session.auth import LocalTokens
 from vrx_session.settings import SessionSettings
@@ -50,8 +51,9 @@ class Service:
 
 
 @pytest.fixture
-def service(tmp_path: Path) -> Iterator[Service]:
-    settings = session_settings(tmp_path)
+def service(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Service]:
+    """The service on the default event loop, or on the one a test names (parametrize "service" indirectly)."""
+    settings = session_settings(tmp_path, event_loop=getattr(request, "param", eventloop.DEFAULT))
     st = ServiceThread.start(settings)
     yield Service(st, LocalTokens(settings.tokens_path), settings.zenoh_listen[0])
     st.stop()

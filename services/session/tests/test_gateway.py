@@ -16,6 +16,7 @@ from typing import Any
 
 import httpx
 import pytest
+import uvloop
 import websockets
 from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed
@@ -290,7 +291,9 @@ async def _until(done: Callable[[], bool]) -> None:
         await asyncio.sleep(0.01)
 
 
+@pytest.mark.parametrize("service", ["uvloop", "asyncio"], indirect=True)
 def test_no_worker_is_a_clear_refusal_and_health_and_metrics_answer(service: Any) -> None:
+    assert isinstance(service.thread.loop, uvloop.Loop) == (service.app.settings.event_loop == "uvloop")
     token = service.tokens.add("op-alone")
 
     async def scenario() -> None:

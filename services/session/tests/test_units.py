@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import threading
@@ -13,7 +14,7 @@ import zenoh
 
 from vrx.v1 import common_pb2, episode_pb2, gateway_pb2, input_pb2, state_pb2, worker_pb2
 from vrx_schemas import keys
-from vrx_session import envelope, limits
+from vrx_session import envelope, eventloop, limits
 from vrx_session.assign import NoWorker, Reservations, rank_workers
 from vrx_session.auth import Operator
 from vrx_session.service import Binding, Request
@@ -218,3 +219,15 @@ def test_a_reservation_counts_until_loads_asked_for_after_its_worker_answered() 
     now[0] = 11.0 + Reservations.KEEP_S + 1
     taken.answered(taken.reserve("c"))  # answering forgets the answered ones long past
     assert taken.pending(0.0) == {"c": 1}
+
+
+def test_the_event_loop_is_uvloop_or_asyncios_and_any_other_name_is_refused() -> None:
+    async def kind() -> str:
+        return type(asyncio.get_running_loop()).__module__.split(".")[0]
+
+    assert eventloop.run(kind()) == "uvloop" == SessionSettings().event_loop  # type: ignore[call-arg]
+    assert eventloop.run(kind(), "asyncio") == "asyncio"
+    with pytest.raises(ValueError, match="'uvloop' or 'asyncio', not 'trio'"):
+        eventloop.new_loop("trio")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="event_loop"):
+        SessionSettings(event_loop="trio")  # type: ignore[call-arg, arg-type]

@@ -12,6 +12,7 @@ import logging
 import signal
 import sys
 
+from vrx_session import eventloop
 from vrx_session.app import build
 from vrx_session.settings import SessionSettings
 from vrx_sim.worker import logs
@@ -45,7 +46,7 @@ def main() -> int:
     settings = SessionSettings()
     logs.configure(settings.log_level, behind=True)  # the event loop never waits on stderr
     try:
-        asyncio.run(serve(settings))
+        eventloop.run(serve(settings), settings.event_loop)
     except RuntimeError as exc:
         log.error("cannot start", extra={"error": str(exc)})
         return 1

@@ -29,6 +29,7 @@ from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from vrx.v1 import episode_pb2, gateway_pb2, input_pb2, state_pb2
+from vrx_session import eventloop
 from vrx_sim.collect import OPERATOR_SEED_OFFSET
 from vrx_sim.operators import ScriptedOperator
 from vrx_sim.worker import protocol
@@ -435,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     try:
-        asyncio.run(
+        eventloop.run(
             play(args.url, args.token, args.task, args.episodes, args.seed, args.robot, args.mode, args.max_wall_s)
         )
     except ClientError as exc:

@@ -21,6 +21,7 @@ from pathlib import Path
 import zenoh
 
 from vrx.v1 import worker_pb2
+from vrx_session import eventloop
 from vrx_session.auth import LocalTokens
 from vrx_session.client import GatewayClient
 from vrx_session.stack import UpStack, free_port, wait_for
@@ -194,7 +195,7 @@ def _gateway_run(
             probe.start()
         meters.start()
         with RttProbe(observer, until=time.monotonic() + seconds) as loaded:
-            reports, errors = asyncio.run(main())
+            reports, errors = eventloop.run(main())  # as the gateway's: the headsets' loop costs less CPU
         done = True
         after = all_loads(observer)
         bare_late = probe.late_pct()

@@ -13,6 +13,8 @@ import zenoh
 from pydantic import Field, FilePath, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from vrx_session.eventloop import DEFAULT as DEFAULT_LOOP
+from vrx_session.eventloop import EventLoopKind
 from vrx_sim.worker.settings import CONFIG_FILE_HELP, ZenohMode, _split, _unset_if_empty, zenoh_config
 
 
@@ -46,6 +48,10 @@ class SessionSettings(BaseSettings):
     hello_timeout_s: float = Field(10.0, gt=0.0, description="A connection that sends no Hello in time is closed.")
     open_timeout_s: float = Field(10.0, gt=0.0, description="How long a worker may take to open a session.")
     query_timeout_s: float = Field(10.0, gt=0.0, description="Timeout of control requests forwarded to workers.")
+    event_loop: EventLoopKind = Field(
+        DEFAULT_LOOP,
+        description="The gateway's event loop: uvloop (less CPU a message: see vrx_session.eventloop) or asyncio.",
+    )
     log_level: str = Field("INFO", description="Logging level of the service process.")
 
     @field_validator("zenoh_listen", "zenoh_connect", mode="before")

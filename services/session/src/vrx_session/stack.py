@@ -20,6 +20,7 @@ from pathlib import Path
 
 import httpx
 
+from vrx_session import eventloop
 from vrx_session.app import App, build
 from vrx_session.auth import TokenVerifier
 from vrx_session.settings import SessionSettings
@@ -58,7 +59,7 @@ class ServiceThread:
     @classmethod
     def start(cls, settings: SessionSettings, verifier: TokenVerifier | None = None) -> ServiceThread:
         app = build(settings, verifier)
-        loop = asyncio.new_event_loop()
+        loop = eventloop.new_loop(settings.event_loop)
         thread = threading.Thread(target=loop.run_forever, name="vrx-session-loop", daemon=True)
         thread.start()
         asyncio.run_coroutine_threadsafe(app.start(), loop).result(30.0)
