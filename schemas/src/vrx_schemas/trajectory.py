@@ -36,11 +36,15 @@ METADATA_OUTCOME = "vrx.outcome"  # EpisodeOutcome, written last
 # to the MuJoCo version in the header. Mesh BVHs dominate it: about 2.6 MB for the Panda scenes
 # (their visual meshes decimated to 3000 triangles a link when compiled; 11.6 MB with the meshes as shipped).
 ATTACHMENT_MODEL_MJB = "model.mjb.zst"
-# MjSpec.to_xml of the scene: readable, portable; it references the mesh files as shipped, but for the
-# decimated visual meshes, which it holds (0.8 MB for the Panda).
-ATTACHMENT_MODEL_XML = "model.xml"
+# MjSpec.to_xml of the scene, zstd-compressed: readable, portable; it references the mesh files as shipped, but
+# for the decimated visual meshes, which it holds (0.8 MB for the Panda, 0.29 MB compressed). Every episode file
+# carries both attachments, so they are most of the bytes an episode writes (3.4 of 3.6 MB with this one plain).
+ATTACHMENT_MODEL_XML = "model.xml.zst"
+# Files recorded before the XML was compressed carry it plain under this name; readers take either.
+ATTACHMENT_MODEL_XML_PLAIN = "model.xml"
 MEDIA_MJB = "application/vnd.mujoco.mjb+zstd"
-MEDIA_XML = "application/xml"
+MEDIA_XML = "application/xml+zstd"
+MEDIA_XML_PLAIN = "application/xml"
 MODEL_ZSTD_LEVEL = 10
 
 
@@ -55,6 +59,15 @@ def decompress_model(blob: bytes) -> bytes:
     import zstandard
 
     return zstandard.ZstdDecompressor().decompress(blob)
+
+
+def compress_xml(xml: str) -> bytes:
+    """The attachment bytes of a scene's XML (done once per compiled scene, as compress_model)."""
+    return compress_model(xml.encode())
+
+
+def decompress_xml(blob: bytes) -> str:
+    return decompress_model(blob).decode()
 
 
 @dataclass(frozen=True)

@@ -207,7 +207,7 @@ def test_file_decodes_with_mcap_and_mcap_protobuf_readers(episode: tuple[Path, R
         attachments = {a.name: (a.media_type, a.data) for a in reader.iter_attachments()}
         assert attachments == {
             trajectory.ATTACHMENT_MODEL_MJB: (trajectory.MEDIA_MJB, MODEL_MJB_ZST),
-            trajectory.ATTACHMENT_MODEL_XML: (trajectory.MEDIA_XML, MODEL_XML.encode()),
+            trajectory.ATTACHMENT_MODEL_XML: (trajectory.MEDIA_XML, trajectory.compress_xml(MODEL_XML)),
         }
         # One chunk per 50 ticks: the crash-safety granularity.
         assert len(summary.chunk_indexes) == TICKS // 50
@@ -626,8 +626,10 @@ def reference_episode(
     interval: int,
     close: bool,
     compression: CompressionType,
+    plain_xml: bool = False,
 ) -> bytes:
-    """What the recorder wrote through mcap's Writer.add_message before it framed its chunks itself."""
+    """What the recorder wrote through mcap's Writer.add_message before it framed its chunks itself (plain_xml:
+    with the scene's XML uncompressed, as it was recorded before)."""
     with path.open("wb") as f:
         writer = Writer(f, chunk_size=4 * 1024 * 1024, compression=compression)
         writer.start(profile=trajectory.PROFILE, library="vrx-sim-worker")
@@ -637,7 +639,11 @@ def reference_episode(
             schema_id = writer.register_schema(name=cls.DESCRIPTOR.full_name, encoding="protobuf", data=data)
             ids[topic] = writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_id)
         writer.add_attachment(T0_NS, T0_NS, trajectory.ATTACHMENT_MODEL_MJB, trajectory.MEDIA_MJB, MODEL_MJB_ZST)
-        writer.add_attachment(T0_NS, T0_NS, trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, MODEL_XML.encode())
+        if plain_xml:  # as files were recorded before the XML was compressed
+            xml = (trajectory.ATTACHMENT_MODEL_XML_PLAIN, trajectory.MEDIA_XML_PLAIN, MODEL_XML.encode())
+        else:
+            xml = (trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, trajectory.compress_xml(MODEL_XML))
+        writer.add_attachment(T0_NS, T0_NS, *xml)
         writer.add_metadata(trajectory.METADATA_EPISODE, HEADER.to_metadata())
         writer.flush()  # type: ignore[no-untyped-call]
         ticks = 0
@@ -702,6 +708,19 @@ def test_file_is_byte_for_byte_what_mcap_add_message_writes(
         writer.abort()
     expected = reference_episode(tmp_path / "reference.mcap", script, interval, close, compression)
     assert (tmp_path / "fast.mcap").read_bytes() == expected
+
+
+def test_files_recorded_with_the_plain_xml_attachment_still_read(tmp_path: Path) -> None:
+    rng = np.random.default_rng(8)
+    ticks = [make_tick(i, rng) for i in range(60)]
+    script: list[tuple[str, int, list[ProtoMessage]]] = [
+        ("tick", T0_NS + i * 10_000_000, [state, status]) for i, (state, status) in enumerate(ticks)
+    ]
+    path = tmp_path / "plain.mcap"
+    reference_episode(path, script, 50, True, CompressionType.LZ4, plain_xml=True)
+    traj = read_trajectory(path)
+    assert traj.model_xml == MODEL_XML and traj.model_mjb == trajectory.decompress_model(MODEL_MJB_ZST)
+    assert len(traj) == 60 and traj.outcome == OUTCOME
 
 
 def test_an_oversized_chunk_is_cut_between_ticks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -273,15 +273,18 @@ def _assemble(path: Path, scan: _Scan) -> Trajectory:
         except (KeyError, ValueError) as exc:
             raise TrajectoryError(f"{path}: malformed episode outcome: {exc!r}") from exc
     mjb = scan.attachments.get(trajectory.ATTACHMENT_MODEL_MJB)
-    xml = scan.attachments.get(trajectory.ATTACHMENT_MODEL_XML)
-    if scan.complete and (mjb is None or xml is None):
+    xml_zst = scan.attachments.get(trajectory.ATTACHMENT_MODEL_XML)
+    xml = scan.attachments.get(trajectory.ATTACHMENT_MODEL_XML_PLAIN)  # files recorded before it was compressed
+    if scan.complete and (mjb is None or (xml is None and xml_zst is None)):
         raise TrajectoryError(f"{path}: lacks the model attachments")
     model_mjb = b""
-    if mjb:
-        try:
+    try:
+        if mjb:
             model_mjb = trajectory.decompress_model(mjb)
-        except Exception as exc:  # zstandard raises its own error type
-            raise TrajectoryError(f"{path}: the model attachment does not decompress: {exc}") from exc
+        if xml_zst:
+            xml = trajectory.decompress_xml(xml_zst).encode()
+    except Exception as exc:  # zstandard raises its own error type
+        raise TrajectoryError(f"{path}: a model attachment does not decompress: {exc}") from exc
     by_topic = _group_by_topic(path, scan)
     states = _decode(path, trajectory.TOPIC_SIM_STATE, by_topic, state_pb2.SimState.FromString)
     matrix = _matrix_builder(path, states)

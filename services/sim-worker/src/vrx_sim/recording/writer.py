@@ -187,7 +187,7 @@ def _model_prefix(model_mjb_zst: bytes, model_xml: str) -> _ModelPrefix:
     indexes = []
     for name, media_type, data in (
         (trajectory.ATTACHMENT_MODEL_MJB, trajectory.MEDIA_MJB, model_mjb_zst),
-        (trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, model_xml.encode()),
+        (trajectory.ATTACHMENT_MODEL_XML, trajectory.MEDIA_XML, trajectory.compress_xml(model_xml)),
     ):
         # The Attachment record as Writer.add_attachment(now, now, name, media_type, data) frames it, without its
         # four in-memory copies of the data.
