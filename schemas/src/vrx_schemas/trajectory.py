@@ -66,10 +66,6 @@ def compress_xml(xml: str) -> bytes:
     return compress_model(xml.encode())
 
 
-def decompress_xml(blob: bytes) -> str:
-    return decompress_model(blob).decode()
-
-
 @dataclass(frozen=True)
 class EpisodeHeader:
     """Everything a replay needs besides the per-tick states. Stored as string fields of a metadata record."""

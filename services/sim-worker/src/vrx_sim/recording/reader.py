@@ -282,7 +282,7 @@ def _assemble(path: Path, scan: _Scan) -> Trajectory:
         if mjb:
             model_mjb = trajectory.decompress_model(mjb)
         if xml_zst:
-            xml = trajectory.decompress_xml(xml_zst).encode()
+            xml = trajectory.decompress_model(xml_zst)  # the XML's bytes: decoded once, below
     except Exception as exc:  # zstandard raises its own error type
         raise TrajectoryError(f"{path}: a model attachment does not decompress: {exc}") from exc
     by_topic = _group_by_topic(path, scan)
