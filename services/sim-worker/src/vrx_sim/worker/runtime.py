@@ -379,15 +379,12 @@ class WorkerRuntime:
             hosted_now = len(self.sessions)
             room, cost = self.room(hosted_now)  # the configured capacity, or fewer by the tick budget
             if hosted_now >= room:
-                budget_pct = self.worker_settings.tick_budget_pct
-                _reply(
-                    query,
-                    0,
-                    False,
-                    budget.refusal(hosted_now, cost, self.scheduler.period_ns, budget_pct)
-                    if cost is not None and room < self.capacity
-                    else f"worker full: {hosted_now} of {self.capacity} sessions hosted",
-                )
+                if cost is not None and room < self.capacity:  # the tick budget, not the capacity, is the bound
+                    budget_pct = self.worker_settings.tick_budget_pct
+                    reason = budget.refusal(hosted_now, cost, self.scheduler.period_ns, budget_pct)
+                else:
+                    reason = f"worker full: {hosted_now} of {self.capacity} sessions hosted"
+                _reply(query, 0, False, reason)
                 return
             hosted = HostedSession(sid, operator, last_activity_ns=self.clock())
             self.sessions[sid] = hosted
