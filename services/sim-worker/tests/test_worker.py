@@ -35,7 +35,7 @@ from vrx_sim.recording import read_trajectory
 from vrx_sim.session import SimSession, TickResult
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
-from vrx_sim.worker import cpu, protocol, wakeprobe
+from vrx_sim.worker import cpu, protocol, schedstat, wakeprobe
 from vrx_sim.worker import runtime as runtime_module
 from vrx_sim.worker.client import (
     FRAME_HZ,
@@ -180,6 +180,119 @@ def test_scheduler_keeps_each_long_tick_with_how_much_of_it_the_thread_ran() -> 
     sched.run(tick, lambda: ran >= 100)
     assert [(t.index, t.busy_ms, t.oncpu_ms) for t in sched.long_ticks] == [(30, 66.0, 3.0), (60, 25.0, 25.0)]
     assert sched.long_ticks[0].late_ms == 0.0 and sched.long_ticks[1].late_ms == 0.0  # the catching up: short ticks
+
+
+class FakeUsage:
+    """The kernel's counters of the tick thread, driven by the test: run-queue wait (ns) and switches."""
+
+    def __init__(self) -> None:
+        self.waited_ns = 0
+        self.switches = 0
+
+    def __call__(self) -> tuple[int, int]:
+        return self.waited_ns, self.switches
+
+
+def _attributing(clock: FakeClock, cpu: list[int], usage: FakeUsage) -> DeadlineScheduler:
+    return DeadlineScheduler(
+        period_s=0.01,
+        tolerance_s=0.001,
+        clock=clock,
+        sleep=clock.sleep,
+        cpu_clock=lambda: cpu[0],
+        usage=usage,
+        long_tick_s=0.02,
+    )
+
+
+def test_late_ticks_after_a_tick_the_host_stole_are_the_hosts_and_after_a_wait_or_long_work_the_processs() -> None:
+    clock, cpu, usage = FakeClock(), [0], FakeUsage()
+    sched = _attributing(clock, cpu, usage)
+    ran = 0
+
+    def tick(info: TickInfo) -> None:
+        nonlocal ran
+        ran += 1
+        clock.now += 2_000_000
+        cpu[0] += 2_000_000
+        if info.index == 10:  # 40 ms more of wall time, none of it run, never switched out: the host held the CPU
+            clock.now += 40_000_000
+        elif info.index == 30:  # 40 ms more, switched out and back in: it waited (the GIL, a lock, preempted)
+            clock.now += 40_000_000
+            usage.switches += 1
+            usage.waited_ns += 15_000_000  # 15 ms of it runnable, another thread on its core
+        elif info.index == 50:  # 40 ms more of its own work
+            clock.now += 40_000_000
+            cpu[0] += 40_000_000
+
+    sched.run(tick, lambda: ran >= 80)
+    st = sched.stats()
+    # each stall makes the next 4 ticks late (due while it ran, caught up back to back at 2 ms each)
+    assert st.late_ticks == 12 and st.late_host_ticks == 4 and st.stolen_ms == pytest.approx(40.0)
+    assert st.late_host_pct == pytest.approx(100.0 * 4 / st.working_ticks)
+    stolen = {t.index: (t.switches, t.queued_ms, t.stolen_ms) for t in sched.long_ticks}
+    assert stolen == {10: (0, 0.0, 40.0), 30: (1, 15.0, 0.0), 50: (0, 0.0, 0.0)}
+
+
+def test_a_wake_up_the_host_delayed_is_its_lateness_a_wait_on_the_run_queue_or_for_the_gil_is_not() -> None:
+    clock, cpu, usage = FakeClock(), [0], FakeUsage()
+    sched = _attributing(clock, cpu, usage)
+    late_wake = {3: (5_000_000, 0, 0), 6: (5_000_000, 4_500_000, 0), 9: (5_000_000, 0, 1)}  # lateness, queued, GIL
+    sleep = clock.sleep
+
+    def sleeping(seconds: float) -> None:
+        sleep(seconds)
+        usage.switches += 1  # woken: switched in again
+        oversleep, queued, gil = late_wake.get(sched.ticks, (0, 0, 0))
+        clock.now += oversleep
+        usage.waited_ns += queued  # of it, the time it waited runnable while another thread had the core
+        usage.switches += gil  # woken, it waited for the GIL: one more switch
+
+    sched.sleep = sleeping
+    infos: list[TickInfo] = []
+
+    def tick(info: TickInfo) -> None:
+        infos.append(info)
+        clock.now += 1_000_000
+        cpu[0] += 1_000_000
+
+    sched.run(tick, lambda: len(infos) >= 12)
+    assert [i.index for i in infos if i.late] == [3, 6, 9]
+    # tick 3's timer fired 5 ms late with nobody else on the core: the host; tick 6 waited 4.5 ms of its 5 for
+    # another thread (0.5 ms of it the host's, inside the tolerance: this machine's); tick 9 waited for the GIL
+    assert sched.stats().late_host_ticks == 1 and sched.stats().stolen_ms == pytest.approx(5.5)
+
+
+def test_without_the_kernels_counters_no_late_tick_is_put_on_the_host() -> None:
+    clock, cpu = FakeClock(), [0]
+    sched = DeadlineScheduler(
+        period_s=0.01, tolerance_s=0.001, clock=clock, sleep=clock.sleep, cpu_clock=lambda: cpu[0], long_tick_s=0.02
+    )
+    sched.start()
+
+    def tick(info: TickInfo) -> None:
+        clock.now += 40_000_000 if info.index == 2 else 1_000_000  # none of it run: as a stolen tick would look
+
+    for _ in range(10):
+        sched.run_once(tick)
+    st = sched.stats()
+    assert st.late_ticks >= 3 and st.late_host_ticks == 0 and st.stolen_ms == 0.0
+    assert [(t.index, t.switches, t.queued_ms, t.stolen_ms) for t in sched.long_ticks] == [(2, None, None, 0.0)]
+
+
+def test_the_kernels_counters_of_a_thread_are_its_own_and_grow() -> None:
+    read = schedstat.reader()
+    assert read is not None  # Linux with CONFIG_SCHED_INFO, as the workers' machines
+    first = read()
+    time.sleep(0.01)  # a sleep: switched out, switched in again
+    after = read()
+    assert after.switches > first.switches and after.waited_ns >= first.waited_ns
+    other = _in_a_thread(read)  # a thread of its own: its own file, fewer switches than this long-lived one
+    assert isinstance(other, schedstat.ThreadStat) and other.switches >= 1
+    assert schedstat.parse(b"80026931 766860 25\n") == (766860, 25)
+    with pytest.raises(ValueError, match="three numbers"):
+        schedstat.parse(b"12 34")
+    assert schedstat.reader("/proc/no-such-file") is None
 
 
 def test_idle_ticks_do_not_catch_up_and_are_never_late() -> None:
@@ -546,10 +659,10 @@ def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_stat
     wait_for("the sending thread real-time", lambda: _policy_of(tid) == (os.SCHED_FIFO, 4), 5)
     load = query_load(worker.peer(), runtime.worker_id)
     assert load.realtime
-    # Its load carries the kernel's cap on real-time threads, as this machine has it, and its start said so.
+    # Its load carries the kernel's cap on real-time threads, as this machine has it; its start warned if lifted.
     cap = cpu.realtime_cap_pct()
     assert (load.realtime_cap_pct if load.HasField("realtime_cap_pct") else None) == cap
-    assert ("the kernel caps real-time threads" in caplog.text) is (cap is not None)
+    assert ("cap on real-time threads is lifted" in caplog.text) is (cap is None)
     runtime.close()
     assert sys.getswitchinterval() == pytest.approx(switch_s)  # the process's own interval again
 
@@ -617,6 +730,7 @@ def test_the_bare_deadline_probe_ticks_for_its_time_and_counts_late_starts_as_th
     assert 45 <= int(line["ticks"]) <= 52  # type: ignore[call-overload]  # 100 Hz, tick 0 due at the start
     assert 0 <= int(line["late_ticks"]) <= int(line["ticks"])  # type: ignore[call-overload]
     assert line["realtime"] is False and 0 <= float(line["late_pct"]) <= 100  # type: ignore[arg-type]
+    assert 0 <= float(line["late_host_pct"]) <= float(line["late_pct"])  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="1-99"):
         wakeprobe.probe(0.1, priority=120)
     # A tolerance of 0: a tick that starts even 1 ns after its deadline is late, and a wake-up from a sleep
@@ -629,13 +743,14 @@ def test_the_load_benchmarks_probe_reports_its_late_share_or_says_why_it_has_non
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     probe = WakeProbe(0.3)
-    assert math.isnan(probe.late_pct())  # never started: no baseline, nothing to wait for
+    assert all(math.isnan(x) for x in probe.late_pcts())  # never started: no baseline, nothing to wait for
     probe.start()
-    assert 0 <= probe.late_pct() <= 100
+    late, host = probe.late_pcts()
+    assert 0 <= host <= late <= 100
     monkeypatch.setenv("VRX_WORKER_LATE_TOLERANCE_MS", "-1")  # a setting the probe refuses, as a worker would
     broken = WakeProbe(0.3)
     broken.start()
-    assert math.isnan(broken.late_pct())
+    assert all(math.isnan(x) for x in broken.late_pcts())
     assert "probe failed" in caplog.text and "late_tolerance_ms" in caplog.text  # the reason, from its stderr
 
 
@@ -917,6 +1032,7 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     load = query_load(worker.peer(), worker.runtime.worker_id)  # the counts behind its late share, for deltas
     assert load.working_ticks >= 300 and load.late_ticks <= load.working_ticks
     assert load.late_ticks_pct == pytest.approx(100 * load.late_ticks / load.working_ticks)
+    assert load.late_ticks_host <= load.late_ticks and worker.runtime.scheduler.usage is not None  # Linux counts
     # its ticks fell on its phase of the clock's 10 ms grid, 2.5 ms in, and its load says so
     assert load.HasField("tick_phase") and load.tick_phase == 0.25
     assert worker.runtime.scheduler.next_deadline_ns % PERIOD_NS == PERIOD_NS // 4
@@ -1096,6 +1212,8 @@ def test_late_share_is_that_of_the_working_ticks_between_two_loads_of_all_worker
     after = [load("a", 1400, 510), load("b", 100, 30), load("c", 500, 0)]  # c started meanwhile
     assert late_share_pct(before, after) == pytest.approx(100 * (10 + 30 + 0) / (400 + 100 + 500))
     assert math.isnan(late_share_pct(after, after))  # nobody worked in between
+    before[0].late_ticks_host, after[0].late_ticks_host, after[2].late_ticks_host = 400, 406, 0
+    assert late_share_pct(before, after, "late_ticks_host") == pytest.approx(100 * 6 / 1000)
 
 
 def test_serving_workers_fill_the_freest_workers_with_the_scene_and_say_when_places_run_out() -> None:

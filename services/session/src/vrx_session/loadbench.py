@@ -198,7 +198,7 @@ def _gateway_run(
             reports, errors = eventloop.run(main())  # as the gateway's: the headsets' loop costs less CPU
         done = True
         after = all_loads(observer)
-        bare_late = probe.late_pct()
+        bare_late, bare_late_host = probe.late_pcts()
         if here:
             meters.measure_bare_tick(task)
         echo_q.undeclare()  # type: ignore[no-untyped-call]
@@ -224,6 +224,7 @@ def _gateway_run(
         client_errors=errors,
         meters=meters,
         bare_late_ticks_pct=bare_late,
+        bare_late_ticks_host_pct=bare_late_host,
         one_clock=where.service_pid is not None,
         headsets_realtime=False,
     )

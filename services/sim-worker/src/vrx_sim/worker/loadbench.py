@@ -58,9 +58,14 @@ class LoadBenchResult:
     seconds: float
     tick_rate_p50_hz: float
     late_ticks_pct: float
+    # Of the working ticks, those late by the host: its hypervisor held the tick thread's virtual CPU for their
+    # lateness (WorkerLoad.late_ticks_host); late_ticks_pct less this is the late share of the workers' own doing
+    # and this machine's other threads'. 0 where the workers' kernel does not count what that needs.
+    late_ticks_host_pct: float
     # The baseline of late_ticks_pct: the late share of a thread that does nothing but wake for each deadline,
     # under the workers' policy, beside them for the run (`WakeProbe`); None where the workers are elsewhere.
     bare_late_ticks_pct: float
+    bare_late_ticks_host_pct: float  # of the bare deadline's ticks, those late by the host (as late_ticks_host_pct)
     # The baseline of the ticks' cost: one bare MuJoCo tick of the scene (bare_tick_us), before and after the run
     # (their mean); None where the workers are elsewhere.
     bare_tick_us: float
@@ -134,6 +139,7 @@ class LoadBenchResult:
         meters: PlayMeters | None = None,
         headsets_realtime: bool | None = None,
         bare_late_ticks_pct: float = math.nan,
+        bare_late_ticks_host_pct: float = math.nan,
         one_clock: bool = True,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
@@ -152,7 +158,9 @@ class LoadBenchResult:
             seconds=seconds,
             tick_rate_p50_hz=float(np.median([ld.tick_rate_hz for ld in samples])) if samples else float("nan"),
             late_ticks_pct=late_share_pct(before, after),
+            late_ticks_host_pct=late_share_pct(before, after, "late_ticks_host"),
             bare_late_ticks_pct=bare_late_ticks_pct,
+            bare_late_ticks_host_pct=bare_late_ticks_host_pct,
             bare_tick_us=meters.bare_tick_us if meters is not None else math.nan,
             input_to_state_ms_p50=_percentile(latencies, 50),
             input_to_state_ms_p99=_percentile(latencies, 99),
@@ -341,23 +349,26 @@ class WakeProbe:
         cmd = [sys.executable, "-m", "vrx_sim.worker.wakeprobe", "--seconds", str(self.seconds)]
         self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
-    def late_pct(self) -> float:
-        """Its late share once it is done (NaN, with the reason logged, if it failed or never started)."""
+    def late_pcts(self) -> tuple[float, float]:
+        """Its late share once it is done, and of it the host's (NaN, with the reason logged, if it failed or never
+        started)."""
         proc = self._proc
+        none = (math.nan, math.nan)
         if proc is None:
-            return math.nan
+            return none
         try:
             out, err = proc.communicate(timeout=self.seconds + 60)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()
             log.warning("the bare-deadline probe did not finish: no baseline for the late ticks")
-            return math.nan
+            return none
         lines = out.strip().splitlines()
         if proc.returncode != 0 or not lines:
             log.warning("the bare-deadline probe failed (exit %s): %s", proc.returncode, err.strip()[-500:])
-            return math.nan
-        return float(json.loads(lines[-1])["late_pct"])
+            return none
+        result = json.loads(lines[-1])
+        return float(result["late_pct"]), float(result["late_host_pct"])
 
     def close(self) -> None:
         if self._proc is not None and self._proc.poll() is None:
@@ -487,16 +498,19 @@ def all_loads(session: zenoh.Session) -> list[worker_pb2.WorkerLoad]:
     return out
 
 
-def late_share_pct(before: Iterable[worker_pb2.WorkerLoad], after: Iterable[worker_pb2.WorkerLoad]) -> float:
-    """The share of the working ticks between two sets of loads (the same workers, later) that started late,
-    over all workers together; NaN when none worked. A worker missing from `before` counts from its start."""
+def late_share_pct(
+    before: Iterable[worker_pb2.WorkerLoad], after: Iterable[worker_pb2.WorkerLoad], late: str = "late_ticks"
+) -> float:
+    """The share of the working ticks between two sets of loads (the same workers, later) that started late (the
+    count in the field `late`: late_ticks_host for those late by the host), over all workers together; NaN when
+    none worked. A worker missing from `before` counts from its start."""
     first = {ld.worker_id: ld for ld in before}
-    late = working = 0
+    count = working = 0
     for ld in after:
         was = first.get(ld.worker_id)
-        late += ld.late_ticks - (was.late_ticks if was is not None else 0)
+        count += getattr(ld, late) - (getattr(was, late) if was is not None else 0)
         working += ld.working_ticks - (was.working_ticks if was is not None else 0)
-    return 100.0 * late / working if working > 0 else math.nan
+    return 100.0 * count / working if working > 0 else math.nan
 
 
 def serving_workers(loads: Iterable[worker_pb2.WorkerLoad], scene: str, sessions: int) -> list[str]:
@@ -705,7 +719,7 @@ def _play(
                 meters.stop()  # the playing time is over (the first call counts)
         meters.stop()
         after = all_loads(z)
-        bare_late = probe.late_pct()
+        bare_late, bare_late_host = probe.late_pcts()
         if not remote:
             meters.measure_bare_tick(task)
     finally:
@@ -731,6 +745,7 @@ def _play(
         client_errors=errors[0],
         meters=meters,
         bare_late_ticks_pct=bare_late,
+        bare_late_ticks_host_pct=bare_late_host,
         one_clock=not remote,
         headsets_realtime=headsets_realtime,
     )

@@ -63,7 +63,7 @@ from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
 from vrx_sim.tasks.base import TaskStep
-from vrx_sim.worker import budget, cpu, protocol
+from vrx_sim.worker import budget, cpu, protocol, schedstat
 from vrx_sim.worker.render import session_state_bytes
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, SchedulerStats, TickInfo
 from vrx_sim.worker.settings import WorkerSettings
@@ -223,6 +223,7 @@ class WorkerRuntime:
             stages=STAGES,
             spin=self.worker_settings.spin_wait,
             phase=self.worker_settings.tick_phase,
+            usage=schedstat.reader(),
         )
         self.sessions: dict[str, HostedSession] = {}  # registry, under _lock (reserved on open, removed on close)
         self._lock = threading.Lock()
@@ -348,6 +349,7 @@ class WorkerRuntime:
             tick_busy_pct=st.busy_pct,
             working_ticks=st.working_ticks,
             late_ticks=st.late_ticks,
+            late_ticks_host=st.late_host_ticks,
             tick_oncpu_pct=st.oncpu_pct,
             realtime=self.realtime,
             tick_phase=self.worker_settings.tick_phase,

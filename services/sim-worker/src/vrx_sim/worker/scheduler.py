@@ -26,6 +26,16 @@ at a deadline runs the tick. On a virtual machine a core's timer now and then wa
 on this 2-core machine, idle and beside 40 operators: 1.7-2.4 % of the wake-ups of a thread held on one core came
 over 1 ms late, 0.3 % of the first of two threads, one per core.
 
+Where the kernel counts it (`usage`, vrx_sim.worker.schedstat), each late tick is told apart by what made it
+late. The hypervisor's: the tick thread's virtual CPU was not running while the thread was. A tick during
+which the thread never switched out yet ran less than its wall time had that much stolen; a sleep that woke late
+with no more switches than its sleeps (no wait for the GIL or a lock) and without waiting on the run queue for
+the rest overslept by the host. That time is the loop's host debt until a tick starts on time again, and a late
+tick whose lateness the debt covers (within the tolerance) is late by the host (`late_host_ticks`): without the
+stolen time it would have started on time. The rest are the process's own and this machine's: its long ticks,
+waits for the GIL, other threads preempting it. A lower bound: time stolen while the thread also switched is
+not counted.
+
 The logic is separate from time: the clocks (integer nanoseconds) and the sleep are passed in, so tests drive
 the scheduler with fake clocks and production uses time.perf_counter_ns, time.thread_time_ns and time.sleep.
 """
@@ -43,6 +53,7 @@ NS_PER_S = 1_000_000_000
 
 Clock = Callable[[], int]  # monotonic nanoseconds
 Sleep = Callable[[float], None]  # seconds
+Usage = Callable[[], tuple[int, int]]  # the calling thread's (ns it waited runnable, times it was switched in)
 
 
 @dataclass(frozen=True)
@@ -66,6 +77,9 @@ class SchedulerStats:
     ticks: int
     late_ticks: int
     late_pct: float  # of working ticks
+    late_host_ticks: int  # of the late ticks, those the host's stolen time made late (see the module's doc)
+    late_host_pct: float  # those, of working ticks
+    stolen_ms: float  # wall time of the ticks and wake-ups the host took from the tick threads, since start
     working_ticks: int
     tick_rate_hz: float  # measured from the tick starts of the last rate window (one second)
     busy_pct: float  # of the last rate window's wall time, the share spent inside ticks (100: none left between)
@@ -90,6 +104,17 @@ class SchedulerStats:
 _YIELD_CPU: Callable[[], None] = getattr(os, "sched_yield", lambda: time.sleep(0))  # releases the GIL either way
 
 
+def host_overslept_ns(lateness_ns: int, waited_ns: int, switches: int, sleeps: int) -> int:
+    """Of a tick that started lateness_ns after its deadline on waking from `sleeps` sleeps (waited_ns on the run
+    queue and switched in `switches` times meanwhile), the lateness the host took: none without a sleep (the loop
+    was behind), or when the thread was switched in more often than it slept (it waited for the GIL or a lock: the
+    process's own); else the part its wait on the run queue (another thread of this machine had the core) does
+    not explain: its timer fired late, its virtual CPU not running."""
+    if lateness_ns <= 0 or sleeps <= 0 or switches > sleeps:
+        return 0
+    return max(0, lateness_ns - waited_ns)
+
+
 LONG_TICKS_KEPT = 64  # long ticks kept between two reports (the caller's); later ones show in the stats alone
 
 
@@ -103,6 +128,9 @@ class LongTick:
     late_ms: float  # how long after its deadline it started
     busy_ms: float
     oncpu_ms: float
+    switches: int | None = None  # times the thread was switched in during it (None: not counted)
+    queued_ms: float | None = None  # of busy_ms, the time it waited runnable (another thread had its core)
+    stolen_ms: float = 0.0  # of busy_ms, the time its virtual CPU was not running (no switch: steal)
 
 
 class DeadlineScheduler:
@@ -119,6 +147,7 @@ class DeadlineScheduler:
         yield_cpu: Callable[[], None] = _YIELD_CPU,
         phase: float | None = None,
         long_tick_s: float = 0.02,
+        usage: Usage | None = None,
     ) -> None:
         if period_s <= 0:
             raise ValueError(f"period must be positive, not {period_s}")
@@ -133,6 +162,7 @@ class DeadlineScheduler:
         self.rate_window_ns = round(rate_window_s * NS_PER_S)
         self.long_tick_ns = round(long_tick_s * NS_PER_S)
         self.long_ticks: list[LongTick] = []  # the ticks over long_tick_s, for the caller to report and clear
+        self.usage = usage  # the kernel's counters of the calling thread (None: late ticks are not told apart)
         # Between working ticks, yield the CPU in a loop instead of sleeping: on the virtual machines measured
         # here a tick after a pause costs more than back to back, least after yielding (one session every 10 ms:
         # 220 us back to back, 423 yielding, 515 spinning in Python, 562 sleeping; five: 243, 213, 308, 341).
@@ -144,6 +174,10 @@ class DeadlineScheduler:
         self.ticks = 0
         self.working_ticks = 0
         self.late_ticks = 0
+        self.late_host_ticks = 0
+        self.stolen_ns = 0
+        self._host_debt_ns = 0  # stolen time since a tick last started on time
+        self._last_end_ns: int | None = None
         self.max_backlog = 0
         self.max_lateness_ns = 0
         self.busy_ns = 0
@@ -186,21 +220,27 @@ class DeadlineScheduler:
             return 0
         return (now_ns - self.next_deadline_ns) // self.period_ns + 1
 
-    def begin(self, now_ns: int, working: bool = True) -> TickInfo:
+    def begin(self, now_ns: int, working: bool = True, overslept_ns: int = 0) -> TickInfo:
         """Account for the start of the next tick at now_ns and advance the deadline by exactly one period.
 
         Called early (before the deadline) it still runs the tick: the caller decides when to wait. An idle tick
-        (working=False) that is behind re-anchors the deadlines at now_ns instead of catching up."""
+        (working=False) that is behind re-anchors the deadlines at now_ns instead of catching up. overslept_ns:
+        how much of the wait before it the host took (`host_overslept_ns`)."""
         if self.t0_ns is None:
             self.start(now_ns)
         if not working and now_ns - self.next_deadline_ns > self.tolerance_ns:
             self.next_deadline_ns = self._anchor(now_ns)
         deadline = self.next_deadline_ns
         lateness = now_ns - deadline
+        if self._last_end_ns is None or self._last_end_ns <= deadline + self.tolerance_ns:
+            self._host_debt_ns = 0  # the loop was not behind: whatever made this tick late, it happened now
+        self._host_debt_ns += overslept_ns
+        self.stolen_ns += overslept_ns
         late = working and lateness > self.tolerance_ns
         self.working_ticks += working
         if late:
             self.late_ticks += 1
+            self.late_host_ticks += lateness - self._host_debt_ns <= self.tolerance_ns
             self.max_backlog = max(self.max_backlog, self.backlog(now_ns) - 1)
         self.max_lateness_ns = max(self.max_lateness_ns, lateness)
         info = TickInfo(self.ticks, deadline, now_ns, late)
@@ -215,15 +255,38 @@ class DeadlineScheduler:
         self.tick_rate_hz = (len(starts) - 1) * NS_PER_S / span if span > 0 else 0.0
         return info
 
-    def end(self, info: TickInfo, now_ns: int, cpu_ns: int | None = None) -> None:
-        """Account for the end of a tick at now_ns; cpu_ns: the tick thread's CPU time during it (None: all)."""
+    def end(
+        self,
+        info: TickInfo,
+        now_ns: int,
+        cpu_ns: int | None = None,
+        switches: int | None = None,
+        queued_ns: int | None = None,
+    ) -> None:
+        """Account for the end of a tick at now_ns; cpu_ns: the tick thread's CPU time during it (None: all);
+        switches: the times it was switched in during it (None: not counted; 0: whatever it did not run of the
+        tick, the host took); queued_ns: the time it waited runnable meanwhile (None: not counted)."""
         busy = now_ns - info.started_ns
         cpu = busy if cpu_ns is None else min(cpu_ns, busy)
+        stolen = busy - cpu if switches == 0 else 0
+        self.stolen_ns += stolen
+        self._host_debt_ns += stolen
+        self._last_end_ns = now_ns
         self.busy_ns += busy
         self.max_busy_ns = max(self.max_busy_ns, busy)
         if busy > self.long_tick_ns and len(self.long_ticks) < LONG_TICKS_KEPT:
             late = (info.started_ns - info.deadline_ns) / 1e6
-            self.long_ticks.append(LongTick(info.index, round(late, 3), round(busy / 1e6, 3), round(cpu / 1e6, 3)))
+            self.long_ticks.append(
+                LongTick(
+                    info.index,
+                    round(late, 3),
+                    round(busy / 1e6, 3),
+                    round(cpu / 1e6, 3),
+                    switches,
+                    None if queued_ns is None else round(queued_ns / 1e6, 3),
+                    round(stolen / 1e6, 3),
+                )
+            )
         ends = self._busy
         ends.append((now_ns, busy, cpu))
         self._window_busy_ns += busy
@@ -255,6 +318,9 @@ class DeadlineScheduler:
             ticks=n,
             late_ticks=self.late_ticks,
             late_pct=100.0 * self.late_ticks / self.working_ticks if self.working_ticks else 0.0,
+            late_host_ticks=self.late_host_ticks,
+            late_host_pct=100.0 * self.late_host_ticks / self.working_ticks if self.working_ticks else 0.0,
+            stolen_ms=self.stolen_ns / 1e6,
             working_ticks=self.working_ticks,
             tick_rate_hz=self.tick_rate_hz,
             busy_pct=self.busy_pct,
@@ -272,22 +338,44 @@ class DeadlineScheduler:
         """Wait for the next deadline (not at all when behind), then run one tick (idle: see begin)."""
         if self.t0_ns is None:
             self.start()
+        before = self.usage() if self.usage is not None else None
         now = self.clock()
         spin = self.spin and working
+        sleeps = 0
         while (wait := self.wait_ns(now)) > 0:
             if spin:
                 self.yield_cpu()  # releases the GIL: the worker's other threads run meanwhile
             else:
                 self.sleep(wait / NS_PER_S)
+                sleeps += 1
             now = self.clock()
-        return self._run_tick(tick, now, working)
+        return self._run_tick(tick, now, working, before, sleeps)
 
-    def _run_tick(self, tick: Callable[[TickInfo], object], now_ns: int, working: bool) -> TickInfo:
-        """Begin the next tick at now_ns, run it, end it with the thread's CPU time during it."""
-        info = self.begin(now_ns, working)
+    def _run_tick(
+        self,
+        tick: Callable[[TickInfo], object],
+        now_ns: int,
+        working: bool,
+        before: tuple[int, int] | None = None,
+        sleeps: int = 0,
+    ) -> TickInfo:
+        """Begin the next tick at now_ns, run it, end it with the thread's CPU time during it; with `usage`, with
+        what the kernel counted of the thread during the wait (from `before`, over `sleeps` sleeps) and the tick."""
+        usage = self.usage
+        start = usage() if usage is not None else None
+        overslept = 0
+        if working and before is not None and start is not None:
+            lateness = now_ns - self.next_deadline_ns
+            overslept = host_overslept_ns(lateness, start[0] - before[0], start[1] - before[1], sleeps)
+        info = self.begin(now_ns, working, overslept)
         cpu0 = self.cpu_clock()
         tick(info)
-        self.end(info, self.clock(), self.cpu_clock() - cpu0)
+        end_ns, cpu = self.clock(), self.cpu_clock() - cpu0
+        if usage is not None and start is not None:
+            queued, switched = usage()
+            self.end(info, end_ns, cpu, switched - start[1], queued - start[0])
+        else:
+            self.end(info, end_ns, cpu)
         return info
 
     def run(
@@ -313,17 +401,19 @@ class DeadlineScheduler:
         moved on) and sleep to the next. stop() and working() are asked under the lock, before each tick; once
         one thread sees stop() true, every other one returns too. Sleeping only: a spinning thread would hold a
         core for nothing."""
-        clock = self.clock
+        clock, usage = self.clock, self.usage
+        before, sleeps = (usage() if usage is not None else None), 0
         while not self._shared_stop:
             wait = self.wait_ns(clock())
             if wait > 0:
                 self.sleep(wait / NS_PER_S)
+                sleeps += 1
                 continue
             with lock:
                 if self._shared_stop or stop():
                     self._shared_stop = True
                     return
                 now = clock()
-                if self.wait_ns(now) > 0:
-                    continue  # another thread ran this tick while this one waited for the lock
-                self._run_tick(tick, now, working())
+                if self.wait_ns(now) <= 0:  # else another thread ran this tick while this one waited for the lock
+                    self._run_tick(tick, now, working(), before, sleeps)
+            before, sleeps = (usage() if usage is not None else None), 0

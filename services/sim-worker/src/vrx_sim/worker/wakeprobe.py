@@ -18,7 +18,7 @@ import argparse
 import json
 import time
 
-from vrx_sim.worker import cpu
+from vrx_sim.worker import cpu, schedstat
 from vrx_sim.worker.scheduler import DeadlineScheduler
 from vrx_sim.worker.settings import WorkerSettings
 
@@ -30,7 +30,7 @@ def probe(seconds: float, priority: int = 0, tolerance_ms: float = 1.0) -> dict[
     if not 0 <= priority <= 99:
         raise ValueError(f"a real-time priority is 1-99 (0: none), not {priority}")
     realtime = bool(priority) and cpu.realtime_thread(priority)
-    scheduler = DeadlineScheduler(period_s=1.0 / TICK_HZ, tolerance_s=tolerance_ms / 1e3)
+    scheduler = DeadlineScheduler(period_s=1.0 / TICK_HZ, tolerance_s=tolerance_ms / 1e3, usage=schedstat.reader())
     clock = time.perf_counter_ns
     stop_at = clock() + round(seconds * 1e9)
     scheduler.run(lambda _info: None, lambda: clock() >= stop_at)
@@ -39,6 +39,7 @@ def probe(seconds: float, priority: int = 0, tolerance_ms: float = 1.0) -> dict[
         "ticks": st.working_ticks,
         "late_ticks": st.late_ticks,
         "late_pct": round(st.late_pct, 3),
+        "late_host_pct": round(st.late_host_pct, 3),
         "max_lateness_ms": round(st.max_lateness_ms, 3),
         "realtime": realtime,
     }
