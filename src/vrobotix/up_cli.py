@@ -178,9 +178,9 @@ def bench_load(
         f" late {result.late_ticks_pct:.2f} %, input->state p50 {result.input_to_state_ms_p50:.1f} ms"
         f" p99 {result.input_to_state_ms_p99:.1f} ms (bare Zenoh round trip {result.zenoh_rtt_us_p50:.0f} us)"
     )
-    if result.realtime and result.realtime_cap_pct is not None:
+    if result.realtime and result.realtime_cap_pct is None:
         console.print(
-            f"The kernel capped the real-time ticks at {result.realtime_cap_pct:.0f} % of each second a core: past"
-            " it they wait up to 50 ms (on a host dedicated to workers: infra/sysctl.d/90-vrobotix-worker.conf)"
+            "The kernel's cap on real-time threads was lifted: ticks were later with it lifted than under the"
+            " default (kernel.sched_rt_runtime_us = 950000: infra/sysctl.d/90-vrobotix-worker.conf)"
         )
     print_json_line({**result.to_json(), "via": via, "inputs": inputs})

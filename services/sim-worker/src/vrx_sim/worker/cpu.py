@@ -27,11 +27,12 @@ used that, they all wait to the end of the second, up to 50 ms, while the fair s
 2-core machine at 40 operators the real-time threads (two workers' ticks, their Zenoh threads, the benchmark's
 headsets) take about 1.7 of the 2 cores, and in a slow spell a core's share went over the cap: the kernel logged
 "sched: RT throttling activated", and both workers had ticks of 55-71 ms of which their tick threads ran 5-12 ms,
-followed by a backlog (that run: 5.7 % late ticks, p99 input-to-state 42 ms). Kernels from 6.12 on keep 5 % of
-each core for fair threads anyway (their fair server), so a host dedicated to workers can lift the cap
-(kernel.sched_rt_runtime_us = -1: infra/sysctl.d/90-vrobotix-worker.conf). The worker says at start when its
-tick thread runs real-time under a cap, and its load carries the cap, so that benchmark figures say which they
-were measured under.
+followed by a backlog (that run: 5.7 % late ticks, p99 input-to-state 42 ms). Lifting the cap
+(kernel.sched_rt_runtime_us = -1) made it worse, not better: at 40 operators, seven alternating pairs, late ticks
+averaged 0.50 % capped against 1.93 % lifted, with twice as many ticks waiting over 2 ms for their core. The worker
+warns at start when its tick thread runs real-time with the cap lifted (infra/sysctl.d/90-vrobotix-worker.conf
+sets the default back), and its load carries the cap, so that benchmark figures say which they were measured
+under.
 """
 
 from __future__ import annotations

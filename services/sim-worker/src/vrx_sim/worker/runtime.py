@@ -585,11 +585,12 @@ class WorkerRuntime:
             # 0.5-4.0 % (mean 1.8) at 0.5 ms against 1.6-4.5 % (mean 2.9) at Python's 5 ms.
             sys.setswitchinterval(ws.realtime_gil_switch_ms / 1e3)
             log.info("tick thread runs real-time", extra={"priority": ws.realtime_priority})
-            if (cap := cpu.realtime_cap_pct()) is not None:
+            if cpu.realtime_cap_pct() is None:  # a real-time thread runs on Linux: its cap is lifted
                 log.warning(
-                    "the kernel caps real-time threads: past the cap, a core's ticks wait to the end of its period "
-                    "(up to 50 ms); on a host dedicated to workers, lift it (infra/sysctl.d/90-vrobotix-worker.conf)",
-                    extra={"cap_pct": round(cap, 3), "setting": "kernel.sched_rt_runtime_us"},
+                    "the kernel's cap on real-time threads is lifted: ticks were later with it lifted than under "
+                    "the default (docs/architecture.md); set kernel.sched_rt_runtime_us back to 950000 "
+                    "(infra/sysctl.d/90-vrobotix-worker.conf)",
+                    extra={"setting": "kernel.sched_rt_runtime_us"},
                 )
         elif ws.batch_helpers:
             cpu.deadline_thread()
