@@ -739,6 +739,34 @@ def test_the_bare_deadline_probe_ticks_for_its_time_and_counts_late_starts_as_th
     assert int(strict["late_ticks"]) >= 0.9 * int(strict["ticks"]) > 0  # type: ignore[index]
 
 
+@pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
+def test_the_bare_deadline_probe_leaves_real_time_once_it_has_ticked() -> None:
+    """Its summary and its process's exit (70 ms measured) ran above the workers' ticks and made them late."""
+
+    def probe_then_policy() -> tuple[object, int | None]:
+        return wakeprobe.probe(0.1, priority=5)["realtime"], cpu.policy_of_thread(0)
+
+    assert _in_a_thread(probe_then_policy) == (True, os.SCHED_BATCH)
+
+
+@pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
+def test_the_load_benchmark_starts_its_probe_without_its_own_real_time_policy() -> None:
+    """A child inherits its parent thread's policy: the probe's start-up (imports) ran real-time beside the workers'
+    helpers. The real-time headsets' thread starts it; it begins under SCHED_BATCH and goes real-time to tick."""
+
+    def start_from_a_real_time_thread() -> tuple[int | None, int | None]:
+        cpu.realtime_thread(3)
+        probe = WakeProbe(5.0)
+        probe.start()
+        try:
+            assert probe._proc is not None
+            return cpu.policy_of_thread(probe._proc.pid), cpu.policy_of_thread(0)
+        finally:
+            probe.close()
+
+    assert _in_a_thread(start_from_a_real_time_thread) == (os.SCHED_BATCH, os.SCHED_FIFO)
+
+
 def test_the_load_benchmarks_probe_reports_its_late_share_or_says_why_it_has_none(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:

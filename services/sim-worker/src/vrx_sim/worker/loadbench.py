@@ -347,7 +347,10 @@ class WakeProbe:
 
     def start(self) -> None:
         cmd = [sys.executable, "-m", "vrx_sim.worker.wakeprobe", "--seconds", str(self.seconds)]
-        self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # Not the caller's real-time policy (a child inherits it): the probe's start-up (imports, ~0.2 s of CPU)
+        # would run above the workers' helpers; the probe itself goes real-time for its ticks alone.
+        with cpu.batch_while():
+            self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def late_pcts(self) -> tuple[float, float]:
         """Its late share once it is done, and of it the host's (NaN, with the reason logged, if it failed or never

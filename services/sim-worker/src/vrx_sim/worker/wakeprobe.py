@@ -34,6 +34,9 @@ def probe(seconds: float, priority: int = 0, tolerance_ms: float = 1.0) -> dict[
     clock = time.perf_counter_ns
     stop_at = clock() + round(seconds * 1e9)
     scheduler.run(lambda _info: None, lambda: clock() >= stop_at)
+    # Done ticking: what is left (the summary, the interpreter's exit: 70 ms measured) must not hold a core above
+    # the workers' ticks, as it did at real-time priority.
+    cpu.background_thread()
     st = scheduler.stats()
     return {
         "ticks": st.working_ticks,
