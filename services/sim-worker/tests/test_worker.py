@@ -230,6 +230,8 @@ def test_late_ticks_after_a_tick_the_host_stole_are_the_hosts_and_after_a_wait_o
     # each stall makes the next 4 ticks late (due while it ran, caught up back to back at 2 ms each)
     assert st.late_ticks == 12 and st.late_host_ticks == 4 and st.stolen_ms == pytest.approx(40.0)
     assert st.late_host_pct == pytest.approx(100.0 * 4 / st.working_ticks)
+    # the other 8 started behind: the tick before them ran past their deadline (its wait, its own work)
+    assert st.late_behind_ticks == 8 and st.late_behind_pct == pytest.approx(100.0 * 8 / st.working_ticks)
     stolen = {t.index: (t.switches, t.queued_ms, t.stolen_ms) for t in sched.long_ticks}
     assert stolen == {10: (0, 0.0, 40.0), 30: (1, 15.0, 0.0), 50: (0, 0.0, 0.0)}
 
@@ -261,6 +263,7 @@ def test_a_wake_up_the_host_delayed_is_its_lateness_a_wait_on_the_run_queue_or_f
     # tick 3's timer fired 5 ms late with nobody else on the core: the host; tick 6 waited 4.5 ms of its 5 for
     # another thread (0.5 ms of it the host's, inside the tolerance: this machine's); tick 9 waited for the GIL
     assert sched.stats().late_host_ticks == 1 and sched.stats().stolen_ms == pytest.approx(5.5)
+    assert sched.stats().late_behind_ticks == 0  # each tick before them ended on time: they woke late
 
 
 def test_without_the_kernels_counters_no_late_tick_is_put_on_the_host() -> None:
@@ -994,6 +997,8 @@ def test_a_worker_serves_its_health_its_readiness_and_prometheus_metrics(make_wo
             assert m[f"vrx_worker_info{{worker_id={runtime.worker_id}}}"] == 1
             assert m["vrx_worker_ticks_total"] >= m["vrx_worker_working_ticks_total"] >= 20
             assert 0 <= m["vrx_worker_late_ticks_total"] <= m["vrx_worker_working_ticks_total"]
+            late_split = m["vrx_worker_late_ticks_host_total"] + m["vrx_worker_late_ticks_behind_total"]
+            assert 0 <= late_split <= m["vrx_worker_late_ticks_total"]
             assert m["vrx_worker_episodes_started_total"] == 1 and m["vrx_worker_draining"] == 0
             assert m["vrx_worker_tick_stage_us{stage=physics}"] > 0  # read from the scheduler, as its stats log
             assert 0 < m["vrx_worker_session_tick_seconds"] < 0.1  # a session's tick, from the tick budget's window

@@ -99,6 +99,9 @@ class WorkerCollector(Collector):
         yield counter("working_ticks", "Ticks that simulated an episode.", st.working_ticks)
         yield counter("late_ticks", "Working ticks that started after their deadline and its tolerance.", st.late_ticks)
         yield counter("late_ticks_host", "Of the late ticks, those the host's steal made late.", st.late_host_ticks)
+        yield counter(
+            "late_ticks_behind", "Of the other late ticks, those the tick before ran past.", st.late_behind_ticks
+        )
         yield counter("tick_stolen_seconds", "Wall time the host took from the tick threads.", st.stolen_ms / 1e3)
         stages = GaugeMetricFamily(
             "vrx_worker_tick_stage_us", "Mean time per call of each stage of a tick, since start.", labels=["stage"]

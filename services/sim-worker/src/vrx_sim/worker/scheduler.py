@@ -34,7 +34,11 @@ the rest overslept by the host. That time is the loop's host debt until a tick s
 tick whose lateness the debt covers (within the tolerance) is late by the host (`late_host_ticks`): without the
 stolen time it would have started on time. The rest are the process's own and this machine's: its long ticks,
 waits for the GIL, other threads preempting it. A lower bound: time stolen while the thread also switched is
-not counted.
+not counted. Of the rest, those that started behind (`late_behind_ticks`: the tick before them ended past their
+deadline) are the catch-up of a long tick; the others woke late. At 40 operators here, 56 of 80 late ticks
+were behind: one long tick makes the two or three after it late. A kernel trace of such runs showed the long
+ticks preempted for 4-10 ms by fair-scheduled kernel threads (kdamond, kworkers, the VM's agent) once the
+real-time threads had run 93-94 % of a core's second: the kernel's real-time cap giving them their share.
 
 The logic is separate from time: the clocks (integer nanoseconds) and the sleep are passed in, so tests drive
 the scheduler with fake clocks and production uses time.perf_counter_ns, time.thread_time_ns and time.sleep.
@@ -79,6 +83,8 @@ class SchedulerStats:
     late_pct: float  # of working ticks
     late_host_ticks: int  # of the late ticks, those the host's stolen time made late (see the module's doc)
     late_host_pct: float  # those, of working ticks
+    late_behind_ticks: int  # of the late ticks not the host's, those that started behind: the tick before ran past
+    late_behind_pct: float  # their deadline (the rest woke late: another thread held the core, or the GIL)
     stolen_ms: float  # wall time of the ticks and wake-ups the host took from the tick threads, since start
     working_ticks: int
     tick_rate_hz: float  # measured from the tick starts of the last rate window (one second)
@@ -175,6 +181,7 @@ class DeadlineScheduler:
         self.working_ticks = 0
         self.late_ticks = 0
         self.late_host_ticks = 0
+        self.late_behind_ticks = 0
         self.stolen_ns = 0
         self._host_debt_ns = 0  # stolen time since a tick last started on time
         self._last_end_ns: int | None = None
@@ -232,7 +239,8 @@ class DeadlineScheduler:
             self.next_deadline_ns = self._anchor(now_ns)
         deadline = self.next_deadline_ns
         lateness = now_ns - deadline
-        if self._last_end_ns is None or self._last_end_ns <= deadline + self.tolerance_ns:
+        behind = self._last_end_ns is not None and self._last_end_ns > deadline + self.tolerance_ns
+        if not behind:
             self._host_debt_ns = 0  # the loop was not behind: whatever made this tick late, it happened now
         self._host_debt_ns += overslept_ns
         self.stolen_ns += overslept_ns
@@ -240,7 +248,9 @@ class DeadlineScheduler:
         self.working_ticks += working
         if late:
             self.late_ticks += 1
-            self.late_host_ticks += lateness - self._host_debt_ns <= self.tolerance_ns
+            host = lateness - self._host_debt_ns <= self.tolerance_ns
+            self.late_host_ticks += host
+            self.late_behind_ticks += behind and not host
             self.max_backlog = max(self.max_backlog, self.backlog(now_ns) - 1)
         self.max_lateness_ns = max(self.max_lateness_ns, lateness)
         info = TickInfo(self.ticks, deadline, now_ns, late)
@@ -320,6 +330,8 @@ class DeadlineScheduler:
             late_pct=100.0 * self.late_ticks / self.working_ticks if self.working_ticks else 0.0,
             late_host_ticks=self.late_host_ticks,
             late_host_pct=100.0 * self.late_host_ticks / self.working_ticks if self.working_ticks else 0.0,
+            late_behind_ticks=self.late_behind_ticks,
+            late_behind_pct=100.0 * self.late_behind_ticks / self.working_ticks if self.working_ticks else 0.0,
             stolen_ms=self.stolen_ns / 1e6,
             working_ticks=self.working_ticks,
             tick_rate_hz=self.tick_rate_hz,
