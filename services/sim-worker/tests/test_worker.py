@@ -1066,6 +1066,7 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     assert load.working_ticks >= 300 and load.late_ticks <= load.working_ticks
     assert load.late_ticks_pct == pytest.approx(100 * load.late_ticks / load.working_ticks)
     assert load.late_ticks_host <= load.late_ticks and worker.runtime.scheduler.usage is not None  # Linux counts
+    assert load.late_ticks_host + load.late_ticks_behind <= load.late_ticks  # the two parts never overlap
     # its ticks fell on its phase of the clock's 10 ms grid, 2.5 ms in, and its load says so
     assert load.HasField("tick_phase") and load.tick_phase == 0.25
     assert worker.runtime.scheduler.next_deadline_ns % PERIOD_NS == PERIOD_NS // 4

@@ -7,7 +7,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class WorkerLoad(_message.Message):
-    __slots__ = ("worker_id", "sessions", "capacity", "scenes", "tick_rate_hz", "late_ticks_pct", "draining", "tick_busy_pct", "working_ticks", "late_ticks", "tick_oncpu_pct", "realtime", "tick_phase", "zenoh_realtime", "realtime_cap_pct", "session_tick_us", "late_ticks_host")
+    __slots__ = ("worker_id", "sessions", "capacity", "scenes", "tick_rate_hz", "late_ticks_pct", "draining", "tick_busy_pct", "working_ticks", "late_ticks", "tick_oncpu_pct", "realtime", "tick_phase", "zenoh_realtime", "realtime_cap_pct", "session_tick_us", "late_ticks_host", "late_ticks_behind")
     WORKER_ID_FIELD_NUMBER: _ClassVar[int]
     SESSIONS_FIELD_NUMBER: _ClassVar[int]
     CAPACITY_FIELD_NUMBER: _ClassVar[int]
@@ -25,6 +25,7 @@ class WorkerLoad(_message.Message):
     REALTIME_CAP_PCT_FIELD_NUMBER: _ClassVar[int]
     SESSION_TICK_US_FIELD_NUMBER: _ClassVar[int]
     LATE_TICKS_HOST_FIELD_NUMBER: _ClassVar[int]
+    LATE_TICKS_BEHIND_FIELD_NUMBER: _ClassVar[int]
     worker_id: str
     sessions: int
     capacity: int
@@ -42,4 +43,5 @@ class WorkerLoad(_message.Message):
     realtime_cap_pct: float
     session_tick_us: float
     late_ticks_host: int
-    def __init__(self, worker_id: _Optional[str] = ..., sessions: _Optional[int] = ..., capacity: _Optional[int] = ..., scenes: _Optional[_Iterable[str]] = ..., tick_rate_hz: _Optional[float] = ..., late_ticks_pct: _Optional[float] = ..., draining: _Optional[bool] = ..., tick_busy_pct: _Optional[float] = ..., working_ticks: _Optional[int] = ..., late_ticks: _Optional[int] = ..., tick_oncpu_pct: _Optional[float] = ..., realtime: _Optional[bool] = ..., tick_phase: _Optional[float] = ..., zenoh_realtime: _Optional[bool] = ..., realtime_cap_pct: _Optional[float] = ..., session_tick_us: _Optional[float] = ..., late_ticks_host: _Optional[int] = ...) -> None: ...
+    late_ticks_behind: int
+    def __init__(self, worker_id: _Optional[str] = ..., sessions: _Optional[int] = ..., capacity: _Optional[int] = ..., scenes: _Optional[_Iterable[str]] = ..., tick_rate_hz: _Optional[float] = ..., late_ticks_pct: _Optional[float] = ..., draining: _Optional[bool] = ..., tick_busy_pct: _Optional[float] = ..., working_ticks: _Optional[int] = ..., late_ticks: _Optional[int] = ..., tick_oncpu_pct: _Optional[float] = ..., realtime: _Optional[bool] = ..., tick_phase: _Optional[float] = ..., zenoh_realtime: _Optional[bool] = ..., realtime_cap_pct: _Optional[float] = ..., session_tick_us: _Optional[float] = ..., late_ticks_host: _Optional[int] = ..., late_ticks_behind: _Optional[int] = ...) -> None: ...

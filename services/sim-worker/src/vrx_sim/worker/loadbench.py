@@ -62,6 +62,9 @@ class LoadBenchResult:
     # lateness (WorkerLoad.late_ticks_host); late_ticks_pct less this is the late share of the workers' own doing
     # and this machine's other threads'. 0 where the workers' kernel does not count what that needs.
     late_ticks_host_pct: float
+    # Of the working ticks, those late but not by the host that started behind a long tick, its catch-up
+    # (WorkerLoad.late_ticks_behind); late_ticks_pct less both: those that woke late.
+    late_ticks_behind_pct: float
     # The baseline of late_ticks_pct: the late share of a thread that does nothing but wake for each deadline,
     # under the workers' policy, beside them for the run (`WakeProbe`); None where the workers are elsewhere.
     bare_late_ticks_pct: float
@@ -159,6 +162,7 @@ class LoadBenchResult:
             tick_rate_p50_hz=float(np.median([ld.tick_rate_hz for ld in samples])) if samples else float("nan"),
             late_ticks_pct=late_share_pct(before, after),
             late_ticks_host_pct=late_share_pct(before, after, "late_ticks_host"),
+            late_ticks_behind_pct=late_share_pct(before, after, "late_ticks_behind"),
             bare_late_ticks_pct=bare_late_ticks_pct,
             bare_late_ticks_host_pct=bare_late_ticks_host_pct,
             bare_tick_us=meters.bare_tick_us if meters is not None else math.nan,
@@ -505,7 +509,7 @@ def late_share_pct(
     before: Iterable[worker_pb2.WorkerLoad], after: Iterable[worker_pb2.WorkerLoad], late: str = "late_ticks"
 ) -> float:
     """The share of the working ticks between two sets of loads (the same workers, later) that started late (the
-    count in the field `late`: late_ticks_host for those late by the host), over all workers together; NaN when
+    count in the field `late`: late_ticks_host, late_ticks_behind for those parts), over all workers together; NaN when
     none worked. A worker missing from `before` counts from its start."""
     first = {ld.worker_id: ld for ld in before}
     count = working = 0

@@ -350,6 +350,7 @@ class WorkerRuntime:
             working_ticks=st.working_ticks,
             late_ticks=st.late_ticks,
             late_ticks_host=st.late_host_ticks,
+            late_ticks_behind=st.late_behind_ticks,
             tick_oncpu_pct=st.oncpu_pct,
             realtime=self.realtime,
             tick_phase=self.worker_settings.tick_phase,
