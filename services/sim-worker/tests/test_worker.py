@@ -742,6 +742,17 @@ def test_the_bare_deadline_probe_ticks_for_its_time_and_counts_late_starts_as_th
     assert int(strict["late_ticks"]) >= 0.9 * int(strict["ticks"]) > 0  # type: ignore[index]
 
 
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="no SCHED_BATCH on this OS")
+def test_the_bare_deadline_probe_ticks_under_the_fair_scheduler_as_fair_workers_do_however_it_started() -> None:
+    """WakeProbe starts it SCHED_BATCH; without real-time it ticks SCHED_OTHER, as a worker's tick thread then."""
+
+    def probe_from_batch() -> object:
+        cpu.background_thread()
+        return wakeprobe.probe(0.1)["policy"]
+
+    assert _in_a_thread(probe_from_batch) == os.SCHED_OTHER
+
+
 @pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not run a thread real-time")
 def test_the_bare_deadline_probe_leaves_real_time_once_it_has_ticked() -> None:
     """Its summary and its process's exit (70 ms measured) ran above the workers' ticks and made them late."""

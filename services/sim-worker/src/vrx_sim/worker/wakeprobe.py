@@ -30,6 +30,9 @@ def probe(seconds: float, priority: int = 0, tolerance_ms: float = 1.0) -> dict[
     if not 0 <= priority <= 99:
         raise ValueError(f"a real-time priority is 1-99 (0: none), not {priority}")
     realtime = bool(priority) and cpu.realtime_thread(priority)
+    if not realtime:  # the fair scheduler, as a worker's tick thread then has (started SCHED_BATCH: WakeProbe)
+        cpu.deadline_thread()
+    policy = cpu.policy_of_thread(0)
     scheduler = DeadlineScheduler(period_s=1.0 / TICK_HZ, tolerance_s=tolerance_ms / 1e3, usage=schedstat.reader())
     clock = time.perf_counter_ns
     stop_at = clock() + round(seconds * 1e9)
@@ -45,6 +48,7 @@ def probe(seconds: float, priority: int = 0, tolerance_ms: float = 1.0) -> dict[
         "late_host_pct": round(st.late_host_pct, 3),
         "max_lateness_ms": round(st.max_lateness_ms, 3),
         "realtime": realtime,
+        "policy": policy,  # the os.SCHED_* value it ticked under
     }
 
 
