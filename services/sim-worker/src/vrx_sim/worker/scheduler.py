@@ -322,18 +322,22 @@ class DeadlineScheduler:
     def stats(self, now_ns: int | None = None) -> SchedulerStats:
         """Counters as of now (thread-safe enough to call from another thread: it only reads)."""
         now = self.clock() if now_ns is None else now_ns
-        n = self.ticks
+        n, working = self.ticks, self.working_ticks
+
+        def share(count: int) -> float:  # of the working ticks
+            return 100.0 * count / working if working else 0.0
+
         stages = {name: (tot / calls / 1e3 if calls else 0.0) for name, (tot, calls) in list(self._stages.items())}
         return SchedulerStats(
             ticks=n,
             late_ticks=self.late_ticks,
-            late_pct=100.0 * self.late_ticks / self.working_ticks if self.working_ticks else 0.0,
+            late_pct=share(self.late_ticks),
             late_host_ticks=self.late_host_ticks,
-            late_host_pct=100.0 * self.late_host_ticks / self.working_ticks if self.working_ticks else 0.0,
+            late_host_pct=share(self.late_host_ticks),
             late_behind_ticks=self.late_behind_ticks,
-            late_behind_pct=100.0 * self.late_behind_ticks / self.working_ticks if self.working_ticks else 0.0,
+            late_behind_pct=share(self.late_behind_ticks),
             stolen_ms=self.stolen_ns / 1e6,
-            working_ticks=self.working_ticks,
+            working_ticks=working,
             tick_rate_hz=self.tick_rate_hz,
             busy_pct=self.busy_pct,
             oncpu_pct=self.oncpu_pct,
@@ -350,7 +354,7 @@ class DeadlineScheduler:
         """Wait for the next deadline (not at all when behind), then run one tick (idle: see begin)."""
         if self.t0_ns is None:
             self.start()
-        before = self.usage() if self.usage is not None else None
+        before = self._usage_now()
         now = self.clock()
         spin = self.spin and working
         sleeps = 0
@@ -363,6 +367,10 @@ class DeadlineScheduler:
             now = self.clock()
         return self._run_tick(tick, now, working, before, sleeps)
 
+    def _usage_now(self) -> tuple[int, int] | None:
+        """The kernel's counters of the calling thread now (`usage`); None where they are not read."""
+        return self.usage() if self.usage is not None else None
+
     def _run_tick(
         self,
         tick: Callable[[TickInfo], object],
@@ -373,8 +381,7 @@ class DeadlineScheduler:
     ) -> TickInfo:
         """Begin the next tick at now_ns, run it, end it with the thread's CPU time during it; with `usage`, with
         what the kernel counted of the thread during the wait (from `before`, over `sleeps` sleeps) and the tick."""
-        usage = self.usage
-        start = usage() if usage is not None else None
+        start = self._usage_now()
         overslept = 0
         if working and before is not None and start is not None:
             lateness = now_ns - self.next_deadline_ns
@@ -382,9 +389,9 @@ class DeadlineScheduler:
         info = self.begin(now_ns, working, overslept)
         cpu0 = self.cpu_clock()
         tick(info)
-        end_ns, cpu = self.clock(), self.cpu_clock() - cpu0
-        if usage is not None and start is not None:
-            queued, switched = usage()
+        end_ns, cpu, end = self.clock(), self.cpu_clock() - cpu0, self._usage_now()
+        if start is not None and end is not None:
+            queued, switched = end
             self.end(info, end_ns, cpu, switched - start[1], queued - start[0])
         else:
             self.end(info, end_ns, cpu)
@@ -413,8 +420,8 @@ class DeadlineScheduler:
         moved on) and sleep to the next. stop() and working() are asked under the lock, before each tick; once
         one thread sees stop() true, every other one returns too. Sleeping only: a spinning thread would hold a
         core for nothing."""
-        clock, usage = self.clock, self.usage
-        before, sleeps = (usage() if usage is not None else None), 0
+        clock = self.clock
+        before, sleeps = self._usage_now(), 0
         while not self._shared_stop:
             wait = self.wait_ns(clock())
             if wait > 0:
@@ -428,4 +435,4 @@ class DeadlineScheduler:
                 now = clock()
                 if self.wait_ns(now) <= 0:  # else another thread ran this tick while this one waited for the lock
                     self._run_tick(tick, now, working(), before, sleeps)
-            before, sleeps = (usage() if usage is not None else None), 0
+            before, sleeps = self._usage_now(), 0
