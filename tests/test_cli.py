@@ -190,7 +190,7 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert 0 <= host <= late  # of the late ticks, those the host's steal made late
     assert 0 <= host + float(result["late_ticks_behind_pct"]) <= late  # type: ignore[arg-type]  # and the catch-up
     assert 0 <= float(result["bare_late_ticks_host_pct"]) <= float(result["bare_late_ticks_pct"])  # type: ignore[arg-type]
-    assert 20 < float(result["bare_tick_us"]) < 20_000  # type: ignore[arg-type]  # five substeps of the push scene
+    assert 20 < float(result["bare_tick_us"]) < 20_000  # type: ignore[arg-type]  # the substeps of a tick of the push scene
     realtime = _realtime_allowed()
     assert result["realtime"] is realtime and result["zenoh_realtime"] is realtime
     assert result["headsets_realtime"] is realtime  # just below real-time workers

@@ -20,12 +20,18 @@ def sim(
     ticks: Annotated[
         int | None, typer.Option(min=10, help="Measured ticks per session (default: until every episode ends).")
     ] = None,
+    substeps: Annotated[
+        int | None, typer.Option(min=1, max=50, help="Physics steps a tick (default: VRX_SIM_SUBSTEPS, else 3).")
+    ] = None,
 ) -> None:
     """Full session tick (mapping + IK + physics + task + recording) against bare mj_step of the same scene."""
     from vrx_sim.bench import run_sim_bench
+    from vrx_sim.scene import PhysicsOptions
+    from vrx_sim.settings import SimWorkerSettings
 
+    physics = PhysicsOptions(substeps=substeps) if substeps is not None else SimWorkerSettings().physics
     with console.status(f"ticking {sessions} {task} sessions, then bare MuJoCo on the same states"):
-        result = run_sim_bench(task=task, mode=mode, sessions=sessions, ticks=ticks)
+        result = run_sim_bench(task=task, mode=mode, sessions=sessions, ticks=ticks, physics=physics)
     console.print(
         f"session tick {result.session_tick_us:.0f} us (control {result.control_us:.0f}, physics "
         f"{result.physics_us:.0f}, task {result.task_us:.0f}, record {result.record_us:.0f}) vs bare "

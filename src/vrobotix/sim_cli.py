@@ -77,7 +77,7 @@ def collect(
     robot = robot or settings.robot
     out = out or settings.trajectory_dir / f"{task.value}_{mode.value}"
     try:
-        world = shared_world(robot, task.value)
+        world = shared_world(robot, task.value, settings.physics)
     except VrxSimError as exc:
         raise _fail(str(exc)) from exc
     out.mkdir(parents=True, exist_ok=True)

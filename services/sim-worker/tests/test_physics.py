@@ -8,12 +8,15 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from vrx.v1 import episode_pb2
 from vrx_sim.errors import PhysicsError
 from vrx_sim.physics import step_checked, warning_counts
 from vrx_sim.recording import read_trajectory
+from vrx_sim.scene import PhysicsOptions
 from vrx_sim.session import SimSession
+from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.tasks import TASKS
 from vrx_sim.world import shared_world
 
@@ -76,3 +79,30 @@ def test_a_physics_failure_ends_the_episode_as_failed_and_never_records_the_rese
     assert len(traj.tick) == 21  # the initial state and 20 good ticks; no reset state after them
     assert not np.array_equal(traj.qpos[-1], session.model.qpos0)  # MuJoCo's reset state never got in
     assert traj.events[-1].kind == episode_pb2.EVENT_KIND_FAILED
+
+
+def test_substeps_come_from_the_environment_and_a_bad_value_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("VRX_SIM_SUBSTEPS", "5")
+    physics = SimWorkerSettings().physics
+    assert physics.substeps == 5 and physics.timestep == pytest.approx(0.002)
+    monkeypatch.setenv("VRX_SIM_SUBSTEPS", "0")
+    with pytest.raises(ValidationError, match="substeps"):
+        SimWorkerSettings()
+
+
+def test_each_physics_setting_compiles_its_own_shared_world_and_records_it(tmp_path: Path) -> None:
+    fine = shared_world("panda", "push", PhysicsOptions(substeps=5))
+    default = shared_world("panda", "push")
+    assert fine is shared_world("panda", "push", PhysicsOptions(substeps=5))  # compiled once
+    assert default is shared_world("panda", "push", PhysicsOptions())
+    assert fine.model.opt.timestep == pytest.approx(0.002)
+    assert default.model.opt.timestep == pytest.approx(1 / (100 * PhysicsOptions().substeps))
+    session = SimSession(fine, mode="controller", out_dir=tmp_path)
+    session.start_episode(seed=2)
+    for _ in range(5):
+        session.tick()
+    assert session.data.time == pytest.approx(5 * 0.01)  # five 10 ms ticks of five 2 ms steps
+    session.end_episode("ended", "test over")
+    assert session.path is not None
+    header = read_trajectory(session.path).header
+    assert (header.substeps, header.timestep) == (5, pytest.approx(0.002))

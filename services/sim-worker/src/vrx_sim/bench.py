@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 
 from vrx_sim.collect import scripted_operator
+from vrx_sim.scene import PhysicsOptions
 from vrx_sim.session import SimSession, TickTimings, tick_many
 from vrx_sim.world import shared_world
 
@@ -45,6 +46,7 @@ class SimBenchResult:
     worst_second_ratio: float  # the ratio of the second of ticks (tick_hz rounds) where it was highest
     episodes_ended: int  # sessions whose episode ended within the window (all of them for whole episodes)
     lockstep: bool = True  # the bare steps ended in the sessions' states (the baseline did the same physics)
+    substeps: int = PhysicsOptions.substeps  # physics steps a tick, on both sides
 
     def to_json(self) -> dict[str, object]:
         return {k: round(v, 2) if isinstance(v, float) else v for k, v in asdict(self).items()}
@@ -58,8 +60,9 @@ def run_sim_bench(
     warmup: int = 50,
     seed: int = 0,
     robot: str = "panda",
+    physics: PhysicsOptions | None = None,
 ) -> SimBenchResult:
-    world = shared_world(robot, task)
+    world = shared_world(robot, task, physics)
     model, substeps = world.model, world.physics.substeps
     tmp = tempfile.TemporaryDirectory(prefix="vrx-bench-")
     runs = []
@@ -146,5 +149,6 @@ def run_sim_bench(
         worst_second_ratio=max(w[0] / w[1] for w in windows if w[1]),
         episodes_ended=ended,
         lockstep=lockstep,
+        substeps=substeps,
         **stage,
     )

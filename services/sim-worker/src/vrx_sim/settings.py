@@ -7,6 +7,8 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from vrx_sim.scene import PhysicsOptions
+
 
 class SimWorkerSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="VRX_SIM_", env_file=".env", extra="ignore")
@@ -17,6 +19,18 @@ class SimWorkerSettings(BaseSettings):
     max_sessions: int = Field(30, ge=1, description="Sessions one worker process hosts.")
     store_url: str = Field("", description="Object store for trajectories (file://, s3://); empty: data_dir/objects.")
     keep_uploaded: bool = Field(False, description="Keep spooled files after registration (in spool/done).")
+    substeps: int = Field(
+        PhysicsOptions.substeps,
+        ge=1,
+        le=50,
+        description="Physics steps in each 100 Hz tick (the timestep is 1 / (100 * substeps) s): more is finer "
+        "contact physics at proportionally more CPU a session. Every trajectory records its own.",
+    )
+
+    @property
+    def physics(self) -> PhysicsOptions:
+        """The simulation settings the sessions of this process run with."""
+        return PhysicsOptions(substeps=self.substeps)
 
     @property
     def trajectory_dir(self) -> Path:

@@ -87,10 +87,14 @@ def build_world(robot: str | RobotDescription, task: str, physics: PhysicsOption
     )
 
 
+def shared_world(robot: str, task: str, physics: PhysicsOptions | None = None) -> World:
+    """One compiled world per (robot, task, physics options) per process; the default options unless given."""
+    return _shared_world(robot, task, physics or PhysicsOptions())
+
+
 @functools.cache
-def shared_world(robot: str, task: str) -> World:
-    """One compiled world per (robot, task) per process."""
-    return build_world(robot, task)
+def _shared_world(robot: str, task: str, physics: PhysicsOptions) -> World:
+    return build_world(robot, task, physics)
 
 
 def model_from_mjb(mjb: bytes) -> mujoco.MjModel:

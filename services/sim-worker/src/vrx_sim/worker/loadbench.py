@@ -38,6 +38,7 @@ import zenoh
 
 from vrx.v1 import worker_pb2
 from vrx_schemas import keys
+from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu
 from vrx_sim.worker.client import ClientError, EpisodeReport, FramePump, HeadsetClient, RecordedInputs, record_inputs
@@ -210,8 +211,9 @@ def bare_tick_us(task: str, seconds: float = BARE_TICK_S) -> float:
     """The median wall time of one bare MuJoCo tick (mj_step over the tick's substeps) of the benchmark's scene,
     from its home pose, stepped in this process for `seconds`: how fast the machine runs the workers' physics at
     that moment. The same code on this machine ran the bare tick of `vrobotix bench sim` in 198 us and, an hour
-    later, in 257 us; the workers' tick_busy_pct followed (44-51 % against 55-76 %)."""
-    world = shared_world("panda", task)
+    later, in 257 us; the workers' tick_busy_pct followed (44-51 % against 55-76 %). The physics options are the
+    workers' (VRX_SIM_SUBSTEPS: they read this environment)."""
+    world = shared_world("panda", task, SimWorkerSettings().physics)
     model, substeps = world.model, world.physics.substeps
     data = mujoco.MjData(model)
     data.qpos[:] = world.home_qpos()

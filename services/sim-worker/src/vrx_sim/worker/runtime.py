@@ -57,7 +57,6 @@ from vrx.v1 import episode_pb2, input_pb2, worker_pb2
 from vrx_schemas import keys
 from vrx_sim.errors import VrxSimError, attempt
 from vrx_sim.robots.description import is_packaged, known_robots
-from vrx_sim.scene import PhysicsOptions
 from vrx_sim.session import SimSession, TickResult, advance_many, warm_up
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import Spool
@@ -213,7 +212,7 @@ class WorkerRuntime:
         self.worker_id = worker_id
         self.capacity = capacity or self.worker_settings.capacity or settings.max_sessions
         self.session_cost = budget.SessionTickCost()  # what a session's tick costs here now (see budget)
-        self.physics = PhysicsOptions()
+        self.physics = settings.physics
         self.clock = clock
         self.scheduler = DeadlineScheduler(
             period_s=1.0 / self.physics.tick_hz,
@@ -441,9 +440,9 @@ class WorkerRuntime:
         with self._lock:
             new = scene not in self._scenes
         if not new:
-            return shared_world(robot, task)
+            return shared_world(robot, task, self.physics)
         with cpu.batch_while():  # the scene's load reply lists it once its first episode has nothing to compile
-            world = shared_world(robot, task)
+            world = shared_world(robot, task, self.physics)
             warm_up_scene(world)
             with self._lock:
                 self._scenes.add(scene)
