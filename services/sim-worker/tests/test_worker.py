@@ -32,6 +32,7 @@ from vrx_schemas import keys
 from vrx_sim.collect import scripted_operator
 from vrx_sim.files import WRITE_BEHIND
 from vrx_sim.recording import read_trajectory
+from vrx_sim.scene import PhysicsOptions
 from vrx_sim.session import SimSession, TickResult
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
@@ -631,9 +632,9 @@ def test_a_real_time_tick_thread_sleeps_between_ticks_and_puts_its_sessions_stat
     compiled_under: list[tuple[int | None, int]] = []
     compile_world = runtime_module.shared_world
 
-    def spy(robot: str, task: str) -> object:
+    def spy(robot: str, task: str, physics: PhysicsOptions | None = None) -> object:
         compiled_under.append((cpu.policy_of_thread(0), os.sched_getparam(0).sched_priority))
-        return compile_world(robot, task)
+        return compile_world(robot, task, physics)
 
     monkeypatch.setattr(runtime_module, "shared_world", spy)
     worker = make_worker(capacity=2, realtime_priority=5)
@@ -1082,6 +1083,23 @@ def test_fake_headset_completes_a_push_episode_end_to_end(make_worker: Callable[
     assert load.HasField("tick_phase") and load.tick_phase == 0.25
     assert worker.runtime.scheduler.next_deadline_ns % PERIOD_NS == PERIOD_NS // 4
     assert gc.get_freeze_count() > 10_000  # what the worker loaded (modules, the world) is out of the collector's way
+
+
+def test_a_worker_simulates_with_the_substeps_it_was_configured_with(
+    make_worker: Callable[..., Worker], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("VRX_SIM_SUBSTEPS", "5")
+    worker = make_worker(capacity=2)
+    with worker.client() as client:
+        assert client.start("push", seed=4).ok
+        wait_for("a few ticks", lambda: (st := client.latest_state()) is not None and st.tick >= 10)
+        state = client.latest_state()
+        assert state is not None and state.sim_time == pytest.approx(state.tick * 0.01)  # 100 Hz ticks as ever
+        assert client.end().ok
+    (path,) = worker.data_dir.glob("push_controller_000004_*.mcap")
+    header = read_trajectory(path).header
+    assert (header.substeps, header.timestep) == (5, pytest.approx(0.002))
+    assert worker.runtime.physics == PhysicsOptions(substeps=5)
 
 
 def test_a_file_closing_held_up_by_the_disk_holds_up_no_open_nor_start(make_worker: Callable[..., Worker]) -> None:
