@@ -9,6 +9,7 @@ import sys
 import threading
 from pathlib import Path
 
+from vrx_sim.recording import read_trajectory
 from vrx_sim.worker import cpu
 
 SUMMARY_FIELDS = [
@@ -134,13 +135,30 @@ def test_defaults_come_from_vrx_sim_settings(tmp_path: Path) -> None:
 
 
 def test_demo_collects_every_task_with_both_modalities(tmp_path: Path) -> None:
-    run = vrobotix("demo", "--episodes", "1", "--out", str(tmp_path))
+    env = {**os.environ, "VRX_SIM_SUBSTEPS": "5"}  # and simulates with the physics the settings name
+    run = subprocess.run(
+        [sys.executable, "-m", "vrobotix", "demo", "--episodes", "1", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        env=env,
+    )
     assert run.returncode == 0, run.stderr
     lines = [json.loads(line) for line in run.stdout.strip().splitlines()]
     assert {(s["task"], s["mode"]) for s in lines} == {
         (t, m) for t in ("push", "place", "stack") for m in ("controller", "posture")
     }
-    assert len(list(tmp_path.rglob("*.mcap"))) == 6
+    files = sorted(tmp_path.rglob("*.mcap"))
+    assert len(files) == 6
+    assert {read_trajectory(f).header.substeps for f in files} == {5}
+
+
+def test_bench_sim_steps_the_substeps_it_is_given() -> None:
+    run = vrobotix("bench", "sim", "--task", "push", "--sessions", "1", "--ticks", "10", "--substeps", "2")
+    assert run.returncode == 0, run.stderr
+    result = last_json_line(run.stdout)
+    assert result["substeps"] == 2 and result["lockstep"] is True
 
 
 def _realtime_allowed() -> bool:

@@ -21,7 +21,7 @@ def sim(
         int | None, typer.Option(min=10, help="Measured ticks per session (default: until every episode ends).")
     ] = None,
     substeps: Annotated[
-        int | None, typer.Option(min=1, max=50, help="Physics steps a tick (default: VRX_SIM_SUBSTEPS, else 3).")
+        int | None, typer.Option(min=1, max=50, help="Physics steps a tick (default: VRX_SIM_SUBSTEPS, else 4).")
     ] = None,
 ) -> None:
     """Full session tick (mapping + IK + physics + task + recording) against bare mj_step of the same scene."""

@@ -33,7 +33,7 @@ def _fail(message: str) -> typer.Exit:
 
 
 def _collect_cell(
-    bar: Progress, task: str, mode: str, episodes: int, seed: int, out: Path, world: World | None = None
+    bar: Progress, task: str, mode: str, episodes: int, seed: int, out: Path, world: World
 ) -> MetricsSummary:
     """Record one (task, mode) cell with a progress bar, each episode's metrics read back from its file."""
     from vrx_sim.collect import collect as run_collect
@@ -132,10 +132,16 @@ def demo(
 ) -> None:
     """The main job on one machine: collect every task with both modalities, then print the paper's table."""
     from vrx_sim.metrics import report_table
+    from vrx_sim.settings import SimWorkerSettings
+    from vrx_sim.world import shared_world
 
+    physics = SimWorkerSettings().physics
     cells = [(t.value, m.value) for m in Modality for t in TaskName]
     with progress() as bar:
-        summaries = [_collect_cell(bar, task, mode, episodes, seed, out / f"{task}_{mode}") for task, mode in cells]
+        summaries = [
+            _collect_cell(bar, task, mode, episodes, seed, out / f"{task}_{mode}", shared_world("panda", task, physics))
+            for task, mode in cells
+        ]
     console.print(report_table(summaries, title=f"VRobotix demo: {episodes} scripted episodes per cell, in {out}"))
     for s in summaries:
         print_json_line(s.to_json())

@@ -27,12 +27,13 @@ class PhysicsOptions:
     """Simulation settings that go into every trajectory, so a replay uses the very same ones."""
 
     tick_hz: int = 100
-    # 3.3 ms steps (300 Hz; the paper's PhysX steps at 100 Hz). Against 5 substeps (2 ms), 30 scripted episodes
-    # of each task all succeeded with either, in the same times, and the deepest contact penetration of a stack
-    # episode was 1.6 / 2.6 / 5.7 mm (median / p90 / max) against 1.9 / 3.2 / 4.1; a held cube still creeps
-    # under 1 mm in 5 s (test_grasp). A tick's physics costs 35-40 % less: the most of a worker's CPU that any
-    # one setting here decides (VRX_SIM_SUBSTEPS sets another; every trajectory records its own).
-    substeps: int = 3
+    # 2.5 ms steps (400 Hz; the paper steps PhysX at 100 Hz), not 2 ms: a tick's physics costs ~20 % less, the
+    # paper's metrics over 50 scripted episodes a cell are those of 2 ms steps within an episode's success and
+    # a few % (RMS cube acceleration of the push +9 %), and a stack episode's deepest contact penetration is
+    # 2.0 / 2.7 / 3.6 mm (median / p90 / max) against 1.9 / 3.2 / 4.1. At 3 substeps the physics cost 35-40 %
+    # less but the pushed cube's RMS acceleration rose 20 %. VRX_SIM_SUBSTEPS sets another count; every
+    # trajectory records its own.
+    substeps: int = 4
     cone: str = "elliptic"  # elliptic cones + high impratio hold a grasped cube without creep
     impratio: float = 10.0
     integrator: str = "implicitfast"

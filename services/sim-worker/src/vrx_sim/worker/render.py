@@ -2,7 +2,7 @@
 
 Body poses are those of the state after the tick: session_state() runs mj_kinematics on the session's MjData
 before reading xpos/xquat. After mj_step, xpos/xquat still hold the kinematics computed at the start of the
-last substep (3.3 ms behind qpos at 3 substeps per tick); mj_kinematics brings them to qpos, so the poses match
+last substep (2.5 ms behind qpos at 4 substeps per tick); mj_kinematics brings them to qpos, so the poses match
 sim_time exactly. It is safe for the simulation: the next mj_step recomputes every derived position quantity
 from qpos before using it, and the recorder stores qpos, not xpos (a test checks that a session rendered every
 tick stays bitwise identical to one never rendered). It costs about 1 us for the Panda scenes.
