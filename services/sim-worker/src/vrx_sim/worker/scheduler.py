@@ -38,7 +38,9 @@ not counted. Of the rest, those that started behind (`late_behind_ticks`: the ti
 deadline) are the catch-up of a long tick; the others woke late. At 40 operators here, 56 of 80 late ticks
 were behind: one long tick makes the two or three after it late. A kernel trace of such runs showed the long
 ticks preempted for 4-10 ms by fair-scheduled kernel threads (kdamond, kworkers, the VM's agent) once the
-real-time threads had run 93-94 % of a core's second: the kernel's real-time cap giving them their share.
+real-time threads had run 93-94 % of a core's second: the kernel's real-time cap giving them their share. In
+the host's slow spells the real-time threads filled 93-98 % of both cores, and the cap held all of them on a
+core for ~50 ms once a second: a long tick with one switch and ~50 ms queued, then its catch-up.
 
 The logic is separate from time: the clocks (integer nanoseconds) and the sleep are passed in, so tests drive
 the scheduler with fake clocks and production uses time.perf_counter_ns, time.thread_time_ns and time.sleep.
