@@ -106,3 +106,55 @@ def test_each_physics_setting_compiles_its_own_shared_world_and_records_it(tmp_p
     assert session.path is not None
     header = read_trajectory(session.path).header
     assert (header.substeps, header.timestep) == (5, pytest.approx(0.002))
+
+
+def _pairs_tested(model: mujoco.MjModel, data: mujoco.MjData) -> set[tuple[str, str]]:
+    """The body pairs that reach the narrowphase in one collision pass (MuJoCo's contact filter callback)."""
+    seen: set[tuple[str, str]] = set()
+
+    def note(m: mujoco.MjModel, _d: mujoco.MjData, g1: int, g2: int) -> int:
+        names = sorted((m.body(m.geom_bodyid[g1]).name, m.body(m.geom_bodyid[g2]).name))
+        seen.add((names[0], names[1]))
+        return 0  # the pair goes on to the narrowphase as it would without the callback
+
+    mujoco.set_mjcb_contactfilter(note)
+    try:
+        mujoco.mj_collision(model, data)
+    finally:
+        mujoco.set_mjcb_contactfilter(None)
+    return seen
+
+
+@pytest.mark.parametrize("robot", ["panda", "vrx_arm6"])
+def test_the_welded_base_is_not_collided_with_the_links_it_carries(robot: str) -> None:
+    """MuJoCo's parent-child filter spares no pair whose parent is welded to the world, so the base and its
+    child links are excluded by the scene: the pair never reaches the narrowphase. Exact, not an approximation:
+    over the whole range of their joints, no geoms of the two come within contact distance (the Panda's
+    stay 1 mm apart, the 6-axis arm's cylinders meet face to face at the joint)."""
+    world = shared_world(robot, "push")
+    m = world.model
+    d = mujoco.MjData(m)
+    root = int(m.body_rootid[m.site_bodyid[world.index.ee_site]])
+    children = [b for b in range(m.nbody) if m.body_parentid[b] == root and m.body_jntnum[b]]
+    assert children, "the robot's base carries a jointed link"
+    d.qpos[:] = world.home_qpos()
+    mujoco.mj_forward(m, d)
+    tested = _pairs_tested(m, d)
+    assert ("cube", "world") in tested  # the filter sees the pairs that are tested: the cube on the table
+    base = m.body(root).name
+
+    def geoms(b: int) -> list[int]:
+        return [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and (m.geom_contype[g] or m.geom_conaffinity[g])]
+
+    for child in children:
+        assert tuple(sorted((base, m.body(child).name))) not in tested
+        joint = m.jnt_qposadr[m.body_jntadr[child]]
+        low, high = m.jnt_range[m.body_jntadr[child]] if m.jnt_limited[m.body_jntadr[child]] else (-np.pi, np.pi)
+        for q in np.linspace(low, high, 60):
+            d.qpos[joint] = q
+            mujoco.mj_kinematics(m, d)
+            for g1 in geoms(root):
+                for g2 in geoms(child):
+                    # a contact is made below the pair's margin; the two meet at their joint, at most
+                    dist = mujoco.mj_geomDistance(m, d, g1, g2, 0.05, None)
+                    assert dist >= max(m.geom_margin[g1], m.geom_margin[g2]) - 1e-9, (base, m.body(child).name, q)

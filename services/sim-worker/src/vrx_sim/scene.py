@@ -88,6 +88,13 @@ def _add_environment(spec: mujoco.MjSpec, desc: RobotDescription) -> None:
     root = next(iter(spec.worldbody.bodies))
     for body in [root, *root.bodies]:
         spec.add_exclude(bodyname1=body.name, bodyname2="world")
+    # MuJoCo leaves out a body's contacts with its parent, but not where the parent is welded to the world (so
+    # that things touch the floor): the base is, and its child links, which meet it at their joint, would be
+    # checked against it in every step. The Panda's link0 and link1 stay 1 mm apart over the whole range of
+    # joint 1; their mesh pair was a step's costliest narrowphase test (6-7 us a tick of 4 steps).
+    if not root.joints:
+        for child in root.bodies:
+            spec.add_exclude(bodyname1=root.name, bodyname2=child.name)
 
 
 def add_cube(spec: mujoco.MjSpec, name: str, rgba: list[float]) -> None:
