@@ -146,15 +146,18 @@ def test_the_welded_base_is_not_collided_with_the_links_it_carries(robot: str) -
     def geoms(b: int) -> list[int]:
         return [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and (m.geom_contype[g] or m.geom_conaffinity[g])]
 
+    base_geoms = geoms(root)
     for child in children:
         assert tuple(sorted((base, m.body(child).name))) not in tested
-        joint = m.jnt_qposadr[m.body_jntadr[child]]
-        low, high = m.jnt_range[m.body_jntadr[child]] if m.jnt_limited[m.body_jntadr[child]] else (-np.pi, np.pi)
+        assert m.body_jntnum[child] == 1, "the sweep covers the link's one joint"
+        jnt = m.body_jntadr[child]
+        low, high = m.jnt_range[jnt] if m.jnt_limited[jnt] else (-np.pi, np.pi)
+        child_geoms = geoms(child)
         for q in np.linspace(low, high, 60):
-            d.qpos[joint] = q
+            d.qpos[m.jnt_qposadr[jnt]] = q
             mujoco.mj_kinematics(m, d)
-            for g1 in geoms(root):
-                for g2 in geoms(child):
+            for g1 in base_geoms:
+                for g2 in child_geoms:
                     # a contact is made below the pair's margin; the two meet at their joint, at most
                     dist = mujoco.mj_geomDistance(m, d, g1, g2, 0.05, None)
                     assert dist >= max(m.geom_margin[g1], m.geom_margin[g2]) - 1e-9, (base, m.body(child).name, q)
