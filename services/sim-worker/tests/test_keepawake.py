@@ -13,7 +13,15 @@ from pathlib import Path
 
 import pytest
 
-from vrx_sim.worker.keepawake import KeepAwake, cpu_quota, kept_cores, lock_path
+from vrx_sim.worker.keepawake import (
+    SHARE_WINDOW_NS,
+    STARVED_GAP_NS,
+    KeepAwake,
+    Starvation,
+    cpu_quota,
+    kept_cores,
+    lock_path,
+)
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "SCHED_IDLE") or not Path("/proc/self/stat").exists(), reason="Linux scheduling and /proc"
@@ -97,6 +105,52 @@ def test_one_keeper_spins_per_core_and_a_second_takes_over_when_the_first_is_gon
         first.stop()
         second.stop()
     assert b.poll() is not None and not alive(b.pid)
+
+
+def test_a_starved_keeper_steps_aside_and_comes_back(tmp_path: Path) -> None:
+    """Held off its core longer than STARVED_GAP_NS (here: stopped, as a core full of real-time work holds it),
+    the keeper sleeps instead of spinning on when it gets the core back, then spins again."""
+    with KeepAwake([CORE], tmp_path, step_aside_s=1.5) as keepers:
+        (keeper,) = keepers.procs
+        wait_for("the keeper to spin", lambda: spins(keeper.pid, 0.3) > 0.2)
+        os.kill(keeper.pid, signal.SIGSTOP)
+        time.sleep(2 * STARVED_GAP_NS / 1e9)
+        os.kill(keeper.pid, signal.SIGCONT)
+        time.sleep(0.1)
+        assert spins(keeper.pid, 1.0) < 0.05  # asleep: a deadline server finds nothing of it to run
+        wait_for("the keeper to spin again", lambda: spins(keeper.pid, 0.3) > 0.2, 10)
+    with KeepAwake([CORE], tmp_path, step_aside_s=0.0) as keepers:  # 0: it never steps aside
+        (keeper,) = keepers.procs
+        wait_for("the keeper to spin", lambda: spins(keeper.pid, 0.3) > 0.2)
+        os.kill(keeper.pid, signal.SIGSTOP)
+        time.sleep(2 * STARVED_GAP_NS / 1e9)
+        os.kill(keeper.pid, signal.SIGCONT)
+        assert spins(keeper.pid, 0.5) > 0.2
+    with pytest.raises(ValueError, match="a keeper steps aside for 0 s or more, not -1"):
+        KeepAwake([CORE], tmp_path, step_aside_s=-1)
+
+
+def test_starvation_is_a_long_wait_for_the_core_or_a_small_share_of_it() -> None:
+    ms = 1_000_000
+    s = Starvation()
+    s.restart(0, 0)
+    # Spinning with the core to itself, then preempted by ticks of a few ms: not starved.
+    t = cpu = 0
+    for _ in range(3 * SHARE_WINDOW_NS // ms):
+        t += ms
+        cpu += ms // 2  # half the core: real-time work has the other half
+        assert not s.look(t, cpu)
+    assert not s.look(t + STARVED_GAP_NS - 1, cpu)  # held off just under the gap
+    t += STARVED_GAP_NS - 1
+    assert s.look(t + STARVED_GAP_NS, cpu + 10_000)  # held off the gap: starved at once
+    t += STARVED_GAP_NS
+    # Looks that come often but with little CPU between them: starved once a window under the share has passed.
+    s.restart(t, cpu)
+    looks = [s.look(t + k * ms, cpu + k * (ms // 20)) for k in range(1, SHARE_WINDOW_NS // ms + 1)]  # 5 %
+    assert looks[-1] and not any(looks[:-1])
+    # At the share or above over every window: never starved (it then uses up the server's runtime).
+    s.restart(0, 0)
+    assert not any(s.look(k * ms, k * (ms // 10)) for k in range(1, 4 * SHARE_WINDOW_NS // ms))
 
 
 def test_no_cores_no_keepers_and_a_core_out_of_reach_is_refused() -> None:

@@ -4,7 +4,7 @@
 |---|---|
 | `scheduler.py` | DeadlineScheduler: drift-free 100 Hz deadlines, late ticks, catch-up, tick rate, stage timings |
 | `cpu.py` | CPU policies: helpers SCHED_BATCH (never preempting a tick); the tick thread real-time where granted |
-| `keepawake.py` | keepers: one SCHED_IDLE spinner a core, so a real-time worker's cores never go idle |
+| `keepawake.py` | keepers: one SCHED_IDLE spinner a core, so cores never go idle; a starved one steps aside |
 | `processes.py` | terminate_all: SIGTERM child processes together, then wait, SIGKILL the ones that stay |
 | `wakeprobe.py` | the bare deadline: a thread with no work woken every tick (the load benchmark's baseline) |
 | `render.py` | SessionState (body poses after mj_kinematics, float32), serialised straight from MjData; poses back |

@@ -133,7 +133,8 @@ def main() -> int:
             "up (give the container whole cores without a quota, or set VRX_WORKER_KEEP_CORES_AWAKE=false)",
             extra={"quota_cores": round(quota, 3)},
         )
-    keepers = KeepAwake(kept_cores(os.sched_getaffinity(0), worker_settings.keep_awake_headroom_cores) if awake else ())
+    cores = kept_cores(os.sched_getaffinity(0), worker_settings.keep_awake_headroom_cores) if awake else ()
+    keepers = KeepAwake(cores, step_aside_s=worker_settings.keep_awake_step_aside_s)
     keepers.start()
     runtime.start()
     if observer is not None:

@@ -32,7 +32,10 @@ followed by a backlog (that run: 5.7 % late ticks, p99 input-to-state 42 ms). Li
 averaged 0.50 % capped against 1.93 % lifted, with twice as many ticks waiting over 2 ms for their core. The worker
 warns at start when its tick thread runs real-time with the cap lifted (infra/sysctl.d/90-vrobotix-worker.conf
 sets the default back), and its load carries the cap, so that benchmark figures say which they were measured
-under.
+under. Since Linux 6.12 a deadline server gives the fair scheduler's threads the same 5 % (50 ms of each second,
+run at once at the end of a second that real-time threads filled): the keepers that hold the cores awake are
+fair threads, and they step aside when starved, so that the server does not run them in a tick's middle
+(vrx_sim.worker.keepawake).
 """
 
 from __future__ import annotations

@@ -27,6 +27,21 @@ idle core instead, none. Traced under the load benchmark (sched_switch), the lon
 cores silent for 20-30 ms, then every timer at once; with one keeper the machine's steal fell from 1.2-1.6 % to
 0.1-0.9 % (four alternating pairs).
 
+A keeper that was starved steps aside (`Starvation`, `STEP_ASIDE_S`). Since Linux 6.12 the fair scheduler's threads
+get a deadline server on each core (by default 50 ms of each 1 s period, deferred): when they ran less than that in
+a period while real-time threads held the core, the server runs them at the end of it, the whole rest at once. A
+keeper is always runnable, so on a core that real-time work filled beyond 95 % for a second it got those 50 ms in
+one piece, and a tick thread held on that core waited them out in the middle of its tick: at 40 operators over
+Zenoh (kernel 7.3), ticks of 50-66 ms of which the tick thread ran 6-12 ms and waited 38-57 ms runnable, about once
+a second in a slow spell. Shortening the real-time period (kernel.sched_rt_period_us 100000, which bounds the older
+real-time throttle at 5 ms) left them as they were, and with the keepers off there were none: they were the
+server running the keeper. So a keeper that finds it waited long for its core (a look at the clock
+STARVED_GAP_NS after the one before) or got under STARVED_SHARE of it over a window sleeps for STEP_ASIDE_S: the
+server then finds nothing of the keeper's to run, and the core's other fair threads, which block after a few ms of
+work, are all it runs. Eight rounds of three alternating runs at 40 operators: the keepers that step aside gave
+0.05-0.90 % late ticks (mean 0.45) and no tick that waited 30 ms for its core; the keepers that never do,
+0.35-7.10 % (mean 2.86), with 50 ms waits in 6 of the 8 runs; no keepers, 0.16-3.42 % (mean 1.15).
+
 `python -m vrx_sim.worker.keepawake --core N [--parent PID]` is one keeper; `KeepAwake` starts and stops one per
 core for a worker process.
 """
@@ -43,7 +58,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from vrx_sim.worker.processes import terminate_all
@@ -51,7 +68,46 @@ from vrx_sim.worker.processes import terminate_all
 log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
-CHECK_EVERY = 1 << 20  # loop turns between two looks at the parent (a few ms of spinning)
+CHECK_EVERY = 1 << 12  # loop turns between two looks at the clocks and the parent (about 0.1 ms of spinning)
+STARVED_GAP_NS = 20_000_000  # this long between two looks: the keeper waited for its core (a tick takes < 10 ms)
+STARVED_SHARE = 0.10  # under this share of its core over a window: the core is nearly all real-time work
+SHARE_WINDOW_NS = 200_000_000
+STEP_ASIDE_S = 1.0  # a starved keeper sleeps this long (the deadline server's period)
+
+
+@dataclass
+class Starvation:
+    """Tells a keeper that it has been starved, from its looks at the wall clock and at its own CPU time.
+
+    Starved: the look came STARVED_GAP_NS or more after the one before (the keeper waited that long, runnable,
+    while real-time threads had the core: the deadline server may be running it now), or over the last window
+    of SHARE_WINDOW_NS it ran under STARVED_SHARE of the time (real-time work fills the core: the server would
+    run it at the end of its period). A keeper that got STARVED_SHARE of every window for the server's period
+    minus its runtime has used up the server's runtime (0.10 x 0.8 s > 50 ms): the server has nothing left to
+    run it with. `restart` begins anew (after a sleep: the time asleep is no starvation)."""
+
+    gap_ns: int = STARVED_GAP_NS
+    share: float = STARVED_SHARE
+    window_ns: int = SHARE_WINDOW_NS
+    _last_ns: int = field(default=0, init=False)
+    _window_start: tuple[int, int] = field(default=(0, 0), init=False)  # (wall ns, CPU ns) where the window began
+
+    def restart(self, now_ns: int, cpu_ns: int) -> None:
+        self._last_ns = now_ns
+        self._window_start = (now_ns, cpu_ns)
+
+    def look(self, now_ns: int, cpu_ns: int) -> bool:
+        """Whether the keeper, looking at its clocks now, was starved; either way the next look counts from here."""
+        gap, self._last_ns = now_ns - self._last_ns, now_ns
+        if gap >= self.gap_ns:
+            self.restart(now_ns, cpu_ns)
+            return True
+        start_ns, start_cpu = self._window_start
+        span = now_ns - start_ns
+        if span < self.window_ns:
+            return False
+        self._window_start = (now_ns, cpu_ns)
+        return cpu_ns - start_cpu < self.share * span
 
 
 def kept_cores(allowed: Iterable[int], headroom: int) -> list[int]:
@@ -124,27 +180,36 @@ def lowest_priority() -> None:
         os.sched_setscheduler(0, idle, os.sched_param(0))
 
 
-def keep(core: int, parent: int, folder: Path | None = None) -> None:
-    """Spin on `core` until `parent` is gone (never returns while it lives)."""
+def keep(core: int, parent: int, folder: Path | None = None, step_aside_s: float = STEP_ASIDE_S) -> None:
+    """Spin on `core` until `parent` is gone (never returns while it lives), sleeping step_aside_s whenever it
+    finds it was starved (`Starvation`)."""
     _die_with(parent)
     lowest_priority()
     os.sched_setaffinity(0, {core})
     with lock_path(core, folder).open("a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # another worker's keeper has this core: wait for it to go
-        getppid = os.getppid
+        getppid, wall, cpu = os.getppid, time.monotonic_ns, time.thread_time_ns
+        starvation = Starvation()
+        starvation.restart(wall(), cpu())
         while True:
             for _ in range(CHECK_EVERY):
                 pass
             if getppid() != parent:
                 return
+            if starvation.look(wall(), cpu()) and step_aside_s > 0:
+                time.sleep(step_aside_s)
+                starvation.restart(wall(), cpu())
 
 
 class KeepAwake:
     """One keeper process a core, for the worker process that makes this (stop() ends them; so does its death)."""
 
-    def __init__(self, cores: Iterable[int], folder: Path | None = None) -> None:
+    def __init__(self, cores: Iterable[int], folder: Path | None = None, step_aside_s: float = STEP_ASIDE_S) -> None:
+        if step_aside_s < 0:
+            raise ValueError(f"a keeper steps aside for 0 s or more, not {step_aside_s}")
         self.cores = sorted(set(cores))
         self.folder = folder
+        self.step_aside_s = step_aside_s
         self.procs: list[subprocess.Popen[bytes]] = []
 
     def start(self) -> None:
@@ -155,6 +220,8 @@ class KeepAwake:
             cmd = [sys.executable, "-m", "vrx_sim.worker.keepawake", "--core", str(core), "--parent", here]
             if self.folder is not None:
                 cmd += ["--folder", str(self.folder)]
+            if self.step_aside_s != STEP_ASIDE_S:
+                cmd += ["--step-aside-s", repr(self.step_aside_s)]
             self.procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
         log.info("keeping cores awake between ticks", extra={"cores": self.cores})
 
@@ -175,12 +242,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--core", type=int, required=True, help="the core to keep awake")
     parser.add_argument("--parent", type=int, default=None, help="end when this process is gone (default: parent)")
     parser.add_argument("--folder", type=Path, default=None, help="where the per-core locks are (default: tmp)")
+    parser.add_argument(
+        "--step-aside-s",
+        type=float,
+        default=STEP_ASIDE_S,
+        help=f"how long to sleep once starved (default {STEP_ASIDE_S}; 0: never step aside)",
+    )
     args = parser.parse_args(argv)
     allowed = os.sched_getaffinity(0)
     if args.core not in allowed:
         parser.error(f"core {args.core} is not one this process may use: {sorted(allowed)}")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
-    keep(args.core, args.parent if args.parent is not None else os.getppid(), args.folder)
+    if not args.step_aside_s >= 0:
+        parser.error(f"--step-aside-s must be 0 or more seconds, not {args.step_aside_s}")
+    keep(args.core, args.parent if args.parent is not None else os.getppid(), args.folder, args.step_aside_s)
 
 
 if __name__ == "__main__":

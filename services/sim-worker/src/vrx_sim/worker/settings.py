@@ -189,6 +189,16 @@ class WorkerSettings(BaseSettings):
         "allowance; with every core spinning it went over it and the host held all the cores at once, 10-30 ms "
         "to the end of its 100 ms period (see vrx_sim.worker.keepawake). 0: every core, for bare metal.",
     )
+    keep_awake_step_aside_s: float = Field(
+        1.0,
+        ge=0.0,
+        le=60.0,
+        description="With keep_cores_awake: how long a keeper sleeps once it finds it was starved (it waited 20 ms "
+        "for its core, or got under 10 % of it over 200 ms). Linux's deadline server for the fair scheduler (6.12 "
+        "and later) otherwise ran the always runnable keeper for up to 50 ms at once at the end of each second "
+        "that real-time work filled its core, and a tick held on that core waited it out (see "
+        "vrx_sim.worker.keepawake). 0: the keeper never steps aside.",
+    )
     realtime_tick_threads: int = Field(
         0,
         ge=0,
