@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -14,8 +15,13 @@ from pathlib import Path
 import pytest
 
 from vrx_sim.worker.keepawake import (
+    MARK_EVERY_NS,
+    MIN_SPAN_NS,
+    RUN_MAX_NS,
     SHARE_WINDOW_NS,
     STARVED_GAP_NS,
+    STARVED_SHARE,
+    Heartbeats,
     KeepAwake,
     Starvation,
     cpu_quota,
@@ -132,25 +138,91 @@ def test_a_starved_keeper_steps_aside_and_comes_back(tmp_path: Path) -> None:
 
 def test_starvation_is_a_long_wait_for_the_core_or_a_small_share_of_it() -> None:
     ms = 1_000_000
+
+    def looks(s: Starvation, t: int, cpu: int, share: float, count: int) -> tuple[list[bool], int, int]:
+        """`count` looks a millisecond apart, the keeper running `share` of each; the answers, the clocks after."""
+        out = []
+        for _ in range(count):
+            t, cpu = t + ms, cpu + round(share * ms)
+            out.append(s.look(t, cpu))
+        return out, t, cpu
+
     s = Starvation()
     s.restart(0, 0)
-    # Spinning with the core to itself, then preempted by ticks of a few ms: not starved.
-    t = cpu = 0
-    for _ in range(3 * SHARE_WINDOW_NS // ms):
-        t += ms
-        cpu += ms // 2  # half the core: real-time work has the other half
-        assert not s.look(t, cpu)
+    # Half its core (real-time work has the other half), then 7 %: never starved.
+    answers, t, cpu = looks(s, 0, 0, 0.5, 3000)
+    assert not any(answers)
+    answers, t, cpu = looks(s, t, cpu, 0.07, 3000)
+    assert not any(answers)
     assert not s.look(t + STARVED_GAP_NS - 1, cpu)  # held off just under the gap
     t += STARVED_GAP_NS - 1
     assert s.look(t + STARVED_GAP_NS, cpu + 10_000)  # held off the gap: starved at once
     t += STARVED_GAP_NS
-    # Looks that come often but with little CPU between them: starved once a window under the share has passed.
+    # 5 % of its core: starved once the window spans MIN_SPAN_NS, not before.
     s.restart(t, cpu)
-    looks = [s.look(t + k * ms, cpu + k * (ms // 20)) for k in range(1, SHARE_WINDOW_NS // ms + 1)]  # 5 %
-    assert looks[-1] and not any(looks[:-1])
-    # At the share or above over every window: never starved (it then uses up the server's runtime).
+    answers, t, cpu = looks(s, t, cpu, 0.05, MIN_SPAN_NS // ms)
+    assert answers[-1] and not any(answers[:-1])
+    # The window slides: 20 % of the core for 500 ms, then 1 %. Of the trailing 950 ms the keeper ran 190 ms less
+    # 0.19 ms per ms since the change: under STARVED_SHARE (60 ms) 684 ms after it, within a mark's step.
+    s.restart(t, cpu)
+    _, t, cpu = looks(s, t, cpu, 0.2, 500)
+    answers, t, cpu = looks(s, t, cpu, 0.01, 800)
+    first = answers.index(True)
+    assert 684 - MARK_EVERY_NS // ms <= first + 1 <= 684 + MARK_EVERY_NS // ms
+    # One that got the server's runtime in the window has used it up: the server does not run it, nor does the
+    # rule take the whole core for starvation.
     s.restart(0, 0)
-    assert not any(s.look(k * ms, k * (ms // 10)) for k in range(1, 4 * SHARE_WINDOW_NS // ms))
+    answers, t, cpu = looks(s, 0, 0, 0.07, SHARE_WINDOW_NS // ms)
+    answers2, t, cpu = looks(s, t, cpu, 1.0, 100)
+    assert not any(answers) and not any(answers2)
+    assert 0.05 < STARVED_SHARE < 0.07
+
+
+def test_a_keeper_whose_tick_thread_stops_beating_steps_aside(tmp_path: Path) -> None:
+    """With heartbeats, a keeper that goes on running while the tick thread held on its core does not wake (the
+    kernel's deadline server is running the keeper, which no real-time thread preempts) steps aside; one whose
+    thread beats every 5 ms spins on."""
+    with KeepAwake([CORE], tmp_path, heartbeats=True) as keepers:
+        (keeper,) = keepers.procs
+        beats = keepers.heartbeats
+        assert beats is not None and len(beats) == CORE + 1 and beats.read(CORE) == 0
+        stop = threading.Event()
+
+        def tick_thread() -> None:  # wakes every 5 ms, as a worker's tick threads do at their deadlines
+            while not stop.wait(0.005):
+                beats.beat(CORE)
+
+        ticker = threading.Thread(target=tick_thread, daemon=True)
+        ticker.start()
+        try:
+            wait_for("the keeper to spin", lambda: spins(keeper.pid, 0.3) > 0.2)
+            assert spins(keeper.pid, 1.0) > 0.2
+            assert Heartbeats(beats.path).read(CORE) == beats.read(CORE) > 100  # what the keeper maps
+        finally:
+            stop.set()
+            ticker.join()
+        wait_for("the keeper to step aside", lambda: spins(keeper.pid, 0.5) < 0.1, 10)
+        path = beats.path
+    assert not path.exists()  # stop() removed it
+
+
+def test_a_keeper_beside_a_tick_thread_steps_aside_once_it_ran_without_a_heartbeat_too_long() -> None:
+    ms = 1_000_000
+    s = Starvation(run_max_ns=RUN_MAX_NS)
+    s.restart(0, 0, 0)
+    t = cpu = beats = 0
+    for k in range(1, 10_000):  # looks 0.1 ms apart for a second, the core's tick thread waking every 10 ms
+        t, cpu = t + ms // 10, cpu + ms // 20
+        beats += k % 100 == 0
+        assert not s.look(t, cpu, beats)
+    answers = []  # then no heartbeat
+    for _ in range(2 * RUN_MAX_NS // (ms // 10)):
+        t, cpu = t + ms // 10, cpu + ms // 10
+        answers.append(s.look(t, cpu, beats))
+    first = answers.index(True)
+    assert RUN_MAX_NS - 10 * ms <= (first + 1) * (ms // 10) <= RUN_MAX_NS  # run_max_ns after the last beat
+    plain = Starvation()  # the rule is off unless asked for: the whole core, no beats, is no starvation
+    assert not any(plain.look(k * ms, k * ms) for k in range(1, 100))
 
 
 def test_no_cores_no_keepers_and_a_core_out_of_reach_is_refused() -> None:

@@ -399,6 +399,7 @@ def _shared_run(late_wake_s: dict[str, float], ticks: int, period_s: float = 0.0
     sched = DeadlineScheduler(period_s=period_s, tolerance_s=0.004, sleep=sleep)
     lock = threading.Lock()
     ran: list[tuple[int, str, bool]] = []
+    beats: list[str] = []  # each thread's wake-ups, as the keeper of its core sees them
     inside = [0]
 
     def tick(info: TickInfo) -> None:
@@ -409,7 +410,7 @@ def _shared_run(late_wake_s: dict[str, float], ticks: int, period_s: float = 0.0
 
     def run(name: str) -> None:
         names.name = name
-        sched.run_shared(tick, lambda: len(ran) >= ticks, lambda: True, lock)
+        sched.run_shared(tick, lambda: len(ran) >= ticks, lambda: True, lock, lambda: beats.append(name))
 
     threads = [threading.Thread(target=run, args=(name,)) for name in late_wake_s]
     sched.start()
@@ -418,6 +419,8 @@ def _shared_run(late_wake_s: dict[str, float], ticks: int, period_s: float = 0.0
     for t in threads:
         t.join(timeout=30)
     assert not any(t.is_alive() for t in threads)  # one saw stop() true: they all returned
+    for name, late in late_wake_s.items():  # a thread on time beats at every deadline, whichever one runs the tick
+        assert late or beats.count(name) >= ticks - 5, (name, beats.count(name), ticks)
     return sched, ran
 
 

@@ -133,8 +133,12 @@ def main() -> int:
             "up (give the container whole cores without a quota, or set VRX_WORKER_KEEP_CORES_AWAKE=false)",
             extra={"quota_cores": round(quota, 3)},
         )
-    cores = kept_cores(os.sched_getaffinity(0), worker_settings.keep_awake_headroom_cores) if awake else ()
-    keepers = KeepAwake(cores, step_aside_s=worker_settings.keep_awake_step_aside_s)
+    cores = kept_cores(os.sched_getaffinity(0), worker_settings.keep_awake_headroom_cores) if awake else []
+    # A tick thread held on each kept core counts its wake-ups for the keeper there, which steps aside when it goes
+    # on running without them: the kernel's deadline server is running it (see keepawake.Starvation).
+    held = set(cores) <= set(runtime.tick_cores())
+    keepers = KeepAwake(cores, step_aside_s=worker_settings.keep_awake_step_aside_s, heartbeats=held)
+    runtime.heartbeats = keepers.heartbeats
     keepers.start()
     runtime.start()
     if observer is not None:

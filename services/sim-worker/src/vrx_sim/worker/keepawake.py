@@ -29,18 +29,22 @@ cores silent for 20-30 ms, then every timer at once; with one keeper the machine
 
 A keeper that was starved steps aside (`Starvation`, `STEP_ASIDE_S`). Since Linux 6.12 the fair scheduler's threads
 get a deadline server on each core (by default 50 ms of each 1 s period, deferred): when they ran less than that in
-a period while real-time threads held the core, the server runs them at the end of it, the whole rest at once. A
-keeper is always runnable, so on a core that real-time work filled beyond 95 % for a second it got those 50 ms in
-one piece, and a tick thread held on that core waited them out in the middle of its tick: at 40 operators over
-Zenoh (kernel 7.3), ticks of 50-66 ms of which the tick thread ran 6-12 ms and waited 38-57 ms runnable, about once
-a second in a slow spell. Shortening the real-time period (kernel.sched_rt_period_us 100000, which bounds the older
-real-time throttle at 5 ms) left them as they were, and with the keepers off there were none: they were the
-server running the keeper. So a keeper that finds it waited long for its core (a look at the clock
-STARVED_GAP_NS after the one before) or got under STARVED_SHARE of it over a window sleeps for STEP_ASIDE_S: the
-server then finds nothing of the keeper's to run, and the core's other fair threads, which block after a few ms of
-work, are all it runs. Eight rounds of three alternating runs at 40 operators: the keepers that step aside gave
-0.05-0.90 % late ticks (mean 0.45) and no tick that waited 30 ms for its core; the keepers that never do,
-0.35-7.10 % (mean 2.86), with 50 ms waits in 6 of the 8 runs; no keepers, 0.16-3.42 % (mean 1.15).
+a period while real-time threads held the core, the server runs them at the end of it, the whole rest at once, and
+no real-time thread preempts it. A keeper is always runnable, so on a core that real-time work filled beyond 95 %
+for a second it got those 50 ms in one piece, and a tick thread held on that core waited them out in the middle of
+its tick: at 40 operators over Zenoh (kernel 7.3), ticks of 50-66 ms of which the tick thread ran 6-12 ms and
+waited 38-57 ms runnable, about once a second in a slow spell. Traced (sched_switch), the core ran the keeper all
+that time. Shortening the real-time period (kernel.sched_rt_period_us 100000, which bounds the older real-time
+throttle at 5 ms) left them as they were, and with the keepers off there were none.
+
+So a keeper steps aside for STEP_ASIDE_S (one server period: it wakes into a fresh one) once it finds it waited
+STARVED_GAP_NS for its core, or got under STARVED_SHARE of it over the trailing 950 ms (less than the server's
+runtime: the server would run it), or, where the worker holds a tick thread on its core, went on running
+RUN_MAX_NS while that thread did not wake (`Heartbeats`: the thread counts its wake-ups, at least one a deadline,
+in a file both map). The server then finds nothing of the keeper's to run, and the core's other fair threads, which
+block after a few ms of work, are all it runs. The last rule is for a run of the server that began as the keeper
+woke from stepping aside, its history gone: traced, the server ran a keeper 43-50 ms from the moment it woke, and
+with the rule at most 12 ms.
 
 `python -m vrx_sim.worker.keepawake --core N [--parent PID]` is one keeper; `KeepAwake` starts and stops one per
 core for a worker process.
@@ -53,12 +57,14 @@ import contextlib
 import ctypes
 import fcntl
 import logging
+import mmap
 import os
 import signal
 import subprocess
 import sys
 import tempfile
 import time
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,9 +76,43 @@ log = logging.getLogger(__name__)
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 CHECK_EVERY = 1 << 12  # loop turns between two looks at the clocks and the parent (about 0.1 ms of spinning)
 STARVED_GAP_NS = 20_000_000  # this long between two looks: the keeper waited for its core (a tick takes < 10 ms)
-STARVED_SHARE = 0.10  # under this share of its core over a window: the core is nearly all real-time work
-SHARE_WINDOW_NS = 200_000_000
-STEP_ASIDE_S = 1.0  # a starved keeper sleeps this long (the deadline server's period)
+# The fair deadline server's defaults (debugfs sched/fair_server): 50 ms of each 1 s, deferred to 950 ms into it.
+SERVER_RUNTIME_NS, SERVER_PERIOD_NS = 50_000_000, 1_000_000_000
+SHARE_WINDOW_NS = SERVER_PERIOD_NS - SERVER_RUNTIME_NS  # the trailing window the keeper's share is taken over
+MARK_EVERY_NS = 10_000_000  # the window slides in steps of this
+STARVED_SHARE = (SERVER_RUNTIME_NS + MARK_EVERY_NS) / SHARE_WINDOW_NS  # 6.3 %: the server's runtime and a step
+MIN_SPAN_NS = 100_000_000  # the share is judged over at least this much time since the keeper (re)started
+# A real-time worker's tick threads, one held on each core, wake at each of its deadlines (10 ms apart), and each
+# wake-up is a beat of that core's `Heartbeats` slot: a keeper that went on running this long while the thread on
+# its core had no beat is being run by the server, which no real-time thread preempts.
+RUN_MAX_NS = 12_000_000
+
+
+class Heartbeats:
+    """One counter a core, in a file that a worker and its keepers both map: the worker's tick thread held on a core
+    counts its wake-ups there (`beat`), and the keeper of that core reads them (`read`). A few bytes in the page
+    cache: a beat is one store, a read one load."""
+
+    def __init__(self, path: Path, cores: int | None = None) -> None:
+        """cores: create the file with that many counters (at 0); None: map an existing one."""
+        self.path = path
+        if cores is not None:
+            path.write_bytes(bytes(8 * max(cores, 1)))
+        with path.open("r+b") as f:
+            self._map = mmap.mmap(f.fileno(), 0)
+        self._slots = memoryview(self._map).cast("q")
+
+    def __len__(self) -> int:
+        return len(self._slots)
+
+    def beat(self, core: int) -> None:
+        self._slots[core] += 1
+
+    def read(self, core: int) -> int:
+        return int(self._slots[core])
+
+
+STEP_ASIDE_S = SERVER_PERIOD_NS / 1e9  # a starved keeper sleeps one server period: it wakes into a fresh one
 
 
 @dataclass
@@ -80,34 +120,58 @@ class Starvation:
     """Tells a keeper that it has been starved, from its looks at the wall clock and at its own CPU time.
 
     Starved: the look came STARVED_GAP_NS or more after the one before (the keeper waited that long, runnable,
-    while real-time threads had the core: the deadline server may be running it now), or over the last window
-    of SHARE_WINDOW_NS it ran under STARVED_SHARE of the time (real-time work fills the core: the server would
-    run it at the end of its period). A keeper that got STARVED_SHARE of every window for the server's period
-    minus its runtime has used up the server's runtime (0.10 x 0.8 s > 50 ms): the server has nothing left to
-    run it with. `restart` begins anew (after a sleep: the time asleep is no starvation)."""
+    while real-time threads had the core: the deadline server may be running it now), or over the trailing
+    window (SHARE_WINDOW_NS, the server's period less its runtime; MIN_SPAN_NS at least) it ran under
+    STARVED_SHARE of the time, or (with run_max_ns, beside a tick thread held on its core) it went on running
+    run_max_ns while that thread had no heartbeat. The server runs the fair threads at once only at the end of a
+    period in which they got less than its runtime: a keeper that got that much in the window before a look has
+    used it up, so the server has nothing to run it with; one that did not steps aside at its first look, a
+    tenth of a millisecond into the server's run. The last rule bounds a run that the others miss to run_max_ns:
+    one that began as the keeper woke from stepping aside, its history gone (traced here: the server ran a keeper
+    43-50 ms from the moment it woke, the other fair threads it ran preempting it now and then). `restart` begins
+    anew (after a sleep: the time asleep is no starvation)."""
 
     gap_ns: int = STARVED_GAP_NS
     share: float = STARVED_SHARE
     window_ns: int = SHARE_WINDOW_NS
+    mark_every_ns: int = MARK_EVERY_NS
+    min_span_ns: int = MIN_SPAN_NS
+    run_max_ns: int = 0  # 0: no such rule (no tick thread held on the keeper's core)
     _last_ns: int = field(default=0, init=False)
-    _window_start: tuple[int, int] = field(default=(0, 0), init=False)  # (wall ns, CPU ns) where the window began
+    _beats: int = field(default=0, init=False)  # the heartbeats of the core's tick thread at the last look
+    _running_since: int = field(default=0, init=False)  # the look that saw the last of them
+    # (wall ns, CPU ns) every mark_every_ns over the window: the window's start is the oldest one
+    _marks: deque[tuple[int, int]] = field(default_factory=deque, init=False)
 
-    def restart(self, now_ns: int, cpu_ns: int) -> None:
-        self._last_ns = now_ns
-        self._window_start = (now_ns, cpu_ns)
+    def __post_init__(self) -> None:
+        self.restart(0, 0)
 
-    def look(self, now_ns: int, cpu_ns: int) -> bool:
-        """Whether the keeper, looking at its clocks now, was starved; either way the next look counts from here."""
+    def restart(self, now_ns: int, cpu_ns: int, beats: int = 0) -> None:
+        self._last_ns = self._running_since = now_ns
+        self._beats = beats
+        self._marks.clear()
+        self._marks.append((now_ns, cpu_ns))
+
+    def look(self, now_ns: int, cpu_ns: int, beats: int = 0) -> bool:
+        """Whether the keeper, looking at its clocks (and the heartbeats of its core's tick thread) now, was
+        starved; either way the next look counts from here."""
         gap, self._last_ns = now_ns - self._last_ns, now_ns
         if gap >= self.gap_ns:
-            self.restart(now_ns, cpu_ns)
+            self.restart(now_ns, cpu_ns, beats)
             return True
-        start_ns, start_cpu = self._window_start
+        if beats != self._beats:
+            self._beats, self._running_since = beats, now_ns
+        elif self.run_max_ns and now_ns - self._running_since >= self.run_max_ns:
+            self.restart(now_ns, cpu_ns, beats)
+            return True
+        marks = self._marks
+        if now_ns - marks[-1][0] >= self.mark_every_ns:
+            marks.append((now_ns, cpu_ns))
+            while len(marks) > 1 and now_ns - marks[1][0] >= self.window_ns:
+                marks.popleft()
+        start_ns, start_cpu = marks[0]
         span = now_ns - start_ns
-        if span < self.window_ns:
-            return False
-        self._window_start = (now_ns, cpu_ns)
-        return cpu_ns - start_cpu < self.share * span
+        return span >= self.min_span_ns and cpu_ns - start_cpu < self.share * span
 
 
 def kept_cores(allowed: Iterable[int], headroom: int) -> list[int]:
@@ -180,36 +244,62 @@ def lowest_priority() -> None:
         os.sched_setscheduler(0, idle, os.sched_param(0))
 
 
-def keep(core: int, parent: int, folder: Path | None = None, step_aside_s: float = STEP_ASIDE_S) -> None:
+def keep(
+    core: int,
+    parent: int,
+    folder: Path | None = None,
+    step_aside_s: float = STEP_ASIDE_S,
+    heartbeats: Path | None = None,
+) -> None:
     """Spin on `core` until `parent` is gone (never returns while it lives), sleeping step_aside_s whenever it
-    finds it was starved (`Starvation`)."""
+    finds it was starved (`Starvation`; heartbeats: the file whose counter for `core` the tick thread held there
+    counts its wake-ups in, for the rule of RUN_MAX_NS)."""
     _die_with(parent)
     lowest_priority()
     os.sched_setaffinity(0, {core})
     with lock_path(core, folder).open("a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # another worker's keeper has this core: wait for it to go
         getppid, wall, cpu = os.getppid, time.monotonic_ns, time.thread_time_ns
-        starvation = Starvation()
-        starvation.restart(wall(), cpu())
+        beats = Heartbeats(heartbeats) if heartbeats is not None else None
+        if beats is not None and core >= len(beats):
+            raise SystemExit(f"{heartbeats} has no counter for core {core}")
+
+        def beat() -> int:
+            return beats.read(core) if beats is not None else 0
+
+        starvation = Starvation(run_max_ns=RUN_MAX_NS if beats is not None else 0)
+        starvation.restart(wall(), cpu(), beat())
         while True:
             for _ in range(CHECK_EVERY):
                 pass
             if getppid() != parent:
                 return
-            if starvation.look(wall(), cpu()) and step_aside_s > 0:
+            if starvation.look(wall(), cpu(), beat()) and step_aside_s > 0:
                 time.sleep(step_aside_s)
-                starvation.restart(wall(), cpu())
+                starvation.restart(wall(), cpu(), beat())
 
 
 class KeepAwake:
     """One keeper process a core, for the worker process that makes this (stop() ends them; so does its death)."""
 
-    def __init__(self, cores: Iterable[int], folder: Path | None = None, step_aside_s: float = STEP_ASIDE_S) -> None:
+    def __init__(
+        self,
+        cores: Iterable[int],
+        folder: Path | None = None,
+        step_aside_s: float = STEP_ASIDE_S,
+        heartbeats: bool = False,
+    ) -> None:
+        """heartbeats: the worker holds a tick thread on each of the cores and counts its wake-ups in
+        `self.heartbeats` (`Heartbeats.beat`), and each keeper watches its core's (`Starvation`, RUN_MAX_NS)."""
         if step_aside_s < 0:
             raise ValueError(f"a keeper steps aside for 0 s or more, not {step_aside_s}")
         self.cores = sorted(set(cores))
         self.folder = folder
         self.step_aside_s = step_aside_s
+        self.heartbeats: Heartbeats | None = None
+        if heartbeats and self.cores:
+            path = (folder or Path(tempfile.gettempdir())) / f"vrx-keepawake-beats-{os.getpid()}-{id(self):x}"
+            self.heartbeats = Heartbeats(path, max(self.cores) + 1)
         self.procs: list[subprocess.Popen[bytes]] = []
 
     def start(self) -> None:
@@ -222,12 +312,16 @@ class KeepAwake:
                 cmd += ["--folder", str(self.folder)]
             if self.step_aside_s != STEP_ASIDE_S:
                 cmd += ["--step-aside-s", repr(self.step_aside_s)]
+            if self.heartbeats is not None:
+                cmd += ["--heartbeats", str(self.heartbeats.path)]
             self.procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL))
         log.info("keeping cores awake between ticks", extra={"cores": self.cores})
 
     def stop(self) -> None:
         terminate_all(self.procs, 5.0)
         self.procs = []
+        if self.heartbeats is not None:
+            self.heartbeats.path.unlink(missing_ok=True)  # the mapping stays valid for the worker's threads
 
     def __enter__(self) -> KeepAwake:
         self.start()
@@ -248,6 +342,13 @@ def main(argv: list[str] | None = None) -> None:
         default=STEP_ASIDE_S,
         help=f"how long to sleep once starved (default {STEP_ASIDE_S}; 0: never step aside)",
     )
+    parser.add_argument(
+        "--heartbeats",
+        type=Path,
+        default=None,
+        help="the file the tick thread held on this core counts its wake-ups in (starved: none for "
+        f"{RUN_MAX_NS / 1e6:.0f} ms while this keeper ran)",
+    )
     args = parser.parse_args(argv)
     allowed = os.sched_getaffinity(0)
     if args.core not in allowed:
@@ -255,7 +356,8 @@ def main(argv: list[str] | None = None) -> None:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     if not args.step_aside_s >= 0:
         parser.error(f"--step-aside-s must be 0 or more seconds, not {args.step_aside_s}")
-    keep(args.core, args.parent if args.parent is not None else os.getppid(), args.folder, args.step_aside_s)
+    parent = args.parent if args.parent is not None else os.getppid()
+    keep(args.core, parent, args.folder, args.step_aside_s, args.heartbeats)
 
 
 if __name__ == "__main__":

@@ -63,6 +63,7 @@ from vrx_sim.storage import Spool
 from vrx_sim.tasks import TASKS
 from vrx_sim.tasks.base import TaskStep
 from vrx_sim.worker import budget, cpu, protocol, schedstat
+from vrx_sim.worker.keepawake import Heartbeats
 from vrx_sim.worker.render import session_state_bytes
 from vrx_sim.worker.scheduler import NS_PER_S, DeadlineScheduler, SchedulerStats, TickInfo
 from vrx_sim.worker.settings import WorkerSettings
@@ -249,6 +250,9 @@ class WorkerRuntime:
         self._stats_every = max(1, round(self.worker_settings.stats_interval_s * self.physics.tick_hz))
         self._thread: threading.Thread | None = None
         self._tick_lock = threading.Lock()  # real-time tick threads: the one that runs a tick holds it
+        # Where the tick thread held on each core counts its wake-ups for that core's keeper (None: no keepers
+        # watch them; see keepawake.Starvation). Set before start.
+        self.heartbeats: Heartbeats | None = None
         self._token: Any = None
         self._worker_entities: list[Any] = []
         self.inputs_received = 0  # every session, since start (tick thread)
@@ -594,7 +598,7 @@ class WorkerRuntime:
                 )
         elif ws.batch_helpers:
             cpu.deadline_thread()
-        cores = self._tick_cores() if self.realtime else []
+        cores = self.tick_cores() if self.realtime else []
         others = [
             threading.Thread(target=self._run_on, args=(core,), name=f"vrx-tick{k + 1}-{self.worker_id}", daemon=True)
             for k, core in enumerate(cores[1:])
@@ -615,7 +619,7 @@ class WorkerRuntime:
             self._finish()
             sys.setswitchinterval(switch_s)
 
-    def _tick_cores(self) -> list[int]:
+    def tick_cores(self) -> list[int]:
         """The cores the real-time tick threads sleep on, one thread each (see realtime_tick_threads); [] for the
         tick thread alone, unpinned."""
         affinity = getattr(os, "sched_getaffinity", None)
@@ -632,7 +636,9 @@ class WorkerRuntime:
             return  # refused for this one (logged): the others run the ticks
         try:
             os.sched_setaffinity(0, {core})
-            self.scheduler.run_shared(self._tick, self._drained, self._working, self._tick_lock)
+            hb = self.heartbeats
+            beat = functools.partial(hb.beat, core) if hb is not None and core < len(hb) else None
+            self.scheduler.run_shared(self._tick, self._drained, self._working, self._tick_lock, beat)
         except Exception:
             if primary:
                 raise

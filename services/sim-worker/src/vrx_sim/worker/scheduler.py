@@ -416,12 +416,13 @@ class DeadlineScheduler:
         stop: Callable[[], bool],
         working: Callable[[], bool],
         lock: threading.Lock,
+        beat: Callable[[], object] | None = None,
     ) -> None:
         """One of several threads that run the same ticks (see the module's doc): each sleeps to the next deadline
         on its own, the first one awake runs the tick under `lock`, the others find it started (its deadline has
         moved on) and sleep to the next. stop() and working() are asked under the lock, before each tick; once
         one thread sees stop() true, every other one returns too. Sleeping only: a spinning thread would hold a
-        core for nothing."""
+        core for nothing. beat: called each time the thread wakes (the keeper of its core watches those)."""
         clock = self.clock
         before, sleeps = self._usage_now(), 0
         while not self._shared_stop:
@@ -429,6 +430,8 @@ class DeadlineScheduler:
             if wait > 0:
                 self.sleep(wait / NS_PER_S)
                 sleeps += 1
+                if beat is not None:
+                    beat()
                 continue
             with lock:
                 if self._shared_stop or stop():

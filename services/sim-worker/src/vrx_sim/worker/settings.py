@@ -194,10 +194,11 @@ class WorkerSettings(BaseSettings):
         ge=0.0,
         le=60.0,
         description="With keep_cores_awake: how long a keeper sleeps once it finds it was starved (it waited 20 ms "
-        "for its core, or got under 10 % of it over 200 ms). Linux's deadline server for the fair scheduler (6.12 "
-        "and later) otherwise ran the always runnable keeper for up to 50 ms at once at the end of each second "
-        "that real-time work filled its core, and a tick held on that core waited it out (see "
-        "vrx_sim.worker.keepawake). 0: the keeper never steps aside.",
+        "for its core, got under 6.3 % of it over the trailing 950 ms, or ran on 12 ms while the tick thread held "
+        "on its core did not wake). Linux's deadline server for the fair scheduler (6.12 and later) otherwise ran "
+        "the always runnable keeper for up to 50 ms at once at the end of each second that real-time work filled "
+        "its core, and a tick held on that core waited it out (see vrx_sim.worker.keepawake). 1 s, the server's "
+        "period, wakes it into a fresh one. 0: it never steps aside.",
     )
     realtime_tick_threads: int = Field(
         0,
