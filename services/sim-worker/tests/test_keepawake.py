@@ -223,6 +223,10 @@ def test_a_keeper_beside_a_tick_thread_steps_aside_once_it_ran_without_a_heartbe
     assert RUN_MAX_NS - 10 * ms <= (first + 1) * (ms // 10) <= RUN_MAX_NS  # run_max_ns after the last beat
     plain = Starvation()  # the rule is off unless asked for: the whole core, no beats, is no starvation
     assert not any(plain.look(k * ms, k * ms) for k in range(1, 100))
+    # Asked for, it arms with the first beat: beside a tick thread that never beats (real-time refused, or not
+    # started yet) the keeper spins on.
+    unbeaten = Starvation(run_max_ns=RUN_MAX_NS)
+    assert not any(unbeaten.look(k * ms // 10, k * ms // 10, 0) for k in range(1, 10 * 100))
 
 
 def test_no_cores_no_keepers_and_a_core_out_of_reach_is_refused() -> None:

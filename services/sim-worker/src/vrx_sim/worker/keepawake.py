@@ -82,6 +82,7 @@ SHARE_WINDOW_NS = SERVER_PERIOD_NS - SERVER_RUNTIME_NS  # the trailing window th
 MARK_EVERY_NS = 10_000_000  # the window slides in steps of this
 STARVED_SHARE = (SERVER_RUNTIME_NS + MARK_EVERY_NS) / SHARE_WINDOW_NS  # 6.3 %: the server's runtime and a step
 MIN_SPAN_NS = 100_000_000  # the share is judged over at least this much time since the keeper (re)started
+STEP_ASIDE_S = SERVER_PERIOD_NS / 1e9  # a starved keeper sleeps one server period: it wakes into a fresh one
 # A real-time worker's tick threads, one held on each core, wake at each of its deadlines (10 ms apart), and each
 # wake-up is a beat of that core's `Heartbeats` slot: a keeper that went on running this long while the thread on
 # its core had no beat is being run by the server, which no real-time thread preempts.
@@ -112,9 +113,6 @@ class Heartbeats:
         return int(self._slots[core])
 
 
-STEP_ASIDE_S = SERVER_PERIOD_NS / 1e9  # a starved keeper sleeps one server period: it wakes into a fresh one
-
-
 @dataclass
 class Starvation:
     """Tells a keeper that it has been starved, from its looks at the wall clock and at its own CPU time.
@@ -123,13 +121,14 @@ class Starvation:
     while real-time threads had the core: the deadline server may be running it now), or over the trailing
     window (SHARE_WINDOW_NS, the server's period less its runtime; MIN_SPAN_NS at least) it ran under
     STARVED_SHARE of the time, or (with run_max_ns, beside a tick thread held on its core) it went on running
-    run_max_ns while that thread had no heartbeat. The server runs the fair threads at once only at the end of a
-    period in which they got less than its runtime: a keeper that got that much in the window before a look has
-    used it up, so the server has nothing to run it with; one that did not steps aside at its first look, a
-    tenth of a millisecond into the server's run. The last rule bounds a run that the others miss to run_max_ns:
-    one that began as the keeper woke from stepping aside, its history gone (traced here: the server ran a keeper
-    43-50 ms from the moment it woke, the other fair threads it ran preempting it now and then). `restart` begins
-    anew (after a sleep: the time asleep is no starvation)."""
+    run_max_ns while that thread, once it had beaten at all, had no heartbeat (a thread that never beats, its
+    real-time refused or not started yet, leaves the keeper spinning). The server runs the fair threads at once
+    only at the end of a period in which they got less than its runtime: a keeper that got that much in the
+    window before a look has used it up, so the server has nothing to run it with; one that did not steps aside
+    at its first look, a tenth of a millisecond into the server's run. The last rule bounds a run that the
+    others miss to run_max_ns: one that began as the keeper woke from stepping aside, its history gone (traced
+    here: the server ran a keeper 43-50 ms from the moment it woke, the other fair threads it ran preempting it
+    now and then). `restart` begins anew (after a sleep: the time asleep is no starvation)."""
 
     gap_ns: int = STARVED_GAP_NS
     share: float = STARVED_SHARE
@@ -161,7 +160,7 @@ class Starvation:
             return True
         if beats != self._beats:
             self._beats, self._running_since = beats, now_ns
-        elif self.run_max_ns and now_ns - self._running_since >= self.run_max_ns:
+        elif self.run_max_ns and beats and now_ns - self._running_since >= self.run_max_ns:
             self.restart(now_ns, cpu_ns, beats)
             return True
         marks = self._marks

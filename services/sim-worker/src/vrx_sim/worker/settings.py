@@ -18,6 +18,8 @@ import zenoh
 from pydantic import Field, FilePath, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from vrx_sim.worker.keepawake import STEP_ASIDE_S
+
 _NOT_ID = re.compile(r"[^A-Za-z0-9_\-]")
 
 
@@ -190,7 +192,7 @@ class WorkerSettings(BaseSettings):
         "to the end of its 100 ms period (see vrx_sim.worker.keepawake). 0: every core, for bare metal.",
     )
     keep_awake_step_aside_s: float = Field(
-        1.0,
+        STEP_ASIDE_S,
         ge=0.0,
         le=60.0,
         description="With keep_cores_awake: how long a keeper sleeps once it finds it was starved (it waited 20 ms "
