@@ -223,12 +223,24 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert int(result["trajectories_uploaded"]) >= 2  # type: ignore[call-overload]  # both episodes registered
 
 
-def test_bench_load_fair_runs_the_workers_default_policy_with_closed_loop_headsets() -> None:
+def test_bench_load_fair_runs_the_workers_default_policy_with_closed_loop_headsets(tmp_path: Path) -> None:
+    kept = tmp_path / "run"
     run = vrobotix(
-        "bench", "load", "--operators", "1", "--workers", "1", "--seconds", "4", "--fair", "--inputs", "scripted"
-    )
+        "bench", "load", "--operators", "1", "--workers", "1", "--seconds", "4", "--fair", "--inputs", "scripted",
+        "--keep", str(kept),
+    )  # fmt: skip
     assert run.returncode == 0, run.stderr
     result = last_json_line(run.stdout)
     assert result["realtime"] is False and result["zenoh_realtime"] is False  # the workers' default: fair
     assert result["headsets_realtime"] is False  # beside fair-scheduled workers the headsets never preempt them
     assert result["inputs"] == "scripted" and int(result["episodes"]) >= 1  # type: ignore[call-overload]
+    # --keep: the run's folder stays, with the worker's JSON log (its last tick stats) and the episodes' files
+    log = kept / "worker0" / "worker.log"
+    stopped = [r for r in map(json.loads, log.read_text().splitlines()) if r.get("msg") == "worker stopped"]
+    assert len(stopped) == 1 and stopped[0]["ticks"] > 0
+    assert len([f for f in kept.rglob("*.mcap") if f.is_file()]) >= int(result["episodes"])  # type: ignore[call-overload]
+    # a folder that holds anything already is refused before a worker starts, and left as it was
+    again = vrobotix("bench", "load", "--operators", "1", "--seconds", "2", "--keep", str(kept))
+    said = " ".join(again.stderr.replace("│", " ").split())  # the error's words, unwrapped from its box
+    assert again.returncode == 2 and "must be new or empty" in said and "--keep" in said
+    assert log.read_text().count("worker stopped") == 1

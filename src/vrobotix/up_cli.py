@@ -136,6 +136,13 @@ def bench_load(
     token: Annotated[
         str, typer.Option(envvar="VRX_BENCH_TOKEN", help="With --url: an operator token of that deployment.")
     ] = "",
+    keep: Annotated[
+        Path | None,
+        typer.Option(
+            help="Run in this folder (new or empty) and leave it: the workers' JSON logs (tick stats, long ticks), "
+            "spools and stored trajectories, which a run otherwise removes once it has counted them."
+        ),
+    ] = None,
 ) -> None:
     """Worker processes and N fake headsets (over Zenoh, or through the gateway): tick rate, late ticks, latency.
     With --connect, the headsets alone on this machine against a running deployment (vrobotix up elsewhere)."""
@@ -152,21 +159,26 @@ def bench_load(
         raise typer.BadParameter("--via gateway with --connect needs the gateway's --url and an operator --token")
     if (url or token) and via != "gateway":
         raise typer.BadParameter("--url and --token are the gateway's: add --via gateway")
+    if keep is not None and endpoints:
+        raise typer.BadParameter("--keep keeps the folder of workers started here; with --connect none is")
     n_workers = 2 if workers is None else workers
-    from vrx_sim.worker.loadbench import deployed_policy, environment
+    from vrx_sim.worker.loadbench import deployed_policy, environment, unfit_to_keep
+
+    if keep is not None and (unfit := unfit_to_keep(keep)):
+        raise typer.BadParameter(unfit, param_hint="--keep")
 
     if via == "gateway":
         from vrx_session.loadbench import run_gateway_load_bench
 
         def run() -> LoadBenchResult:
             return run_gateway_load_bench(
-                operators, seconds, n_workers, task, inputs, connect=endpoints, url=url, token=token
+                operators, seconds, n_workers, task, inputs, connect=endpoints, url=url, token=token, keep=keep
             )
     else:
         from vrx_sim.worker.loadbench import run_load_bench
 
         def run() -> LoadBenchResult:
-            return run_load_bench(operators, seconds, n_workers, task, inputs, connect=endpoints)
+            return run_load_bench(operators, seconds, n_workers, task, inputs, connect=endpoints, keep=keep)
 
     where = f"the workers at {', '.join(endpoints)}" if endpoints else f"{n_workers} workers"
     policy = environment(deployed_policy(realtime, via_zenoh=via == "zenoh"))  # the workers' and headsets'
@@ -183,4 +195,6 @@ def bench_load(
             "The kernel's cap on real-time threads was lifted: ticks were later with it lifted than under the"
             " default (kernel.sched_rt_runtime_us = 950000: infra/sysctl.d/90-vrobotix-worker.conf)"
         )
+    if keep is not None:
+        console.print(f"the run's folder is kept: {keep}")
     print_json_line({**result.to_json(), "via": via, "inputs": inputs})

@@ -38,6 +38,7 @@ from vrx_sim.worker.loadbench import (
     WakeProbe,
     all_loads,
     recordings_for,
+    refuse_keep_on_deployment,
     run_folder,
     zenoh_rtt_us,
 )
@@ -84,20 +85,23 @@ def run_gateway_load_bench(
     connect: Sequence[str] = (),
     url: str = "",
     token: str = "",
+    keep: Path | None = None,
 ) -> LoadBenchResult:
     """inputs: 'scripted' (the closed-loop scripted operator per headset) or 'recorded' (its inputs recorded
     offline and played back open loop: the cheap fake headset). url, token and connect: a running deployment's
     gateway (ws://host:port), an operator token of it and its Zenoh router's endpoints (for the workers' loads
     and the round trip): nothing is started here but the headsets; service_cpu_cores and trajectories_uploaded
-    are then null (the service and the registries are not on this machine)."""
+    are then null (the service and the registries are not on this machine). keep: the run's folder (the service's
+    and the workers' logs, the object store) is this one, left in place (run_folder)."""
     if inputs not in INPUT_KINDS:
         raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
     if (url or token or connect) and not (url and token and connect):
         raise ValueError("a running deployment needs its gateway url, an operator token and its Zenoh endpoints")
     recordings = recordings_for(task, min(operators, 8)) if inputs == "recorded" else []
     if url:
+        refuse_keep_on_deployment(keep)
         return _gateway_run(Deployment(url, token, list(connect)), operators, seconds, task, recordings)
-    with run_folder("vrx-gwload-") as root:
+    with run_folder("vrx-gwload-", keep) as root:
         stack = UpStack(
             root,
             workers=workers,

@@ -6,9 +6,10 @@ back to back for the given time, their frames sent by one thread (FramePump) for
 bare Zenoh round trip (a queryable echo on the same network) is measured in the same run as the baseline, and so
 is the bare deadline (`WakeProbe`: how late a thread with no work starts its ticks beside the workers).
 Workers are then drained, so their trajectories are uploaded and registered; the run's folder (trajectories,
-worker logs) is removed once they are counted (see run_folder). With `connect` (a running deployment's Zenoh
-endpoints) no worker is started: the headsets alone run here, as Zenoh clients of that deployment's router, on
-the live workers that have the scene (the freest first), and late ticks are those of the run on those workers.
+worker logs) is removed once they are counted, unless it is kept (see run_folder). With `connect` (a running
+deployment's Zenoh endpoints) no worker is started: the headsets alone run here, as Zenoh clients of that
+deployment's router, on the live workers that have the scene (the freest first), and late ticks are those of the
+run on those workers.
 """
 
 from __future__ import annotations
@@ -546,10 +547,25 @@ def recordings_for(task: str, count: int) -> list[RecordedInputs]:
     return [record_inputs(task, seed) for seed in range(count)]
 
 
+def unfit_to_keep(folder: Path) -> str | None:
+    """Why a run cannot be kept in this folder (None: it can): it must be new or empty."""
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        return f"the folder to keep the run in must be new or empty: {folder} is not"
+    return None
+
+
 @contextmanager
-def run_folder(prefix: str) -> Iterator[Path]:
+def run_folder(prefix: str, keep: Path | None = None) -> Iterator[Path]:
     """A scratch folder for one benchmark run: removed once the run succeeded (its trajectories take ~3.5 MB per
-    episode), kept and named in the error when it failed (the worker logs are in it)."""
+    episode), kept and named in the error when it failed (the worker logs are in it). With `keep` the run uses that
+    folder (made if absent; refused unless empty, so no earlier run's files mix in) and leaves it in place: the
+    worker logs with their tick stats and long ticks, the spools and the stored trajectories."""
+    if keep is not None:
+        if unfit := unfit_to_keep(keep):
+            raise ValueError(unfit)
+        keep.mkdir(parents=True, exist_ok=True)
+        yield keep
+        return
     root = Path(tempfile.mkdtemp(prefix=prefix))
     try:
         yield root
@@ -559,6 +575,12 @@ def run_folder(prefix: str) -> Iterator[Path]:
     shutil.rmtree(root, ignore_errors=True)
 
 
+def refuse_keep_on_deployment(keep: Path | None) -> None:
+    """A run on a running deployment (connect) starts no worker here: it has no folder to keep."""
+    if keep is not None:
+        raise ValueError("a run on a running deployment has no folder here to keep: its logs are the deployment's")
+
+
 def run_load_bench(
     operators: int = 8,
     seconds: float = 20.0,
@@ -566,18 +588,21 @@ def run_load_bench(
     task: str = "push",
     inputs: str = "scripted",
     connect: Sequence[str] = (),
+    keep: Path | None = None,
 ) -> LoadBenchResult:
     """inputs: 'scripted' (the closed-loop scripted operator per headset) or 'recorded' (its inputs recorded
     offline before the run and played back open loop: a fake headset that costs little more than its I/O).
     connect: Zenoh endpoints of a running deployment (its router or workers, e.g. on another machine): no worker
     is started, the headsets play on the deployment's workers and only they run here; the trajectories they
-    record stay in the deployment (trajectories_uploaded is null)."""
+    record stay in the deployment (trajectories_uploaded is null). keep: the run's folder is this one, left in
+    place (run_folder)."""
     if inputs not in INPUT_KINDS:
         raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
     recordings = recordings_for(task, min(operators, 8)) if inputs == "recorded" else []
     if connect:
+        refuse_keep_on_deployment(keep)
         return _play(list(connect), None, operators, seconds, task, recordings)
-    with run_folder("vrx-load-") as root:
+    with run_folder("vrx-load-", keep) as root:
         return _local_run(root, operators, seconds, workers, task, recordings)
 
 
