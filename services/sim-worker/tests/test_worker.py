@@ -1532,18 +1532,19 @@ RT_ONLY = pytest.mark.skipif(not REALTIME_ALLOWED, reason="this process may not 
 
 
 @pytest.mark.parametrize(
-    ("priority", "realtime_zenoh", "zenoh_policy"),
+    ("priority", "realtime_zenoh", "zenoh_policy", "tick_threads"),
     [
-        ("0", "true", (getattr(os, "SCHED_BATCH", None), 0)),
-        pytest.param("5", "false", (getattr(os, "SCHED_BATCH", None), 0), marks=RT_ONLY),
-        pytest.param("5", "true", (getattr(os, "SCHED_FIFO", None), 4), marks=RT_ONLY),
+        ("0", "true", (getattr(os, "SCHED_BATCH", None), 0), None),
+        pytest.param("5", "false", (getattr(os, "SCHED_BATCH", None), 0), None, marks=RT_ONLY),
+        pytest.param("5", "true", (getattr(os, "SCHED_FIFO", None), 4), "0", marks=RT_ONLY),
     ],
 )
 def test_worker_process_serves_until_sigterm_then_exits_cleanly(
-    tmp_path: Path, priority: str, realtime_zenoh: str, zenoh_policy: tuple[int | None, int]
+    tmp_path: Path, priority: str, realtime_zenoh: str, zenoh_policy: tuple[int | None, int], tick_threads: str | None
 ) -> None:
     """Its Zenoh threads are helpers (SCHED_BATCH, vrx_sim.worker.cpu) unless the tick thread runs real-time and
-    VRX_WORKER_REALTIME_ZENOH asks for them to run real-time too, one priority below it."""
+    VRX_WORKER_REALTIME_ZENOH asks for them to run real-time too, one priority below it. Its ticks run on the tick
+    thread alone, on any core, unless VRX_WORKER_REALTIME_TICK_THREADS asks for more ("0": one held on each core)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = {
         **os.environ,
@@ -1554,6 +1555,7 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
         "VRX_WORKER_REALTIME_ZENOH": realtime_zenoh,
         "VRX_WORKER_METRICS_PORT": str(metrics_port := free_port()),
         "VRX_SIM_DATA_DIR": str(tmp_path),
+        **({"VRX_WORKER_REALTIME_TICK_THREADS": tick_threads} if tick_threads is not None else {}),
     }
     proc = subprocess.Popen(
         [sys.executable, "-m", "vrx_sim.worker"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -1591,14 +1593,18 @@ def test_worker_process_serves_until_sigterm_then_exits_cleanly(
                 # and write-behind threads (the last started by the preparation thread's first recording, with its
                 # policy; and with real-time Zenoh, the threads Zenoh starts for a session, named after their
                 # parent: "python")
-                # The ticks: one thread a core the worker may use, each held on its own (one, on any, for one core)
+                # The ticks: the tick thread alone, on any core; asked for, one thread a core the worker may use,
+                # each held on its own (one, on any, for one core)
                 fifo_policy = getattr(os, "SCHED_FIFO", None)
                 cores = sorted(os.sched_getaffinity(proc.pid))
-                ticks = [int(priority)] * (len(cores) if len(cores) > 1 else 1) if priority != "0" else []
+                per_core = tick_threads == "0" and len(cores) > 1
+                ticks = [int(priority)] * (len(cores) if per_core else 1) if priority != "0" else []
                 tickers = [tid for tid in threads if priority != "0" and _policy_of(tid) == (fifo_policy, ticks[0])]
                 assert len(tickers) == len(ticks)
-                if len(tickers) > 1:
+                if per_core:
                     assert sorted(os.sched_getaffinity(tid).pop() for tid in tickers) == cores
+                elif tickers:
+                    assert sorted(os.sched_getaffinity(tickers[0])) == cores  # not held on one
                 helpers = [int(priority) - 1] * 6 if priority != "0" else []
                 if zenoh_policy[0] == getattr(os, "SCHED_FIFO", None):
                     helpers += [int(priority) - 1] * (len(fifo) - len(helpers) - len(ticks))

@@ -134,8 +134,9 @@ def main() -> int:
             extra={"quota_cores": round(quota, 3)},
         )
     cores = kept_cores(os.sched_getaffinity(0), worker_settings.keep_awake_headroom_cores) if awake else []
-    # A tick thread held on each kept core counts its wake-ups for the keeper there, which steps aside when it goes
-    # on running without them: the kernel's deadline server is running it (see keepawake.Starvation).
+    # Where the worker holds a tick thread on each kept core (VRX_WORKER_REALTIME_TICK_THREADS not 1), each counts
+    # its wake-ups for the keeper there, which steps aside when it goes on running without them: the kernel's
+    # deadline server is running it (see keepawake.Starvation).
     held = set(cores) <= set(runtime.tick_cores())
     keepers = KeepAwake(cores, step_aside_s=worker_settings.keep_awake_step_aside_s, heartbeats=held)
     runtime.heartbeats = keepers.heartbeats

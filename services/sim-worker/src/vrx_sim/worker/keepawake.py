@@ -39,12 +39,12 @@ throttle at 5 ms) left them as they were, and with the keepers off there were no
 
 So a keeper steps aside for STEP_ASIDE_S (one server period: it wakes into a fresh one) once it finds it waited
 STARVED_GAP_NS for its core, or got under STARVED_SHARE of it over the trailing 950 ms (less than the server's
-runtime: the server would run it), or, where the worker holds a tick thread on its core, went on running
-RUN_MAX_NS while that thread did not wake (`Heartbeats`: the thread counts its wake-ups, at least one a deadline,
-in a file both map). The server then finds nothing of the keeper's to run, and the core's other fair threads, which
-block after a few ms of work, are all it runs. The last rule is for a run of the server that began as the keeper
-woke from stepping aside, its history gone: traced, the server ran a keeper 43-50 ms from the moment it woke, and
-with the rule at most 12 ms.
+runtime: the server would run it), or, where the worker holds a tick thread on its core (not by default: see
+RUN_MAX_NS), went on running RUN_MAX_NS while that thread did not wake (`Heartbeats`: the thread counts its
+wake-ups, at least one a deadline, in a file both map). The server then finds nothing of the keeper's to run, and
+the core's other fair threads, which block after a few ms of work, are all it runs. The last rule is for a run of
+the server that began as the keeper woke from stepping aside, its history gone: traced, the server ran a keeper
+43-50 ms from the moment it woke, and with the rule at most 12 ms.
 
 `python -m vrx_sim.worker.keepawake --core N [--parent PID]` is one keeper; `KeepAwake` starts and stops one per
 core for a worker process.
@@ -83,9 +83,10 @@ MARK_EVERY_NS = 10_000_000  # the window slides in steps of this
 STARVED_SHARE = (SERVER_RUNTIME_NS + MARK_EVERY_NS) / SHARE_WINDOW_NS  # 6.3 %: the server's runtime and a step
 MIN_SPAN_NS = 100_000_000  # the share is judged over at least this much time since the keeper (re)started
 STEP_ASIDE_S = SERVER_PERIOD_NS / 1e9  # a starved keeper sleeps one server period: it wakes into a fresh one
-# A real-time worker's tick threads, one held on each core, wake at each of its deadlines (10 ms apart), and each
-# wake-up is a beat of that core's `Heartbeats` slot: a keeper that went on running this long while the thread on
-# its core had no beat is being run by the server, which no real-time thread preempts.
+# A real-time worker's tick threads, where it holds one on each core (VRX_WORKER_REALTIME_TICK_THREADS 0 or more
+# than 1; by default one thread runs the ticks, on any core, and nothing beats), wake at each of its deadlines
+# (10 ms apart), and each wake-up is a beat of that core's `Heartbeats` slot: a keeper that went on running this
+# long while the thread on its core had no beat is being run by the server, which no real-time thread preempts.
 RUN_MAX_NS = 12_000_000
 
 

@@ -24,7 +24,9 @@ Several threads can run the same ticks (`run_shared`), each sleeping on a core o
 at a deadline runs the tick. On a virtual machine a core's timer now and then wakes its thread milliseconds late
 (the host ran something else on that core meanwhile); the cores are seldom late together. A bare 100 Hz deadline
 on this 2-core machine, idle and beside 40 operators: 1.7-2.4 % of the wake-ups of a thread held on one core came
-over 1 ms late, 0.3 % of the first of two threads, one per core.
+over 1 ms late, 0.3 % of the first of two threads, one per core. Racing for every tick, though, the threads run
+the ticks on either core by chance, on the caches the last tick left on the other one: a worker's default is its
+tick thread alone (VRX_WORKER_REALTIME_TICK_THREADS, docs/architecture.md).
 
 Where the kernel counts it (`usage`, vrx_sim.worker.schedstat), each late tick is told apart by what made it
 late. The hypervisor's: the tick thread's virtual CPU was not running while the thread was. A tick during

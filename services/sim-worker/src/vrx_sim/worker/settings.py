@@ -203,13 +203,16 @@ class WorkerSettings(BaseSettings):
         "period, wakes it into a fresh one. 0: it never steps aside.",
     )
     realtime_tick_threads: int = Field(
-        0,
+        1,
         ge=0,
         le=64,
-        description="With a real-time tick thread: how many threads run the ticks, each sleeping on a core of its "
-        "own, the first awake at a deadline running the tick (a virtual machine's core now and then wakes its "
-        "thread milliseconds late; see vrx_sim.worker.scheduler). 0: one per core the process may use; 1: the "
-        "tick thread alone, on any core.",
+        description="With a real-time tick thread: how many threads run the ticks. 1: the tick thread alone, on any "
+        "core (the kernel wakes it where it ran, or on a free core). More: each sleeps held on a core of its own "
+        "and the first awake at a deadline runs the tick (a virtual machine's core now and then wakes its thread "
+        "milliseconds late; see vrx_sim.worker.scheduler); 0: one per core the process may use. Racing, they run "
+        "the ticks on either core by chance: 40 operators over Zenoh, nine alternating pairs, the thread "
+        "alone had fewer late ticks in 8 (mean 0.93 against 2.18 %, p99 input-to-state median 17.0 against "
+        "22.5 ms) and a session's tick cost it 6 % less.",
     )
     realtime_zenoh: bool = Field(
         False,
