@@ -217,7 +217,7 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert result["inputs"] == "recorded"
     # the way back is part of each latency: its p99 is at most theirs
     assert 0 < float(result["state_return_ms_p99"]) <= float(result["input_to_state_ms_p99"])  # type: ignore[arg-type]
-    assert result["gateway_relay_ms_p99"] is None  # straight over Zenoh: no gateway on the way
+    assert result["gateway_relay_ms_p99"] is None and result["gateway_states_dropped"] is None  # no gateway on the way
     # the bare round trip again while the headsets played (every 20 ms): its tail is at least its median
     assert 0 < float(result["zenoh_rtt_loaded_ms_p50"]) <= float(result["zenoh_rtt_loaded_ms_p99"])  # type: ignore[arg-type]
     assert int(result["trajectories_uploaded"]) >= 2  # type: ignore[call-overload]  # both episodes registered

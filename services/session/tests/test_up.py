@@ -135,6 +135,7 @@ def test_bench_load_via_gateway_prints_the_load_fields() -> None:
     assert 0 < line["gateway_relay_ms_p99"] <= line["state_return_ms_p99"]  # its way through the gateway is part
     assert 0 < line["zenoh_rtt_loaded_ms_p50"] <= line["zenoh_rtt_loaded_ms_p99"]  # measured while they played
     assert 0 < line["service_cpu_cores"] < 4  # the gateway forwarded every frame and state: it used CPU
+    assert isinstance(line["gateway_states_dropped"], int) and line["gateway_states_dropped"] >= 0  # its /metrics
     assert line["headsets_realtime"] is False  # beside fair-scheduled workers the headsets never preempt them
 
 

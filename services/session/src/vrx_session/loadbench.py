@@ -18,7 +18,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import httpx
 import zenoh
+from prometheus_client.parser import text_string_to_metric_families
 
 from vrx.v1 import worker_pb2
 from vrx_session import eventloop
@@ -194,6 +196,7 @@ def _gateway_run(
             await sampler
             return out
 
+        dropped_before = gateway_states_dropped(where.url)
         gc.freeze()  # as the Zenoh benchmark: the set-up stays, full collections would stall the headsets' timing
         if where.service_pid is not None:
             probe.start()
@@ -202,6 +205,7 @@ def _gateway_run(
             reports, errors = eventloop.run(main())  # as the gateway's: the headsets' loop costs less CPU
         done = True
         after = all_loads(observer)
+        dropped_after = gateway_states_dropped(where.url)
         bare_late, bare_late_host = probe.late_pcts()
         if here:
             meters.measure_bare_tick(task)
@@ -231,4 +235,24 @@ def _gateway_run(
         bare_late_ticks_host_pct=bare_late_host,
         one_clock=where.service_pid is not None,
         headsets_realtime=False,
+        gateway_states_dropped=(
+            round(dropped_after - dropped_before) if dropped_before is not None and dropped_after is not None else None
+        ),
     )
+
+
+def gateway_states_dropped(url: str) -> float | None:
+    """The states the gateway at url (ws://host:port) has dropped so far for clients that fell behind (its
+    /metrics, vrx_session_states_dropped_total); None where it cannot be read (a deployment that does not serve
+    /metrics to this machine)."""
+    metrics = "http" + url.removeprefix("ws") + "/metrics"
+    try:
+        text = httpx.get(metrics, timeout=5.0).raise_for_status().text
+    except httpx.HTTPError:
+        log.warning("the gateway's metrics could not be read: its dropped states are not counted", exc_info=True)
+        return None
+    for family in text_string_to_metric_families(text):
+        for sample in family.samples:
+            if sample.name == "vrx_session_states_dropped_total":
+                return float(sample.value)
+    return None

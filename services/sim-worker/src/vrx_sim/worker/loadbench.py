@@ -125,6 +125,9 @@ class LoadBenchResult:
     headsets_realtime: bool | None  # the headsets' process ran real-time (`headsets_thread`); None: not said
     # Through the gateway: the cores of the session service's process (gateway, router, assignment); None direct.
     service_cpu_cores: float
+    # Through the gateway: of the dropped frames, the states the gateway itself dropped while the headsets played (a
+    # headset that fell behind: past STATE_QUEUE_LIMIT queued the oldest goes; its /metrics); None direct.
+    gateway_states_dropped: int | None = None
 
     @classmethod
     def summarize(
@@ -146,6 +149,7 @@ class LoadBenchResult:
         bare_late_ticks_pct: float = math.nan,
         bare_late_ticks_host_pct: float = math.nan,
         one_clock: bool = True,
+        gateway_states_dropped: int | None = None,
     ) -> LoadBenchResult:
         """The result of a run (either benchmark) from what it sampled: the loads of busy workers once a second
         while the headsets played (their tick rates and busy shares), the workers' loads before and after (late
@@ -153,7 +157,8 @@ class LoadBenchResult:
         (those that exist; None: not reachable from here, e.g. a deployment elsewhere), what `PlayMeters` measured
         of the playing time (the cores of the headsets' process, of the machine and of the session service, the
         bare MuJoCo tick) and the late share of the bare deadline beside the workers (`WakeProbe`); one_clock: the
-        workers are on this machine (their stamps and the headsets' clock compare)."""
+        workers are on this machine (their stamps and the headsets' clock compare); gateway_states_dropped: the
+        states the gateway dropped meanwhile (None: not through one, or not read)."""
         latencies = np.array([ms for r in reports for ms in r.latency_ms])
         returns = np.array([ms for r in reports for ms in r.return_ms]) if one_clock else np.array([])
         relays = np.array([ms for r in reports for ms in r.relay_ms]) if one_clock else np.array([])
@@ -195,6 +200,7 @@ class LoadBenchResult:
             headsets_cpu_cores=meters.headsets.cores if meters is not None else math.nan,
             headsets_realtime=headsets_realtime,
             service_cpu_cores=meters.service.cores if meters is not None and meters.service is not None else math.nan,
+            gateway_states_dropped=gateway_states_dropped,
         )
 
     def to_json(self) -> dict[str, object]:
