@@ -125,8 +125,9 @@ class LoadBenchResult:
     headsets_realtime: bool | None  # the headsets' process ran real-time (`headsets_thread`); None: not said
     # Through the gateway: the cores of the session service's process (gateway, router, assignment); None direct.
     service_cpu_cores: float
-    # Through the gateway: of the dropped frames, the states the gateway itself dropped while the headsets played (a
-    # headset that fell behind: past STATE_QUEUE_LIMIT queued the oldest goes; its /metrics); None direct.
+    # Through the gateway: the states the gateway itself dropped while the headsets played (a headset that fell
+    # behind: past STATE_QUEUE_LIMIT queued the oldest goes; its /metrics), between episodes too, so it can exceed
+    # dropped_frames (425 against 409 in one run); None direct.
     gateway_states_dropped: int | None = None
 
     @classmethod
