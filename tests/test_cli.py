@@ -10,7 +10,7 @@ import threading
 from pathlib import Path
 
 from vrx_sim.recording import read_trajectory
-from vrx_sim.worker import cpu
+from vrx_sim.worker import cpu, schedtrace
 
 SUMMARY_FIELDS = [
     "task",
@@ -218,6 +218,7 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     # the way back is part of each latency: its p99 is at most theirs
     assert 0 < float(result["state_return_ms_p99"]) <= float(result["input_to_state_ms_p99"])  # type: ignore[arg-type]
     assert result["gateway_relay_ms_p99"] is None and result["gateway_states_dropped"] is None  # no gateway on the way
+    assert result["ticks_overlap_pct"] is None and result["zenoh_wait_ms_p99"] is None  # no scheduler trace asked for
     # the bare round trip again while the headsets played (every 20 ms): its tail is at least its median
     assert 0 < float(result["zenoh_rtt_loaded_ms_p50"]) <= float(result["zenoh_rtt_loaded_ms_p99"])  # type: ignore[arg-type]
     assert int(result["trajectories_uploaded"]) >= 2  # type: ignore[call-overload]  # both episodes registered
@@ -225,12 +226,24 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
 
 def test_bench_load_fair_runs_the_workers_default_policy_with_closed_loop_headsets(tmp_path: Path) -> None:
     kept = tmp_path / "run"
+    traced = schedtrace.unavailable() is None  # root on Linux: the kernel's scheduler trace of the run too
     run = vrobotix(
         "bench", "load", "--operators", "1", "--workers", "1", "--seconds", "4", "--fair", "--inputs", "scripted",
-        "--keep", str(kept),
+        "--keep", str(kept), *(["--sched-trace"] if traced else []),
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     result = last_json_line(run.stdout)
+    if traced:  # the trace names the worker's tick thread and its Zenoh threads, and says what they waited
+        summary = json.loads((kept / "sched-trace.json").read_text())
+        assert (kept / "sched-trace.txt").stat().st_size > 0 and summary["traced_s"] > 3
+        threads = {t["thread"]: t for t in summary["threads"]}
+        assert summary["cores"] == os.cpu_count() and threads["worker:load-0/vrx-tick-load-0"]["cpu_cores"] > 0
+        assert any(name.startswith("worker:load-0/tx-") for name in threads)
+        assert result["ticks_overlap_pct"] == 0.0  # one worker: no other tick to overlap with
+        assert 0 <= float(result["zenoh_wait_ms_p99"]) < 1000  # type: ignore[arg-type]
+    else:
+        refused = vrobotix("bench", "load", "--operators", "1", "--seconds", "2", "--sched-trace")
+        assert refused.returncode == 2 and "--sched-trace" in refused.stderr
     assert result["realtime"] is False and result["zenoh_realtime"] is False  # the workers' default: fair
     assert result["headsets_realtime"] is False  # beside fair-scheduled workers the headsets never preempt them
     assert result["inputs"] == "scripted" and int(result["episodes"]) >= 1  # type: ignore[call-overload]

@@ -143,6 +143,14 @@ def bench_load(
             "spools and stored trajectories, which a run otherwise removes once it has counted them."
         ),
     ] = None,
+    sched_trace: Annotated[
+        bool,
+        typer.Option(
+            help="Record the kernel's scheduler trace while the headsets play (Linux, root): the line then says "
+            "how long the workers' ticks overlapped and how long their Zenoh threads waited for a core; the trace "
+            "and its summary by thread are in the run's folder (sched-trace.txt, sched-trace.json: see --keep)."
+        ),
+    ] = False,
 ) -> None:
     """Worker processes and N fake headsets (over Zenoh, or through the gateway): tick rate, late ticks, latency.
     With --connect, the headsets alone on this machine against a running deployment (vrobotix up elsewhere)."""
@@ -161,8 +169,14 @@ def bench_load(
         raise typer.BadParameter("--url and --token are the gateway's: add --via gateway")
     if keep is not None and endpoints:
         raise typer.BadParameter("--keep keeps the folder of workers started here; with --connect none is")
+    if sched_trace and endpoints:
+        raise typer.BadParameter("--sched-trace records this machine's cores; with --connect the workers are elsewhere")
     n_workers = 2 if workers is None else workers
+    from vrx_sim.worker import schedtrace
     from vrx_sim.worker.loadbench import deployed_policy, environment, unfit_to_keep
+
+    if sched_trace and (reason := schedtrace.unavailable()):
+        raise typer.BadParameter(reason, param_hint="--sched-trace")
 
     if keep is not None and (unfit := unfit_to_keep(keep)):
         raise typer.BadParameter(unfit, param_hint="--keep")
@@ -172,13 +186,24 @@ def bench_load(
 
         def run() -> LoadBenchResult:
             return run_gateway_load_bench(
-                operators, seconds, n_workers, task, inputs, connect=endpoints, url=url, token=token, keep=keep
+                operators,
+                seconds,
+                n_workers,
+                task,
+                inputs,
+                connect=endpoints,
+                url=url,
+                token=token,
+                keep=keep,
+                sched_trace=sched_trace,
             )
     else:
         from vrx_sim.worker.loadbench import run_load_bench
 
         def run() -> LoadBenchResult:
-            return run_load_bench(operators, seconds, n_workers, task, inputs, connect=endpoints, keep=keep)
+            return run_load_bench(
+                operators, seconds, n_workers, task, inputs, connect=endpoints, keep=keep, sched_trace=sched_trace
+            )
 
     where = f"the workers at {', '.join(endpoints)}" if endpoints else f"{n_workers} workers"
     policy = environment(deployed_policy(realtime, via_zenoh=via == "zenoh"))  # the workers' and headsets'
@@ -195,6 +220,20 @@ def bench_load(
             "The kernel's cap on real-time threads was lifted: ticks were later with it lifted than under the"
             " default (kernel.sched_rt_runtime_us = 950000: infra/sysctl.d/90-vrobotix-worker.conf)"
         )
+    if sched_trace:
+        console.print(
+            f"scheduler trace: the ticks of two workers overlapped {_pct(result.ticks_overlap_pct)} of the time;"
+            f" the workers' Zenoh threads waited for a core {_ms(result.zenoh_wait_ms_p99)} at the p99, and of"
+            f" their waits over 2 ms {_pct(result.zenoh_waits_behind_ticks_pct)} while every core ran a tick"
+        )
     if keep is not None:
         console.print(f"the run's folder is kept: {keep}")
     print_json_line({**result.to_json(), "via": via, "inputs": inputs})
+
+
+def _pct(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f} %"
+
+
+def _ms(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f} ms"

@@ -27,11 +27,12 @@ from vrx_session import eventloop
 from vrx_session.auth import LocalTokens
 from vrx_session.client import GatewayClient
 from vrx_session.stack import UpStack, free_port, wait_for
-from vrx_sim.worker import cpu
+from vrx_sim.worker import cpu, schedtrace
 from vrx_sim.worker.client import ClientError, EpisodeReport, RecordedInputs
 from vrx_sim.worker.loadbench import (
     INPUT_KINDS,
     RTT_KEY,
+    SCHED_TRACE_FILE,
     START_SPACING_S,
     LoadBenchResult,
     PlayMeters,
@@ -41,6 +42,7 @@ from vrx_sim.worker.loadbench import (
     all_loads,
     recordings_for,
     refuse_keep_on_deployment,
+    refuse_trace_on_deployment,
     run_folder,
     zenoh_rtt_us,
 )
@@ -88,13 +90,15 @@ def run_gateway_load_bench(
     url: str = "",
     token: str = "",
     keep: Path | None = None,
+    sched_trace: bool = False,
 ) -> LoadBenchResult:
     """inputs: 'scripted' (the closed-loop scripted operator per headset) or 'recorded' (its inputs recorded
     offline and played back open loop: the cheap fake headset). url, token and connect: a running deployment's
     gateway (ws://host:port), an operator token of it and its Zenoh router's endpoints (for the workers' loads
     and the round trip): nothing is started here but the headsets; service_cpu_cores and trajectories_uploaded
     are then null (the service and the registries are not on this machine). keep: the run's folder (the service's
-    and the workers' logs, the object store) is this one, left in place (run_folder)."""
+    and the workers' logs, the object store) is this one, left in place (run_folder). sched_trace: the kernel's
+    scheduler trace of the playing time, as the Zenoh benchmark's (vrx_sim.worker.loadbench.run_load_bench)."""
     if inputs not in INPUT_KINDS:
         raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
     if (url or token or connect) and not (url and token and connect):
@@ -102,7 +106,10 @@ def run_gateway_load_bench(
     recordings = recordings_for(task, min(operators, 8)) if inputs == "recorded" else []
     if url:
         refuse_keep_on_deployment(keep)
+        refuse_trace_on_deployment(sched_trace)
         return _gateway_run(Deployment(url, token, list(connect)), operators, seconds, task, recordings)
+    if sched_trace and (reason := schedtrace.unavailable()):
+        raise schedtrace.TraceUnavailable(reason)
     with run_folder("vrx-gwload-", keep) as root:
         stack = UpStack(
             root,
@@ -125,6 +132,7 @@ def run_gateway_load_bench(
                 recordings,
                 before_count=stack.stop,
                 registries=lambda: [root / "workers" / wid / "registry.sqlite" for wid in stack.worker_ids()],
+                sched_trace=root / SCHED_TRACE_FILE if sched_trace else None,
             )
         finally:
             stack.stop()
@@ -150,8 +158,10 @@ def _gateway_run(
     recordings: list[RecordedInputs],
     before_count: Callable[[], None] | None = None,
     registries: Callable[[], list[Path]] | None = None,
+    sched_trace: Path | None = None,
 ) -> LoadBenchResult:
     scene = f"panda/{task}"
+    meters = PlayMeters(sched=schedtrace.SchedTrace(sched_trace) if sched_trace is not None else None)
     observer: zenoh.Session | None = None
     echo: zenoh.Session | None = None
     policy: int | None = None
@@ -176,7 +186,7 @@ def _gateway_run(
         time.sleep(1.0)
         rtt = zenoh_rtt_us(observer)
         here = where.service_pid is not None  # the workers are on this machine
-        meters = PlayMeters(service=ProcessCPU(where.service_pid) if here else None)
+        meters.service = ProcessCPU(where.service_pid) if here else None
         if here:
             meters.measure_bare_tick(task)
         before = all_loads(observer)
@@ -212,6 +222,7 @@ def _gateway_run(
         echo_q.undeclare()  # type: ignore[no-untyped-call]
     finally:
         probe.close()
+        meters.close()
         cpu.set_thread_policy(policy)
         for s in (observer, echo):
             if s is not None:

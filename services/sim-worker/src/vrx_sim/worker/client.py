@@ -43,7 +43,7 @@ from vrx_schemas import keys
 from vrx_sim.collect import OPERATOR_SEED_OFFSET, scripted_operator
 from vrx_sim.operators import SceneView, ScriptedOperator
 from vrx_sim.session import SimSession
-from vrx_sim.worker import protocol
+from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker.render import body_poses, site_position
 from vrx_sim.worker.scheduler import DeadlineScheduler, TickInfo
 from vrx_sim.worker.settings import ZenohSettings
@@ -269,6 +269,7 @@ class FramePump:
                     slot.remove(feed)
 
     def _run(self) -> None:
+        cpu.name_thread()  # vrx-frame-pump, for the kernel's scheduler trace
         self._scheduler.run(self._tick, self._stop.is_set, lambda: any(self._feeds))
 
     def _tick(self, info: TickInfo) -> None:

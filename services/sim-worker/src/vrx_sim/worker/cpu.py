@@ -41,14 +41,35 @@ fair threads, and they step aside when starved, so that the server does not run 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import os
+import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 log = logging.getLogger(__name__)
 
 PROC_SYS_KERNEL = Path("/proc/sys/kernel")
+
+
+PR_SET_NAME = 15  # linux/prctl.h
+OS_THREAD_NAME_MAX = 15  # the kernel keeps 16 bytes, the last a NUL
+
+
+def name_thread(name: str | None = None) -> bool:
+    """Gives the calling thread `name` (None: its Python name; the first 15 bytes) as the kernel's name for it:
+    the one `top -H`, `ps -L` and the scheduler's trace show (Python's thread names stay in Python).
+    vrx_sim.worker.schedtrace tells the tick threads apart by it. Whether it was set (Linux only)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        wanted = (threading.current_thread().name if name is None else name).encode()[:OS_THREAD_NAME_MAX]
+        return int(libc.prctl(PR_SET_NAME, wanted, 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 def _apply(policy: int, priority: int = 0) -> Exception | None:
@@ -89,7 +110,10 @@ def helper_thread(tick_priority: int, what: str) -> bool:
     preparation, sending and upload threads; its Zenoh threads where asked; the benchmark's headsets) runs
     real-time one priority below it; with tick_priority 0 it keeps its policy. Under SCHED_BATCH a helper holding
     the GIL waited behind every real-time thread of the machine while the woken tick thread waited for the GIL
-    (priority inversion): most late ticks of real-time workers. Whether it was granted."""
+    (priority inversion): most late ticks of real-time workers. Whether it was granted. A thread other than the
+    main one also gets its Python name for the kernel (name_thread), so that traces and `top -H` tell it apart."""
+    if threading.current_thread() is not threading.main_thread():
+        name_thread()
     return bool(tick_priority) and realtime_thread(priority_below(tick_priority), what=what)
 
 

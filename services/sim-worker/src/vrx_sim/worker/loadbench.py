@@ -32,6 +32,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -41,7 +42,7 @@ from vrx.v1 import worker_pb2
 from vrx_schemas import keys
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
-from vrx_sim.worker import cpu
+from vrx_sim.worker import cpu, schedtrace
 from vrx_sim.worker.client import ClientError, EpisodeReport, FramePump, HeadsetClient, RecordedInputs, record_inputs
 from vrx_sim.worker.settings import DEPLOYED_REALTIME_PRIORITY, WorkerSettings, ZenohSettings, spread_phase
 from vrx_sim.world import shared_world
@@ -129,6 +130,12 @@ class LoadBenchResult:
     # behind: past STATE_QUEUE_LIMIT queued the oldest goes; its /metrics), between episodes too, so it can exceed
     # dropped_frames (425 against 409 in one run); None direct.
     gateway_states_dropped: int | None = None
+    # With a scheduler trace of the playing time (`--sched-trace`, vrx_sim.worker.schedtrace; None without): the
+    # share of it in which two or more workers' tick threads ran at once, the p99 of the workers' Zenoh threads'
+    # waits for a core, and of their waits over 2 ms the share in which every core ran a tick thread.
+    ticks_overlap_pct: float | None = None
+    zenoh_wait_ms_p99: float | None = None
+    zenoh_waits_behind_ticks_pct: float | None = None
 
     @classmethod
     def summarize(
@@ -202,6 +209,7 @@ class LoadBenchResult:
             headsets_realtime=headsets_realtime,
             service_cpu_cores=meters.service.cores if meters is not None and meters.service is not None else math.nan,
             gateway_states_dropped=gateway_states_dropped,
+            **schedtrace.headline(meters.sched_summary() if meters is not None else None),
         )
 
     def to_json(self) -> dict[str, object]:
@@ -331,16 +339,34 @@ class PlayMeters:
     machine: MachineCPU = field(default_factory=MachineCPU)
     service: ProcessCPU | None = None
     bare_ticks_us: list[float] = field(default_factory=list)
+    sched: schedtrace.SchedTrace | None = None  # the kernel's scheduler trace of the playing time, if asked for
+    _sched_summary: dict[str, Any] | None = field(default=None, init=False, repr=False)
 
     def start(self) -> None:
-        for meter in (self.headsets, self.machine, self.service):
+        for meter in (self.headsets, self.machine, self.service, self.sched):
             if meter is not None:
                 meter.start()
 
     def stop(self) -> None:
-        for meter in (self.headsets, self.machine, self.service):
+        for meter in (self.headsets, self.machine, self.service, self.sched):
             if meter is not None:
                 meter.stop()
+
+    def close(self) -> None:
+        """Ends the scheduler trace if a failed run left it on (its tracefs instance goes)."""
+        if self.sched is not None:
+            self.sched.close()
+
+    def sched_summary(self) -> dict[str, Any] | None:
+        """The scheduler trace's summary (once read, it is also written next to the trace, as .json); None: no
+        trace, or it never stopped."""
+        sched = self.sched
+        if sched is None or not sched.stopped:
+            return None
+        if self._sched_summary is None:
+            self._sched_summary = sched.summary()
+            sched.out.with_suffix(".json").write_text(json.dumps(self._sched_summary, indent=1) + "\n")
+        return self._sched_summary
 
     def measure_bare_tick(self, task: str) -> None:
         self.bare_ticks_us.append(bare_tick_us(task))
@@ -439,6 +465,7 @@ class RttProbe:
         self._thread = threading.Thread(target=self._run, name="vrx-rtt-probe", daemon=True)
 
     def _run(self) -> None:
+        cpu.name_thread()  # vrx-rtt-probe
         while not self._stop.wait(self.period_s) and time.monotonic() < self.until:
             if (rtt := echo_rtt_us(self.session)) is not None:
                 self.rtt_us.append(rtt)
@@ -582,6 +609,15 @@ def run_folder(prefix: str, keep: Path | None = None) -> Iterator[Path]:
     shutil.rmtree(root, ignore_errors=True)
 
 
+SCHED_TRACE_FILE = "sched-trace.txt"
+
+
+def refuse_trace_on_deployment(sched_trace: bool) -> None:
+    """The scheduler trace is of this machine's cores: a run on a running deployment has its workers elsewhere."""
+    if sched_trace:
+        raise ValueError("the scheduler trace records this machine: a run on a running deployment has no worker here")
+
+
 def refuse_keep_on_deployment(keep: Path | None) -> None:
     """A run on a running deployment (connect) starts no worker here: it has no folder to keep."""
     if keep is not None:
@@ -596,25 +632,38 @@ def run_load_bench(
     inputs: str = "scripted",
     connect: Sequence[str] = (),
     keep: Path | None = None,
+    sched_trace: bool = False,
 ) -> LoadBenchResult:
     """inputs: 'scripted' (the closed-loop scripted operator per headset) or 'recorded' (its inputs recorded
     offline before the run and played back open loop: a fake headset that costs little more than its I/O).
     connect: Zenoh endpoints of a running deployment (its router or workers, e.g. on another machine): no worker
     is started, the headsets play on the deployment's workers and only they run here; the trajectories they
     record stay in the deployment (trajectories_uploaded is null). keep: the run's folder is this one, left in
-    place (run_folder)."""
+    place (run_folder). sched_trace: the kernel's scheduler trace of the playing time goes to the run's folder
+    (sched-trace.txt, its summary sched-trace.json; vrx_sim.worker.schedtrace) and its figures to the result:
+    Linux and root, and the workers here (schedtrace.TraceUnavailable, ValueError with connect)."""
     if inputs not in INPUT_KINDS:
         raise ValueError(f"inputs must be one of {', '.join(INPUT_KINDS)}, not {inputs!r}")
     recordings = recordings_for(task, min(operators, 8)) if inputs == "recorded" else []
     if connect:
         refuse_keep_on_deployment(keep)
+        refuse_trace_on_deployment(sched_trace)
         return _play(list(connect), None, operators, seconds, task, recordings)
+    if sched_trace and (reason := schedtrace.unavailable()):
+        raise schedtrace.TraceUnavailable(reason)
     with run_folder("vrx-load-", keep) as root:
-        return _local_run(root, operators, seconds, workers, task, recordings)
+        trace = root / SCHED_TRACE_FILE if sched_trace else None
+        return _local_run(root, operators, seconds, workers, task, recordings, trace)
 
 
 def _local_run(
-    root: Path, operators: int, seconds: float, workers: int, task: str, recordings: list[RecordedInputs]
+    root: Path,
+    operators: int,
+    seconds: float,
+    workers: int,
+    task: str,
+    recordings: list[RecordedInputs],
+    sched_trace: Path | None = None,
 ) -> LoadBenchResult:
     """Worker processes on this machine (drained at the end, so that their trajectories are uploaded)."""
     ports = [_free_port() for _ in range(workers)]
@@ -659,6 +708,7 @@ def _local_run(
             recordings,
             before_count=drain,
             registries=[root / f"worker{i}" / "registry.sqlite" for i in range(workers)],
+            sched_trace=sched_trace,
         )
     finally:
         drain()
@@ -673,13 +723,15 @@ def _play(
     recordings: list[RecordedInputs],
     before_count: Callable[[], None] | None = None,
     registries: list[Path] | None = None,
+    sched_trace: Path | None = None,
 ) -> LoadBenchResult:
     """N headsets over Zenoh on the workers reached through `endpoints` (worker_ids: wait for these to list the
     scene; None: the deployment's live workers that have it); before_count runs once they have played and their
-    workers' loads are taken, before the registries (None: not reachable from here) are counted."""
+    workers' loads are taken, before the registries (None: not reachable from here) are counted; sched_trace:
+    where the scheduler trace of the playing time goes (None: none)."""
     scene = f"panda/{task}"
     session: zenoh.Session | None = None
-    meters = PlayMeters()
+    meters = PlayMeters(sched=schedtrace.SchedTrace(sched_trace) if sched_trace is not None else None)
     remote = worker_ids is None
     probe = WakeProbe(seconds)  # beside the workers: on this machine only
     stack = ExitStack()
@@ -765,6 +817,7 @@ def _play(
             meters.measure_bare_tick(task)
     finally:
         stack.close()
+        meters.close()
         if session is not None:
             session.close()  # type: ignore[no-untyped-call]
         cpu.set_thread_policy(policy)

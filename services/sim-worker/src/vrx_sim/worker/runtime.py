@@ -579,6 +579,7 @@ class WorkerRuntime:
 
     # ---- tick thread ---------------------------------------------------------------------------------------
     def _run(self) -> None:
+        cpu.name_thread()  # vrx-tick-<worker>: the kernel's name, which its scheduler trace shows
         ws = self.worker_settings
         switch_s = sys.getswitchinterval()
         if ws.realtime_priority and cpu.realtime_thread(ws.realtime_priority):
@@ -632,6 +633,8 @@ class WorkerRuntime:
         ticks it is the first awake for (DeadlineScheduler.run_shared). When one stops (the drain, a failure),
         they all do."""
         primary = threading.current_thread() is self._thread
+        if not primary:
+            cpu.name_thread()
         if not primary and not cpu.realtime_thread(self.worker_settings.realtime_priority):
             return  # refused for this one (logged): the others run the ticks
         try:
