@@ -155,3 +155,15 @@ def test_a_real_recording_names_the_threads_that_ran(tmp_path: Path) -> None:
     tick = rows["headsets/vrx-tick-test"]  # this process stands for the headsets' by default
     assert 0.1 < tick["cpu_cores"] < 0.8 and tick["waits"] >= 50  # ~40 % busy, ~100 wake-ups
     assert s["traced_s"] == pytest.approx(0.5, abs=0.2) and s["events"] > 100
+
+
+def test_a_tracer_that_refuses_the_trace_is_named_in_the_error(tmp_path: Path) -> None:
+    if os.geteuid() != 0:
+        pytest.skip("the trace needs root")
+    # a folder laid out as tracefs but without the scheduler's events (a kernel built without them)
+    (tmp_path / "instances").mkdir()
+    trace = schedtrace.SchedTrace(tmp_path / "t.txt", tracefs=tmp_path)
+    with pytest.raises(schedtrace.TraceUnavailable, match=r"refused the trace .*sched_switch"):
+        trace.start()
+    trace.stop()  # never started: nothing to stop, nothing read
+    assert not trace.stopped

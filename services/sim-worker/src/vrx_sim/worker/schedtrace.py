@@ -323,13 +323,20 @@ class SchedTrace:
         (self.instance / name).write_text(value)
 
     def start(self) -> None:
-        if self.instance.exists():
-            self.instance.rmdir()
-        self.instance.mkdir()
+        """Starts recording; TraceUnavailable, with nothing left behind, where the kernel refuses (no memory for
+        the buffer, a kernel without the scheduler's events)."""
         cores = os.cpu_count() or 1
-        self._write("buffer_size_kb", str(max(4096, BUFFER_MB * 1024 // cores)))
-        for event in EVENTS:
-            self._write(f"events/{event}/enable", "1")
+        try:
+            if self.instance.exists():
+                self.instance.rmdir()
+            self.instance.mkdir()
+            self._write("buffer_size_kb", str(max(4096, BUFFER_MB * 1024 // cores)))
+            for event in EVENTS:
+                self._write(f"events/{event}/enable", "1")
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                self.close()
+            raise TraceUnavailable(f"the kernel's tracer refused the trace in {self.instance}: {exc}") from exc
         self.threads = threads_now(self.headsets_pid)  # the threads that may end before stop()
         self._write("tracing_on", "1")
         self._on = True
@@ -349,7 +356,7 @@ class SchedTrace:
         if self.instance.exists():
             with contextlib.suppress(OSError):
                 self._write("tracing_on", "0")
-            self.instance.rmdir()
+            self.instance.rmdir()  # tracefs removes an instance's files with it
         self._on = False
 
     def summary(self) -> dict[str, Any]:
