@@ -98,6 +98,29 @@ def test_a_preempted_thread_waits_from_its_preemption() -> None:
     assert s["zenoh_long_waits"] == 1 and s["zenoh_waits_behind_ticks_pct"] == pytest.approx(100.0)  # one core
 
 
+def test_a_wake_up_of_a_thread_still_on_its_core_is_not_the_start_of_a_wait() -> None:
+    # the transmit thread ran on core 1 before the record began: a wake-up reaches it on its way to sleep
+    unseen = [
+        waking(7.000, 0, 0, TX),
+        switch(7.001, 1, TX, "S", 0),  # asleep: that wake-up was stale
+        waking(7.005, 0, 0, TX),
+        switch(7.006, 1, 0, "R", TX),  # 1 ms after the wake-up that woke it
+        switch(7.007, 1, TX, "S", 0),
+    ]
+    # seen on core 0, woken there (stale), then preempted: it waits from its preemption
+    seen = [
+        switch(7.010, 0, 0, "R", TX),
+        waking(7.011, 1, 0, TX),
+        switch(7.012, 0, TX, "R+", TICK_A),
+        switch(7.015, 0, TICK_A, "S", TX),
+        switch(7.016, 0, TX, "S", 0),
+    ]
+    for events, waited_ms in ((unseen, 1.0), (seen, 3.0)):
+        rows = {r["thread"]: r for r in summarize([*HEADER, *events], THREADS)["threads"]}
+        assert rows["worker:w0/tx-0"]["waits"] == 1
+        assert rows["worker:w0/tx-0"]["wait_ms_max"] == pytest.approx(waited_ms)
+
+
 def test_threads_are_told_apart_by_process_and_name() -> None:
     assert Thread("worker:w0", "vrx-tick-w0").ticks and not Thread("worker:w0", "tx-0").ticks
     assert Thread("worker:w0", "rx-12").zenoh and Thread("worker:w0", "net-0").zenoh

@@ -108,8 +108,8 @@ def run_gateway_load_bench(
         refuse_keep_on_deployment(keep)
         refuse_trace_on_deployment(sched_trace)
         return _gateway_run(Deployment(url, token, list(connect)), operators, seconds, task, recordings)
-    if sched_trace and (reason := schedtrace.unavailable()):
-        raise schedtrace.TraceUnavailable(reason)
+    if sched_trace:
+        schedtrace.check()  # before the stack starts
     with run_folder("vrx-gwload-", keep) as root:
         stack = UpStack(
             root,

@@ -54,8 +54,7 @@ log = logging.getLogger(__name__)
 PROC_SYS_KERNEL = Path("/proc/sys/kernel")
 
 
-PR_SET_NAME = 15  # linux/prctl.h
-OS_THREAD_NAME_MAX = 15  # the kernel keeps 16 bytes, the last a NUL
+PR_SET_NAME = 15  # linux/prctl.h: the kernel keeps the name's first 15 bytes
 
 
 def name_thread(name: str | None = None) -> bool:
@@ -66,7 +65,7 @@ def name_thread(name: str | None = None) -> bool:
         return False
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        wanted = (threading.current_thread().name if name is None else name).encode()[:OS_THREAD_NAME_MAX]
+        wanted = (threading.current_thread().name if name is None else name).encode()
         return int(libc.prctl(PR_SET_NAME, wanted, 0, 0, 0)) == 0
     except (OSError, AttributeError):
         return False

@@ -340,7 +340,6 @@ class PlayMeters:
     service: ProcessCPU | None = None
     bare_ticks_us: list[float] = field(default_factory=list)
     sched: schedtrace.SchedTrace | None = None  # the kernel's scheduler trace of the playing time, if asked for
-    _sched_summary: dict[str, Any] | None = field(default=None, init=False, repr=False)
 
     def start(self) -> None:
         for meter in (self.headsets, self.machine, self.service, self.sched):
@@ -358,15 +357,10 @@ class PlayMeters:
             self.sched.close()
 
     def sched_summary(self) -> dict[str, Any] | None:
-        """The scheduler trace's summary (once read, it is also written next to the trace, as .json); None: no
-        trace, or it never stopped."""
+        """The scheduler trace's summary (SchedTrace.summary, also written next to the trace); None: no trace, or
+        it never stopped."""
         sched = self.sched
-        if sched is None or not sched.stopped:
-            return None
-        if self._sched_summary is None:
-            self._sched_summary = sched.summary()
-            sched.out.with_suffix(".json").write_text(json.dumps(self._sched_summary, indent=1) + "\n")
-        return self._sched_summary
+        return sched.summary() if sched is not None and sched.stopped else None
 
     def measure_bare_tick(self, task: str) -> None:
         self.bare_ticks_us.append(bare_tick_us(task))
@@ -649,8 +643,8 @@ def run_load_bench(
         refuse_keep_on_deployment(keep)
         refuse_trace_on_deployment(sched_trace)
         return _play(list(connect), None, operators, seconds, task, recordings)
-    if sched_trace and (reason := schedtrace.unavailable()):
-        raise schedtrace.TraceUnavailable(reason)
+    if sched_trace:
+        schedtrace.check()  # before any worker starts
     with run_folder("vrx-load-", keep) as root:
         trace = root / SCHED_TRACE_FILE if sched_trace else None
         return _local_run(root, operators, seconds, workers, task, recordings, trace)

@@ -635,8 +635,8 @@ class WorkerRuntime:
         primary = threading.current_thread() is self._thread
         if not primary:
             cpu.name_thread()
-        if not primary and not cpu.realtime_thread(self.worker_settings.realtime_priority):
-            return  # refused for this one (logged): the others run the ticks
+            if not cpu.realtime_thread(self.worker_settings.realtime_priority):
+                return  # refused for this one (logged): the others run the ticks
         try:
             os.sched_setaffinity(0, {core})
             hb = self.heartbeats

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import json
 import math
 import os
 import re
@@ -299,14 +300,19 @@ def unavailable(tracefs: Path = TRACEFS) -> str | None:
     return None
 
 
+def check(tracefs: Path = TRACEFS) -> None:
+    """TraceUnavailable, saying why, where the tracer cannot be used here (`unavailable`)."""
+    if reason := unavailable(tracefs):
+        raise TraceUnavailable(reason)
+
+
 class SchedTrace:
     """Records the scheduler's switches and wake-ups on every core from start() to the first stop(), into `out`
     (text), in a tracefs instance of its own (other tracing on the machine goes on untouched); `summary()` then
-    reads it back, naming the threads that were there at stop()."""
+    reads it back, naming the threads that were there at stop(), and writes what it says next to it (.json)."""
 
     def __init__(self, out: Path, headsets_pid: int | None = None, tracefs: Path = TRACEFS) -> None:
-        if reason := unavailable(tracefs):
-            raise TraceUnavailable(reason)
+        check(tracefs)
         self.out = out
         self.headsets_pid = headsets_pid if headsets_pid is not None else os.getpid()
         self.instance = tracefs / "instances" / f"vrx-sched-{os.getpid()}"
@@ -363,7 +369,9 @@ class SchedTrace:
         if not self._stopped:
             raise RuntimeError("the trace is read after stop()")
         with self.out.open(encoding="utf-8", errors="replace") as lines:
-            return summarize(lines, self.threads)
+            said = summarize(lines, self.threads)
+        self.out.with_suffix(".json").write_text(json.dumps(said, indent=1) + "\n")
+        return said
 
 
 def headline(summary: Mapping[str, Any] | None) -> dict[str, float | None]:
