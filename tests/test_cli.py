@@ -206,7 +206,8 @@ def test_bench_load_runs_workers_and_headsets_and_ends_with_its_json_line() -> N
     assert 0 <= float(result["bare_late_ticks_pct"]) <= 100  # type: ignore[arg-type]  # the probe ran beside them
     late, host = float(result["late_ticks_pct"]), float(result["late_ticks_host_pct"])  # type: ignore[arg-type]
     assert 0 <= host <= late  # of the late ticks, those the host's steal made late
-    assert 0 <= host + float(result["late_ticks_behind_pct"]) <= late  # type: ignore[arg-type]  # and the catch-up
+    # and the catch-up; the line rounds each share to 3 decimals, so two parts may exceed their whole by that much
+    assert 0 <= host + float(result["late_ticks_behind_pct"]) <= late + 0.0015  # type: ignore[arg-type]
     assert 0 <= float(result["bare_late_ticks_host_pct"]) <= float(result["bare_late_ticks_pct"])  # type: ignore[arg-type]
     assert 20 < float(result["bare_tick_us"]) < 20_000  # type: ignore[arg-type]  # the substeps of a tick of the push scene
     realtime = _realtime_allowed()

@@ -126,7 +126,8 @@ def test_bench_load_via_gateway_prints_the_load_fields() -> None:
     assert 0 < line["tick_busy_pct"] <= 100 and 0 < line["headsets_cpu_cores"] < 4
     assert 0 < line["tick_oncpu_pct"] <= 100 and 0 <= line["bare_late_ticks_pct"] <= 100
     assert 0 <= line["late_ticks_host_pct"] <= line["late_ticks_pct"]  # of the late ticks, those the host's steal made
-    assert 0 <= line["late_ticks_host_pct"] + line["late_ticks_behind_pct"] <= line["late_ticks_pct"]
+    # each share rounded to 3 decimals in the line: two parts may exceed their whole by that much (0.167 + 0.167)
+    assert 0 <= line["late_ticks_host_pct"] + line["late_ticks_behind_pct"] <= line["late_ticks_pct"] + 0.0015
     assert 0 <= line["bare_late_ticks_host_pct"] <= line["bare_late_ticks_pct"]
     assert 0 < line["session_tick_us"] < 10_000  # the workers measured what a session's tick costs
     assert line["tick_busy_pct"] <= line["tick_busy_p90_pct"] <= 100 and line["headset_frames_skipped"] >= 0
