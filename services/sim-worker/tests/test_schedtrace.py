@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from vrx_sim.quantiles import percentile
 from vrx_sim.worker import cpu, schedtrace
 from vrx_sim.worker.schedtrace import Thread, summarize
 
@@ -190,3 +191,21 @@ def test_a_tracer_that_refuses_the_trace_is_named_in_the_error(tmp_path: Path) -
         trace.start()
     trace.stop()  # never started: nothing to stop, nothing read
     assert not trace.stopped
+
+
+def test_wait_percentiles_interpolate_as_the_load_lines_others_do() -> None:
+    # two preemptions of the transmit thread, 1 and 3 ms: the p50 is between them (2 ms), as np.percentile has
+    # it for the load line's latencies, not the nearest rank's 3 ms
+    lines = [
+        *HEADER,
+        switch(5.000, 0, 0, "R", TX),
+        switch(5.001, 0, TX, "R+", TICK_A),
+        switch(5.002, 0, TICK_A, "S", TX),
+        switch(5.003, 0, TX, "R+", TICK_A),
+        switch(5.006, 0, TICK_A, "S", TX),
+        switch(5.007, 0, TX, "S", 0),
+    ]
+    s = summarize(lines, THREADS, cores=1)
+    row = {r["thread"]: r for r in s["threads"]}["worker:w0/tx-0"]
+    assert row["waits"] == 2 and row["wait_ms_p50"] == pytest.approx(2.0)
+    assert s["zenoh_wait_ms_p99"] == pytest.approx(percentile([1.0, 3.0], 99)) == pytest.approx(2.98)

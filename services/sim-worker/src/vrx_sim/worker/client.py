@@ -42,6 +42,7 @@ from vrx.v1 import episode_pb2, input_pb2, state_pb2
 from vrx_schemas import keys
 from vrx_sim.collect import OPERATOR_SEED_OFFSET, scripted_operator
 from vrx_sim.operators import SceneView, ScriptedOperator
+from vrx_sim.quantiles import percentile
 from vrx_sim.session import SimSession
 from vrx_sim.worker import cpu, protocol
 from vrx_sim.worker.render import body_poses, site_position
@@ -84,7 +85,7 @@ class EpisodeReport:
     relay_ms: list[float] = field(default_factory=list, repr=False)
 
     def latency(self, q: float) -> float:
-        return float(np.percentile(self.latency_ms, q)) if self.latency_ms else math.nan
+        return percentile(self.latency_ms, q)
 
     def summary(self) -> dict[str, Any]:
         out = {k: v for k, v in asdict(self).items() if k not in ("latency_ms", "return_ms")}

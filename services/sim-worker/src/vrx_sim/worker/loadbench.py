@@ -40,6 +40,7 @@ import zenoh
 
 from vrx.v1 import worker_pb2
 from vrx_schemas import keys
+from vrx_sim.quantiles import percentile
 from vrx_sim.settings import SimWorkerSettings
 from vrx_sim.storage import LocalRegistry
 from vrx_sim.worker import cpu, schedtrace
@@ -181,13 +182,13 @@ class LoadBenchResult:
             bare_late_ticks_pct=bare_late_ticks_pct,
             bare_late_ticks_host_pct=bare_late_ticks_host_pct,
             bare_tick_us=meters.bare_tick_us if meters is not None else math.nan,
-            input_to_state_ms_p50=_percentile(latencies, 50),
-            input_to_state_ms_p99=_percentile(latencies, 99),
-            state_return_ms_p99=_percentile(returns, 99),
-            gateway_relay_ms_p99=_percentile(relays, 99),
+            input_to_state_ms_p50=percentile(latencies, 50),
+            input_to_state_ms_p99=percentile(latencies, 99),
+            state_return_ms_p99=percentile(returns, 99),
+            gateway_relay_ms_p99=percentile(relays, 99),
             zenoh_rtt_us_p50=rtt_us,
-            zenoh_rtt_loaded_ms_p50=_percentile(loaded_rtt_us, 50) / 1e3,
-            zenoh_rtt_loaded_ms_p99=_percentile(loaded_rtt_us, 99) / 1e3,
+            zenoh_rtt_loaded_ms_p50=percentile(loaded_rtt_us, 50) / 1e3,
+            zenoh_rtt_loaded_ms_p99=percentile(loaded_rtt_us, 99) / 1e3,
             dropped_frames=sum(r.dropped_frames for r in reports),
             headset_frames_skipped=sum(r.frames_skipped for r in reports),
             trajectories_uploaded=_registered(registries),
@@ -196,8 +197,8 @@ class LoadBenchResult:
             client_errors=client_errors,
             tick_busy_pct=float(np.median([ld.tick_busy_pct for ld in samples])) if samples else float("nan"),
             tick_oncpu_pct=float(np.median([ld.tick_oncpu_pct for ld in samples])) if samples else float("nan"),
-            session_tick_us=_percentile([ld.session_tick_us for ld in samples if ld.HasField("session_tick_us")], 50),
-            tick_busy_p90_pct=_percentile([ld.tick_busy_pct for ld in samples], 90),
+            session_tick_us=percentile([ld.session_tick_us for ld in samples if ld.HasField("session_tick_us")], 50),
+            tick_busy_p90_pct=percentile([ld.tick_busy_pct for ld in samples], 90),
             machine_busy_pct=meters.machine.busy_pct if meters is not None else math.nan,
             machine_steal_pct=meters.machine.steal_pct if meters is not None else math.nan,
             realtime=all(ld.realtime for ld in samples) if samples else None,
@@ -242,10 +243,6 @@ def bare_tick_us(task: str, seconds: float = BARE_TICK_S) -> float:
         mujoco.mj_step(model, data, substeps)
         took.append(clock() - t0)
     return float(np.median(took)) / 1e3
-
-
-def _percentile(values: Sequence[float] | np.ndarray, q: float) -> float:
-    return float(np.percentile(values, q)) if len(values) else math.nan
 
 
 def _registered(registries: Iterable[Path] | None) -> int | None:

@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from vrx_sim.quantiles import percentile
+
 TRACEFS = Path("/sys/kernel/tracing")
 EVENTS = ("sched/sched_switch", "sched/sched_waking")
 BUFFER_MB = 256  # minutes of a 2-core machine at 40 operators (~33k events a second)
@@ -131,13 +133,6 @@ def threads_now(headsets_pid: int | None = None, proc: Path = Path("/proc")) -> 
                 label = process_label(int(pdir.name), headsets_pid, proc)
             out[int(tdir.name)] = Thread(label, name)
     return out
-
-
-def _pct(values: list[float], q: float) -> float:
-    if not values:
-        return math.nan
-    values.sort()
-    return values[min(len(values) - 1, int(q * len(values)))]
 
 
 def _overlap(intervals: list[tuple[float, float]], starts: list[float], a: float, b: float) -> float:
@@ -253,8 +248,8 @@ class _Reader:
                     "tid": tid,
                     "cpu_cores": round(spent / span, 4) if span else math.nan,
                     "waits": len(ws),
-                    "wait_ms_p50": round(_pct(ws, 0.5), 3),
-                    "wait_ms_p99": round(_pct(ws, 0.99), 3),
+                    "wait_ms_p50": round(percentile(ws, 50), 3),
+                    "wait_ms_p99": round(percentile(ws, 99), 3),
                     "wait_ms_max": round(max(ws), 3) if ws else math.nan,
                 }
             )
@@ -263,7 +258,7 @@ class _Reader:
             "events": self.events,
             "cores": self.cores,
             "ticks_overlap_pct": round(100.0 * self.overlap_s / span, 3) if span else math.nan,
-            "zenoh_wait_ms_p99": round(_pct([w * 1e3 for w in zenoh], 0.99), 3),
+            "zenoh_wait_ms_p99": round(percentile([w * 1e3 for w in zenoh], 99), 3),
             "zenoh_long_waits": len(self.long_waits),
             "zenoh_waits_behind_ticks_pct": round(100.0 * behind / long_s, 1) if long_s else math.nan,
             "threads": rows,
