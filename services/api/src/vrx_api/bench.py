@@ -36,6 +36,7 @@ from vrx_api.server import free_port
 from vrx_api.testing import ADMIN_SECRET, SERVICE_SECRET, postgres_database, record
 from vrx_schemas.db.models import Trajectory
 from vrx_schemas.tasks import REPLAY_QUEUE
+from vrx_sim.quantiles import percentile
 
 PAGE = 50
 TASKS = ("push", "place", "stack")
@@ -70,7 +71,7 @@ class ApiBenchResult:
 
 
 def _ms(samples: list[float], q: float) -> float:
-    return round(float(np.percentile(np.asarray(samples) * 1000.0, q)), 3)
+    return round(percentile(np.asarray(samples) * 1000.0, q), 3)
 
 
 @contextmanager
