@@ -417,6 +417,38 @@ def test_aborted_or_unclosed_writer_leaves_an_interrupted_file_with_every_tick(t
     assert traj.interrupted and len(traj) == 7 and traj.inputs == []
 
 
+LEFT_OPEN = """
+import sys, time
+from pathlib import Path
+import numpy as np
+sys.path.insert(0, {tests!r})
+from test_recording import HEADER, MODEL_MJB_ZST, MODEL_XML, make_tick
+from vrx_sim.recording import TrajectoryWriter
+
+rng = np.random.default_rng(7)
+writers = []  # still referenced when the interpreter shuts down: their finalisers close them then
+for k in range(3):
+    writer = TrajectoryWriter(Path(sys.argv[1]) / f"{{k}}.mcap", HEADER, MODEL_MJB_ZST, MODEL_XML)
+    for i in range(40):
+        writer.write_tick(time.time_ns(), *make_tick(i, rng), None)
+    writers.append(writer)
+"""
+
+
+def test_writers_left_open_at_exit_keep_every_tick_and_do_not_hold_the_exit(tmp_path: Path) -> None:
+    # At interpreter shutdown the write-behind thread no longer runs: each open writer waited ABORT_WAIT_S (10 s)
+    # for it and its chunk in progress never landed (a file of no ticks). The finaliser now writes the queue.
+    script = tmp_path / "left_open.py"
+    script.write_text(textwrap.dedent(LEFT_OPEN.format(tests=str(Path(__file__).parent))))
+    start = time.monotonic()
+    subprocess.run([sys.executable, str(script), str(tmp_path)], check=True, timeout=120)
+    assert time.monotonic() - start < recording_writer.ABORT_WAIT_S  # no writer waited its timeout out
+    for k in range(3):
+        traj = read_trajectory(tmp_path / f"{k}.mcap")
+        assert traj.interrupted and traj.header == HEADER
+        assert np.array_equal(traj.tick, np.arange(40, dtype=np.uint64)), k
+
+
 def test_summary_gives_header_and_outcome_of_closed_files_only(episode: tuple[Path, Recorded], tmp_path: Path) -> None:
     path, _ = episode
     assert read_summary(path) == (HEADER, OUTCOME) == (read_trajectory(path).header, read_trajectory(path).outcome)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Iterable
@@ -92,12 +93,19 @@ class WriteBehind:
     def wait(self, fd: int, timeout_s: float | None = None) -> bool:
         """True once everything queued so far is written, False if timeout_s passed first (fd must then stay open:
         its bytes are still to come); raises the first OSError a write to fd met (the bytes queued for fd after
-        it were dropped: they would have landed out of place)."""
+        it were dropped: they would have landed out of place).
+
+        While the interpreter shuts down (a writer closed by its finaliser, at exit) the thread no longer runs:
+        daemon threads stop at finalisation, so what is queued would never land (each writer left open at exit
+        waited out its timeout and lost its last chunk). The caller then writes the queue itself, in order."""
         if self._thread is not None:
-            written = threading.Event()
-            self._queue.put(written)
-            if not written.wait(timeout_s):
-                return False
+            if sys.is_finalizing():
+                self._write_queued()
+            else:
+                written = threading.Event()
+                self._queue.put(written)
+                if not written.wait(timeout_s):
+                    return False
         error = self._errors.pop(fd, None)
         if error is not None:
             raise error
@@ -105,19 +113,29 @@ class WriteBehind:
 
     def _run(self) -> None:
         while True:
-            item = self._queue.get()
-            if isinstance(item, threading.Event):
-                item.set()
-                continue
-            fd, data = item
-            if fd in self._errors:
-                continue
+            self._handle(self._queue.get())
+
+    def _write_queued(self) -> None:
+        while True:
             try:
-                view = memoryview(data)
-                while view:
-                    view = view[os.write(fd, view) :]
-            except OSError as exc:
-                self._errors[fd] = exc
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(item)
+
+    def _handle(self, item: tuple[int, bytes] | threading.Event) -> None:
+        if isinstance(item, threading.Event):
+            item.set()
+            return
+        fd, data = item
+        if fd in self._errors:
+            return
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view) :]
+        except OSError as exc:
+            self._errors[fd] = exc
 
 
 # The recorder's: one thread for every episode file of the process.

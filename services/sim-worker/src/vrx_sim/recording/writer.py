@@ -610,9 +610,10 @@ class TrajectoryWriter:
 
     def _release(self) -> None:
         """Closes the handle once the writes queued for it have landed: closed before, its number could be another
-        file's when they do. Bounded (ABORT_WAIT_S), since an abort may come at interpreter shutdown, with no
-        thread to write: the handle then stays open for the bytes still to come. A failed write is not raised
-        here (close() raised it already, abort() swallows it)."""
+        file's when they do. Bounded (ABORT_WAIT_S), since the write-behind thread may be held in the kernel by
+        a stalled disk: the handle then stays open for the bytes still to come. (At interpreter shutdown that
+        thread no longer runs, and the wait writes the queue itself: `WriteBehind.wait`.) A failed write is not
+        raised here (close() raised it already, abort() swallows it)."""
         written = True
         if hasattr(self, "_file"):  # a writer that failed before its file was set up has queued nothing
             with contextlib.suppress(OSError):
