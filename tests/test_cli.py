@@ -109,6 +109,19 @@ def test_bench_sim_prints_its_own_baseline_and_the_ratio() -> None:
         assert float(result[key]) > 0, key  # type: ignore[arg-type]
     assert abs(float(result["ratio"]) - float(result["session_tick_us"]) / float(result["raw_tick_us"])) < 0.02  # type: ignore[arg-type]
     assert result["lockstep"] is True  # the baseline stepped the sessions' very states, bodies asleep included
+    assert result["paced"] is False and result["paced_rounds_pct"] is None  # back to back unless asked
+
+
+def test_bench_sim_paced_sleeps_to_each_round_s_deadline_as_a_worker_does() -> None:
+    run = vrobotix("bench", "sim", "--task", "push", "--sessions", "2", "--ticks", "20", "--paced")
+    assert run.returncode == 0, run.stderr
+    result = last_json_line(run.stdout)
+    assert result["paced"] is True and result["lockstep"] is True
+    # Two sessions' round takes well under half a period: nearly every round waited for its deadline (a pacer
+    # that never slept would give 0 %). The ratio still compares the two sides of the same rounds.
+    assert float(result["paced_rounds_pct"]) > 50  # type: ignore[arg-type]
+    assert abs(float(result["ratio"]) - float(result["session_tick_us"]) / float(result["raw_tick_us"])) < 0.02  # type: ignore[arg-type]
+    assert "% of rounds on their deadline" in " ".join(run.stderr.split())  # the summary says how pacing held
 
 
 def test_bench_sim_measures_whole_episodes_by_default() -> None:

@@ -10,7 +10,15 @@ machine whose speed drifts during the run (shared machines do, by 2x) drifts bot
 By default the window is the sessions' whole episodes (from the end of the warm-up to the last episode's end):
 the cost of a tick changes with the phase (the bare step of the reach is a third of the transport's, with the
 cube in the gripper), and a worker hosts sessions in every phase. The worst second of the run (ratio of the
-window of tick_hz ticks with the highest one, the reach as a rule) is reported beside the mean."""
+window of tick_hz ticks with the highest one, the reach as a rule) is reported beside the mean.
+
+Back to back, each round finds MuJoCo's code, the kernels and the sessions' data in the caches the round before
+left. A worker's core sleeps out the rest of every period instead, and a tick then costs up to twice as much
+(docs/architecture.md). Paced (`paced=True`), each session round starts on a grid of the tick period and each
+bare round half a period after it, so both sides wake from a sleep as a worker's tick does; the ratio then
+compares like with like, and `sessions_per_core` is what a core that sleeps between ticks sustains.
+`paced_rounds_pct` says how many rounds began on their deadline (the others found the one before still
+running: too many sessions for half a period, and those ran back to back)."""
 
 from __future__ import annotations
 
@@ -47,6 +55,8 @@ class SimBenchResult:
     episodes_ended: int  # sessions whose episode ended within the window (all of them for whole episodes)
     lockstep: bool = True  # the bare steps ended in the sessions' states (the baseline did the same physics)
     substeps: int = PhysicsOptions.substeps  # physics steps a tick, on both sides
+    paced: bool = False  # rounds on the tick period's grid, sleeping between them as a worker does
+    paced_rounds_pct: float | None = None  # paced: the rounds (either side) that began on their deadline
 
     def to_json(self) -> dict[str, object]:
         return {k: round(v, 2) if isinstance(v, float) else v for k, v in asdict(self).items()}
@@ -61,6 +71,7 @@ def run_sim_bench(
     seed: int = 0,
     robot: str = "panda",
     physics: PhysicsOptions | None = None,
+    paced: bool = False,
 ) -> SimBenchResult:
     world = shared_world(robot, task, physics)
     model, substeps = world.model, world.physics.substeps
@@ -72,6 +83,7 @@ def run_sim_bench(
         op = scripted_operator(s, seed + i)
         runs.append((s, op))
     dt = 1.0 / world.physics.tick_hz
+    pacer = _Pacer(round(dt * 1e9)) if paced else None
 
     # Bare MuJoCo in lockstep: one MjData per session, from the session's state when measuring starts, stepped
     # with the controls the session applied, right after each round of session ticks. Contacts and solver work
@@ -94,6 +106,8 @@ def run_sim_bench(
             # headset serialised them, the worker's receive loop parsed them).
             acts = [(s, runs[k][1].act(s.tick_count * dt)) for k, s in ticking]
             inputs = [(s, msg, msg.SerializeToString()) for s, msg in acts if msg is not None]
+            if pacer is not None:
+                pacer.wait(0)
             t0 = time.perf_counter_ns()
             for s, msg, wire in inputs:
                 s.offer_input(msg, wire)
@@ -107,6 +121,8 @@ def run_sim_bench(
             windows[-1][0] += round_ns
             n_ticks += len(ticking)
             ctrls = [(datas[k], s.data.ctrl.copy()) for k, s in ticking]
+            if pacer is not None:
+                pacer.wait(1)
             t0 = time.perf_counter_ns()
             for d, ctrl in ctrls:
                 d.ctrl[:] = ctrl
@@ -117,6 +133,8 @@ def run_sim_bench(
         return spent, raw, n_ticks
 
     rounds(warmup, measure=False)
+    if pacer is not None:
+        pacer.kept = pacer.waits = 0  # the measured rounds only
     for s, _ in runs:
         s.timings = TickTimings()
     running = sum(s.active for s, _ in runs)
@@ -150,5 +168,31 @@ def run_sim_bench(
         episodes_ended=ended,
         lockstep=lockstep,
         substeps=substeps,
+        paced=paced,
+        paced_rounds_pct=100.0 * pacer.kept / pacer.waits if pacer is not None and pacer.waits else None,
         **stage,
     )
+
+
+class _Pacer:
+    """Rounds on a grid of the period: `wait(0)` sleeps until the next round's start, `wait(1)` until half a
+    period after that start. A wait that finds its deadline passed does not sleep, and a round that starts late
+    moves the grid on from then (no catching up: the benchmark measures cost, not timing)."""
+
+    def __init__(self, period_ns: int) -> None:
+        self.period_ns = period_ns
+        self.next_ns = time.perf_counter_ns()  # the next round's start
+        self.start_ns = self.next_ns  # this round's start
+        self.kept = self.waits = 0
+
+    def wait(self, slot: int) -> None:
+        due = self.next_ns if slot == 0 else self.start_ns + self.period_ns // 2
+        now = time.perf_counter_ns()
+        self.waits += 1
+        if due > now:
+            self.kept += 1
+            time.sleep((due - now) / 1e9)
+        elif slot == 0:
+            due = now
+        if slot == 0:
+            self.start_ns, self.next_ns = due, due + self.period_ns
