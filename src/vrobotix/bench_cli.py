@@ -27,7 +27,7 @@ def sim(
         bool,
         typer.Option(
             help="Tick on the tick rate's grid and sleep between rounds, as a worker does (its caches go cold): "
-            "the cost and sessions per core of a worker's core, not of one ticking back to back."
+            "the simulation's cost on a worker's core, not on one ticking back to back."
         ),
     ] = False,
 ) -> None:

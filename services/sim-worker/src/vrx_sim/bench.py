@@ -16,7 +16,8 @@ Back to back, each round finds MuJoCo's code, the kernels and the sessions' data
 left. A worker's core sleeps out the rest of every period instead, and a tick then costs up to twice as much
 (docs/architecture.md). Paced (`paced=True`), each session round starts on a grid of the tick period and each
 bare round half a period after it, so both sides wake from a sleep as a worker's tick does; the ratio then
-compares like with like, and `sessions_per_core` is what a core that sleeps between ticks sustains.
+compares like with like, and `sessions_per_core` is what a core that sleeps between ticks sustains for the
+simulation alone (a worker adds its inputs, rendering and publishing, ~35 us a session, and shares its cores).
 `paced_rounds_pct` says how many rounds began on their deadline (the others found the one before still
 running: too many sessions for half a period, and those ran back to back)."""
 
