@@ -193,7 +193,6 @@ class _Pacer:
         if due > now:
             self.kept += 1
             time.sleep((due - now) / 1e9)
-        elif slot == 0:
-            due = now
         if slot == 0:
-            self.start_ns, self.next_ns = due, due + self.period_ns
+            self.start_ns = max(due, now)
+            self.next_ns = self.start_ns + self.period_ns
